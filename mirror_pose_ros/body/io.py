@@ -140,9 +140,25 @@ def smpl_regressors(num_vertices):
     return regs
 
 
-def embedded_regressors(data):
-    """Keypoint regressors of the embedded model (from Anny's COCO regressor)."""
+def _top_weights(rows, count):
+    """Keep the ``count`` largest weights of each row, renormalized to sum to one."""
+    out = np.zeros_like(rows)
+    for k, row in enumerate(rows):
+        keep = np.argsort(-row, kind='stable')[:count]
+        out[k, keep] = row[keep]
+        out[k] /= out[k].sum()
+    return out
+
+
+def embedded_regressors(data, vertices_per_keypoint=16):
+    """Keypoint regressors of the embedded model (from Anny's COCO regressor).
+
+    Each keypoint keeps its ``vertices_per_keypoint`` strongest vertices (about 0.1-1 mm
+    from the full regressor), so the keypoint path skins ~280 vertices instead of ~1000.
+    """
     coco = np.asarray(data['coco17_regressor'], dtype=np.float64)  # (17, V)
+    if vertices_per_keypoint:
+        coco = _top_weights(coco, vertices_per_keypoint)
     feet = dict(zip([str(n) for n in data['foot_vertex_names']],
                     data['foot_vertex_ids'].tolist()))
     nv = coco.shape[1]

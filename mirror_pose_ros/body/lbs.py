@@ -57,33 +57,50 @@ def vertices2joints(regressor, vertices):
     return torch.einsum('bik,ji->bjk', vertices, regressor)
 
 
-def batch_rigid_transform(rot_mats, joints, parents):
+def kinematic_levels(parents):
+    """Joints grouped by depth in the tree: [[0], [children of 0], ...] (lists of ints)."""
+    depth = [0] * len(parents)
+    for i in range(1, len(parents)):
+        depth[i] = depth[int(parents[i])] + 1
+    return [[i for i in range(len(parents)) if depth[i] == k] for k in range(max(depth) + 1)]
+
+
+def batch_rigid_transform(rot_mats, joints, parents, levels=None):
     """Forward kinematics of a kinematic tree.
 
     Args:
         rot_mats: (B, J, 3, 3) local rotations, each about its joint in the parent frame.
         joints: (B, J, 3) rest joint locations.
         parents: (J,) parent index of each joint, parents[0] = -1; parents[i] < i.
+        levels: joints grouped by depth (:func:`kinematic_levels`); computed if None.
+            The chain is composed one level at a time (one batched matmul per level).
     Returns:
         posed_joints: (B, J, 3) joint locations after posing.
-        rel_transforms: (B, J, 4, 4) transforms taking rest points to posed points
+        rel_transforms: (B, J, 3, 4) transforms taking rest points to posed points
             (rotation about the rest joint, as LBS needs them).
     """
     b, j = joints.shape[:2]
+    levels = levels or kinematic_levels(parents)
+    parents = list(parents)
     rel_joints = joints.clone()
     rel_joints[:, 1:] = joints[:, 1:] - joints[:, parents[1:]]
     top = torch.cat([rot_mats, rel_joints[..., None]], dim=-1)  # (B, J, 3, 4)
     bottom = top.new_tensor([0.0, 0.0, 0.0, 1.0]).expand(b, j, 1, 4)
     local = torch.cat([top, bottom], dim=-2)  # (B, J, 4, 4)
-    chain = [local[:, 0]]
-    for i in range(1, j):
-        chain.append(chain[int(parents[i])] @ local[:, i])
-    world = torch.stack(chain, dim=1)  # (B, J, 4, 4)
+    order = [i for lvl in levels for i in lvl]
+    position = {joint: k for k, joint in enumerate(order)}
+    world = [local[:, levels[0]]]
+    done = local[:, levels[0]]
+    for lvl in levels[1:]:
+        idx = [position[parents[i]] for i in lvl]
+        level_world = done[:, idx] @ local[:, lvl]
+        world.append(level_world)
+        done = torch.cat([done, level_world], dim=1)
+    world = done[:, [position[i] for i in range(j)]]  # (B, J, 4, 4) back in joint order
     posed_joints = world[:, :, :3, 3]
     # Remove the rest joint location so the transform applies to rest-frame points.
     offset = torch.einsum('bjrc,bjc->bjr', world[:, :, :3, :3], joints)
-    rel = world.clone()
-    rel[:, :, :3, 3] = posed_joints - offset
+    rel = torch.cat([world[:, :, :3, :3], (posed_joints - offset)[..., None]], dim=-1)
     return posed_joints, rel
 
 
@@ -93,7 +110,7 @@ def skin_points(points, weights, transforms):
     Args:
         points: (B, P, 3) rest points (shaped, pose-corrected).
         weights: (P, J) skinning weights.
-        transforms: (B, J, 4, 4) from batch_rigid_transform.
+        transforms: (B, J, 3, 4) or (B, J, 4, 4) from batch_rigid_transform.
     Returns:
         (B, P, 3) posed points.
     """

@@ -20,7 +20,7 @@ from torch import nn
 
 from mirror_pose_ros.body import keypoints as kpfmt
 from mirror_pose_ros.body.lbs import (batch_rigid_transform, batch_rodrigues, blend_shapes,
-                                      pose_feature, skin_points)
+                                      kinematic_levels, pose_feature, skin_points)
 
 NUM_JOINTS = 24
 NUM_BODY_POSE = 69
@@ -96,6 +96,7 @@ class BodyModel(nn.Module):
         self.register_buffer('faces', torch.as_tensor(np.asarray(data['f']).astype(np.int64)))
         self.register_buffer('parents', torch.as_tensor(parents))
         self._parents = parents.tolist()
+        self._levels = kinematic_levels(self._parents)
         posedirs = data.get('posedirs')
         if posedirs is not None and np.any(np.asarray(posedirs)):
             pd = np.asarray(posedirs).reshape(-1, np.asarray(posedirs).shape[-1])  # (V*3, 207)
@@ -118,6 +119,16 @@ class BodyModel(nn.Module):
             rows = (ids[:, None] * 3 + torch.arange(3)).reshape(-1)
             self.register_buffer(f'kp_{fmt}_posedirs', self.posedirs[rows])
         self.keypoint_formats[fmt] = len(kpfmt.FORMATS[fmt])
+
+    def double_precision(self):
+        """A float64 copy of this model (cached), for fitting with finite differences."""
+        cached = self.__dict__.get('_double')
+        if cached is None:
+            import copy
+            cached = copy.deepcopy(self).double()
+            cached.__dict__['_double'] = cached
+            self.__dict__['_double'] = cached
+        return cached
 
     @property
     def num_vertices(self):
@@ -153,7 +164,8 @@ class BodyModel(nn.Module):
         full_pose = torch.cat([global_orient, body_pose], dim=1)  # (B, 72)
         rot_mats = batch_rodrigues(full_pose.reshape(-1, 3)).view(batch, NUM_JOINTS, 3, 3)
         rest_joints = self.shaped_joints(betas)  # (B, 24, 3)
-        posed_joints, transforms = batch_rigid_transform(rot_mats, rest_joints, self._parents)
+        posed_joints, transforms = batch_rigid_transform(rot_mats, rest_joints, self._parents,
+                                                          self._levels)
         feature = pose_feature(rot_mats) if self.posedirs is not None else None
 
         vertices = None

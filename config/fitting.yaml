@@ -1,0 +1,44 @@
+# Fitting weights and stage schedules (mirror_pose_ros.fitting.fitter).
+# Units: reprojection residuals are pixels per 1000 px of the person's apparent height,
+# so weights do not depend on image size or distance. Each prior weight w on a quantity
+# with tolerated spread s is about (noise variance) / s^2, noise variance ~ 90 at 5 px/540 px.
+weights:
+  data_sigma: 100.0          # Geman-McClure scale of L_2d
+  joint_limits: 10000.0
+  pose_l2: 20.0              # pull of body_pose towards the reference pose
+  betas: 40.0                # shape prior ||beta||^2 (or towards the sequence's mean)
+  height: 200000.0           # (stature(beta) - known height)^2, metres, when --height is given
+  normal_prior: 20000.0      # ||n x n_prior||^2 towards the vanishing-point normal (reflect)
+  mirror_symmetry: 3000.0    # L_s (paper-nonormal, paper)
+  mirror_normal: 3000.0      # L_n (paper)
+  paper_pose_l2: 20.0        # L_p of the paper formulations, towards the initial estimate
+  smooth_pose: 3000.0        # ||theta_t - theta_(t-1)||^2 in sequences
+  smooth_transl: 50000.0     # ||T_t - T_(t-1)||^2, metres
+  sequence_shape: 2000.0     # pull of betas and the plane towards the sequence's running mean
+  kp3d: 1000000.0            # 3D keypoint stage of the reflect initialization, metres^2
+
+stages:
+  # Cold start: a frame with no previous solution.
+  reflect:
+    - {name: triangulated-3d, params: [global_orient, transl, body_pose], iters: 10, data3d: true}
+    - {name: root-plane, params: [global_orient, transl, plane], iters: 6}
+    - {name: pose, params: [global_orient, transl, body_pose, plane], iters: 10}
+    - {name: shape, params: [global_orient, transl, body_pose, plane, betas], iters: 10}
+  paper:
+    - {name: root, params: [global_orient, transl, mirror_orient, mirror_transl], iters: 8}
+    - {name: pose, params: [global_orient, transl, mirror_orient, mirror_transl, body_pose], iters: 12}
+    - {name: shape, params: [global_orient, transl, mirror_orient, mirror_transl, body_pose, betas], iters: 10}
+  single:
+    - {name: root, params: [global_orient, transl], iters: 8}
+    - {name: pose, params: [global_orient, transl, body_pose], iters: 12}
+    - {name: shape, params: [global_orient, transl, body_pose, betas], iters: 10}
+  # Warm start from the previous frame's solution (sequences, the live pipeline).
+  reflect_warm:
+    - {name: warm, params: [global_orient, transl, body_pose, plane, betas], iters: 4}
+  paper_warm:
+    - {name: warm, params: [global_orient, transl, mirror_orient, mirror_transl, body_pose, betas], iters: 4}
+  single_warm:
+    - {name: warm, params: [global_orient, transl, body_pose, betas], iters: 4}
+  # Single-view root hypotheses (single and paper initialization).
+  hypotheses:
+    - {name: root-hypotheses, params: [global_orient, transl], iters: 8, torso_only: true}

@@ -1,0 +1,600 @@
+"""Staged mirror-aware fitting: one fitter, interchangeable formulations.
+
+Formulations (all on the same inputs):
+
+* ``single``: the real person only (single-view SMPLify-style baseline);
+* ``paper-nosym`` / ``paper-nonormal`` / ``paper``: Fang et al. 2021 -- two bodies with a
+  shared beta and theta' = S(theta), free R', T'; + L_s; + L_n;
+* ``reflect`` (ours): one body and an explicit mirror plane (n, d); the reflection is
+  generated exactly, J' = (I - 2 n n^T) J + 2 d n.
+
+``fit_frame`` fits one observation (warm-started when ``previous`` is given);
+``fit_sequence`` runs frames in order, warm-starting each from the last, with one beta and
+one plane per sequence (running means the per-frame estimates are pulled towards) and
+temporal smoothness. Stage schedules and weights come from ``config/fitting.yaml``.
+"""
+
+import copy
+import logging
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import yaml
+
+from mirror_pose_ros.body import keypoints as kpfmt
+from mirror_pose_ros.body.limits import body_pose_limits
+from mirror_pose_ros.body.model import flip_pose
+from mirror_pose_ros.fitting import init as finit
+from mirror_pose_ros.fitting.solver import levenberg_marquardt
+from mirror_pose_ros.geometry.camera import project
+from mirror_pose_ros.geometry.mirror import matrix_to_axis_angle, reflect_body_params, \
+    reflect_points
+from mirror_pose_ros.types import BodyParams, Camera, FitResult, Observation
+
+LOG = logging.getLogger(__name__)
+METHODS = ('single', 'paper-nosym', 'paper-nonormal', 'paper', 'reflect')
+FLIP25 = kpfmt.FLIP['body25']
+FLIP24 = kpfmt.FLIP['smpl24']
+DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / 'config' / 'fitting.yaml'
+TORSO_MASK = np.zeros(25, dtype=bool)
+TORSO_MASK[finit.TORSO] = True
+
+
+def load_config(path=None):
+    """The fitting configuration (weights, stage schedules) as a dict."""
+    path = Path(path) if path else DEFAULT_CONFIG
+    if not path.is_file():  # installed without the repo: the packaged copy
+        path = Path(__file__).resolve().parent / 'fitting.yaml'
+    with open(path) as fh:
+        return yaml.safe_load(fh)
+
+
+class Monitor:
+    """Stopping rules of one optimization stage: non-finite loss, relative change."""
+
+    def __init__(self, rel_tol=1e-6):
+        self.rel_tol = rel_tol
+        self.evaluations = 0
+        self.last = None
+        self.failed = False
+
+    def record(self, loss):
+        self.evaluations += 1
+        value = float(loss.detach())
+        if not math.isfinite(value):
+            self.failed = True
+        self.last = value
+        return value
+
+
+@dataclass
+class _Data:
+    """Observation tensors of one frame (B = 1)."""
+
+    real: torch.Tensor          # (1, 25, 3)
+    mirror: torch.Tensor        # (1, 25, 3) detector labels, or None
+    scale_real: torch.Tensor    # (1,) person height in px / 1000
+    scale_mirror: torch.Tensor  # (1,)
+    X3d: torch.Tensor = None    # (1, 25, 3) triangulated keypoints (reflect init)
+    w3d: torch.Tensor = None    # (1, 25)
+
+    def row(self, i):
+        """The observation of batch row i (hypotheses share one view)."""
+        def pick(t):
+            return None if t is None else t[i:i + 1] if t.shape[0] > 1 else t
+        return _Data(pick(self.real), pick(self.mirror), pick(self.scale_real),
+                     pick(self.scale_mirror), pick(self.X3d), pick(self.w3d))
+
+
+def _person_scale(kp):
+    vis = kp[kp[:, 2] > 0]
+    if len(vis) < 2:
+        return 0.3
+    return max(np.ptp(vis[:, 1]), np.ptp(vis[:, 0]), 50.0) / 1000.0
+
+
+def _unit(v):
+    return v / v.norm(dim=-1, keepdim=True).clamp_min(1e-9)
+
+
+class MirrorFitter:
+    """Fit SMPL bodies to a person and their reflection.
+
+    Args:
+        model: :class:`~mirror_pose_ros.body.model.BodyModel`.
+        camera: :class:`~mirror_pose_ros.types.Camera`.
+        method: one of METHODS.
+        normal_prior: (3,) mirror normal from vanishing points (camera frame), or None.
+        height: the subject's known stature in metres (fixes beta's scale), or None.
+        config: dict from :func:`load_config` (default: config/fitting.yaml).
+    """
+
+    def __init__(self, model, camera, method='reflect', normal_prior=None, height=None,
+                 config=None):
+        if method not in METHODS:
+            raise ValueError(f'unknown method {method!r}; choose from {METHODS}')
+        if not isinstance(camera, Camera):
+            raise ValueError('camera must be a mirror_pose_ros.types.Camera')
+        self.model = model
+        self.camera = camera
+        self.method = method
+        self.config = config or load_config()
+        self.w = self.config['weights']
+        self.K = torch.as_tensor(camera.K, dtype=torch.float32)
+        self.K64 = torch.as_tensor(camera.K, dtype=torch.float64)
+        self.model64 = model.double_precision()
+        self.normal_prior = None if normal_prior is None else \
+            np.asarray(normal_prior, dtype=np.float64) / np.linalg.norm(normal_prior)
+        self.height = height
+        lo, hi = body_pose_limits()
+        self.lo = torch.as_tensor(lo, dtype=torch.float32)
+        self.hi = torch.as_tensor(hi, dtype=torch.float32)
+        self.lo64, self.hi64 = torch.as_tensor(lo), torch.as_tensor(hi)
+        with torch.no_grad():
+            rest = model()  # betas = 0, zero pose: the reference body
+        self.rest_kp = rest.keypoints[0].numpy().astype(np.float64)
+        self.rest_root = rest.rest_root[0].numpy().astype(np.float64)
+        self._stature_ids = self._stature_vertices()
+        self.reset()
+
+    # ----------------------------------------------------------------- sequence state
+    def reset(self):
+        """Forget the stream: running beta / plane means and the previous frame."""
+        self.seq_betas = None
+        self.seq_plane = None
+        self.seq_count = 0
+        self.previous_state = None
+
+    def _stature_vertices(self):
+        v = self.model.v_template.detach().numpy()
+        return int(np.argmax(v[:, 1])), int(np.argmin(v[:, 1]))
+
+    def stature(self, betas):
+        """Stature (m) of shaped bodies, linear in beta. betas: (B, S) -> (B,)."""
+        top, bottom = self._stature_ids
+        model = self.model64
+        v = model.v_template[[top, bottom]] + torch.einsum(
+            'vcl,bl->bvc', model.shapedirs[[top, bottom]], betas.to(model.v_template.dtype))
+        return v[:, 0, 1] - v[:, 1, 1]
+
+    # ------------------------------------------------------------------ public API
+    def fit_frame(self, obs, previous=None):
+        """Fit one observation.
+
+        Args:
+            obs: :class:`~mirror_pose_ros.types.Observation`.
+            previous: the state of the previous frame (``self.previous_state`` after a fit)
+                to warm-start from, or None for a cold start.
+        Returns:
+            :class:`~mirror_pose_ros.types.FitResult`.
+        """
+        t0 = time.perf_counter()
+        needs_mirror = self.method != 'single'
+        if needs_mirror and (obs.mirror is None or (obs.mirror[:, 2] > 0).sum() < 4):
+            raise ValueError(f'{self.method} needs the reflection (at least 4 keypoints)')
+        if (obs.real[:, 2] > 0).sum() < 4:
+            raise ValueError('fewer than 4 visible keypoints of the real person')
+        data = self._data(obs)
+        iterations = 0
+        if previous is None:
+            state, iterations = self._cold_start(obs, data)
+            stages = self.config['stages'][self._family()]
+        else:
+            state = {k: v.detach().clone() for k, v in previous.items()}
+            stages = self.config['stages'][self._family() + '_warm']
+        prev = None if previous is None else {k: v.detach() for k, v in previous.items()}
+        reference_pose = state['body_pose'].detach().clone() if self.method.startswith(
+            'paper') and previous is None else None
+        self._init_pose = reference_pose
+        for stage in stages:
+            iterations += self._run_stage(state, data, stage, prev)
+        self.previous_state = {k: v.detach().clone() for k, v in state.items()}
+        self._update_sequence(state)
+        result = self._result(state, obs, iterations, (time.perf_counter() - t0) * 1000.0)
+        return result
+
+    def fit_sequence(self, observations, independent=False, progress=None):
+        """Fit frames in order; warm-started unless ``independent``. Returns FitResults.
+
+        A frame that cannot be fitted (ValueError) gives None and resets the warm start.
+        """
+        self.reset()
+        results = []
+        for obs in observations:
+            try:
+                prev = None if independent else self.previous_state
+                res = self.fit_frame(obs, prev)
+                if not independent and res.extras.get('spike'):
+                    LOG.info('residual spike at frame %s: refitting from scratch', obs.frame)
+                    res = self.fit_frame(obs, None)
+            except ValueError as exc:
+                LOG.warning('frame %s skipped: %s', obs.frame, exc)
+                self.previous_state = None
+                res = None
+            results.append(res)
+            if independent:
+                self.reset()
+            if progress is not None:
+                progress()
+        return results
+
+    # --------------------------------------------------------------- internals
+    def _family(self):
+        return 'paper' if self.method.startswith('paper') else self.method
+
+    def _data(self, obs):
+        real = torch.as_tensor(obs.real, dtype=torch.float64)[None]
+        mirror = None if obs.mirror is None else torch.as_tensor(obs.mirror,
+                                                                 dtype=torch.float64)[None]
+        sm = _person_scale(obs.mirror) if obs.mirror is not None else 1.0
+        return _Data(real=real, mirror=mirror,
+                     scale_real=torch.tensor([_person_scale(obs.real)], dtype=torch.float64),
+                     scale_mirror=torch.tensor([sm], dtype=torch.float64))
+
+    def _new_state(self, orient, transl):
+        s = {
+            'betas': torch.zeros(1, self.model.num_betas),
+            'global_orient': torch.as_tensor(orient, dtype=torch.float32).reshape(1, 3),
+            'body_pose': torch.zeros(1, 69),
+            'transl': torch.as_tensor(transl, dtype=torch.float32).reshape(1, 3),
+        }
+        if self.seq_betas is not None:
+            s['betas'] = self.seq_betas.clone()
+        return s
+
+    def _mirror_view_hint(self, obs):
+        """Normal and plane to start from: the sequence's plane, the prior, or this frame."""
+        if self.seq_plane is not None:
+            n = self.seq_plane[:3].numpy().astype(np.float64)
+            return n / np.linalg.norm(n)
+        if self.normal_prior is not None:
+            return self.normal_prior
+        both = (obs.real[:, 2] > 0) & (obs.mirror[FLIP25, 2] > 0)
+        if both.sum() < 2:
+            raise ValueError('fewer than 2 keypoints visible in both views')
+        lines = finit.correspondence_lines(obs.real[both, :2], obs.mirror[FLIP25][both, :2])
+        v0 = finit.vanishing_point(lines, np.minimum(obs.real[both, 2],
+                                                     obs.mirror[FLIP25][both, 2]))
+        return finit.normal_from_vanishing_point(v0, self.camera.K)
+
+    def _cold_start(self, obs, data):
+        if self.method == 'reflect':
+            return self._reflect_init(obs, data), 0
+        state, iters = self._single_view_init(obs.real, data.real, data.scale_real)
+        if self.method.startswith('paper'):
+            mstate, miters = self._single_view_init(obs.mirror, data.mirror, data.scale_mirror)
+            state['mirror_orient'] = mstate['global_orient']
+            state['mirror_transl'] = mstate['transl']
+            iters += miters
+        return state, iters
+
+    def _reflect_init(self, obs, data):
+        normal = self._mirror_view_hint(obs)
+        mirror_as_real = obs.mirror[FLIP25]
+        both = (obs.real[:, 2] > 0) & (mirror_as_real[:, 2] > 0)
+        if both.sum() < 4:
+            raise ValueError('fewer than 4 keypoints visible in both views')
+        conf = np.minimum(obs.real[both, 2], mirror_as_real[both, 2])
+        X, d, _ = finit.triangulate_with_mirror(obs.real[both, :2], mirror_as_real[both, :2],
+                                                self.camera.K, normal, conf)
+        full = np.zeros((25, 3))
+        full[both] = X
+        valid = both.copy()
+        if self.seq_betas is not None:
+            with torch.no_grad():
+                ref = self.model(betas=self.seq_betas).keypoints[0].numpy().astype(np.float64)
+        else:
+            ref = self.rest_kp
+        scale = finit.body_scale(full, ref, valid)
+        full *= scale
+        d *= scale
+        torso = valid & TORSO_MASK
+        if torso.sum() < 3:
+            torso = valid
+        rot, t = finit.kabsch(ref[torso], full[torso])
+        orient = matrix_to_axis_angle(torch.as_tensor(rot[None]))[0].numpy()
+        transl = t + rot @ self.rest_root - self.rest_root
+        state = self._new_state(orient, transl)
+        if self.seq_plane is not None:
+            state['plane'] = self.seq_plane.clone()[None]
+        else:
+            state['plane'] = torch.tensor([[*normal, d]], dtype=torch.float32)
+        w3d = np.zeros(25)
+        w3d[both] = conf
+        data.X3d = torch.as_tensor(full, dtype=torch.float64)[None]
+        data.w3d = torch.as_tensor(w3d, dtype=torch.float64)[None]
+        return state
+
+    def _single_view_init(self, kp, kp_t, scale):
+        """Root hypotheses (four facings) for one view; keep the best after a short fit."""
+        hyps = finit.upright_root_hypotheses()
+        depth = finit.depth_from_torso(kp, self.camera.K, torso_length_m=0.52)
+        hip = kpfmt.BODY25.index('mid_hip')
+        centre = kp[hip, :2] if kp[hip, 2] > 0 else kp[kp[:, 2] > 0, :2].mean(0)
+        ray = np.linalg.solve(self.camera.K, np.array([centre[0], centre[1], 1.0]))
+        root = ray * depth
+        b = len(hyps)
+        orient = matrix_to_axis_angle(torch.as_tensor(hyps))
+        state = {
+            'betas': torch.zeros(b, self.model.num_betas),
+            'global_orient': orient.float(),
+            'body_pose': torch.zeros(b, 69),
+            'transl': torch.as_tensor(np.tile(root - self.rest_root, (b, 1)),
+                                      dtype=torch.float32),
+        }
+        data = _Data(real=kp_t.expand(b, -1, -1), mirror=None, scale_real=scale.expand(b),
+                     scale_mirror=scale.expand(b))
+        iters = 0
+        saved = self.method
+        self.method = 'single'  # hypotheses are scored on this view alone
+        try:
+            for stage in self.config['stages']['hypotheses']:
+                iters += self._run_stage(state, data, stage, None, per_row=True)
+            with torch.no_grad():
+                total, _ = self._objective(state, data, {'torso_only': True}, None)
+        finally:
+            self.method = saved
+        best = int(torch.argmin(total))
+        return {k: v[best:best + 1].detach().clone() for k, v in state.items()}, iters
+
+    def _run_stage(self, state, data, stage, prev, per_row=False):
+        """One stage: Levenberg-Marquardt over the stage's parameters (float64).
+
+        With ``per_row`` the batch rows of ``state`` are independent problems (hypotheses)
+        and are solved one after the other.
+        """
+        names = [p for p in stage['params'] if p in state]
+        rows = state[names[0]].shape[0]
+        evaluations = 0
+        for row in range(rows if per_row else 1):
+            fixed = {k: v[row:row + 1].detach().double() for k, v in state.items()}
+            sizes = [fixed[k].shape[1] for k in names]
+            row_data = data.row(row) if per_row else data
+
+            def residual_fn(x, fixed=fixed, sizes=sizes, row_data=row_data):
+                st = {k: v.expand(x.shape[0], -1) for k, v in fixed.items()}
+                for k, part in zip(names, torch.split(x, sizes, dim=1)):
+                    st[k] = part
+                terms = self._residuals(st, row_data, stage, prev)
+                return torch.cat(list(terms.values()), dim=1)
+
+            x0 = torch.cat([fixed[k] for k in names], dim=1)[0]
+            x, cost, n = levenberg_marquardt(residual_fn, x0, int(stage['iters']))
+            evaluations += n
+            if not math.isfinite(cost):
+                LOG.warning('stage %s: non-finite cost, parameters kept', stage.get('name'))
+                continue
+            for k, part in zip(names, torch.split(x, sizes)):
+                state[k] = state[k].clone()
+                state[k][row] = part.to(state[k].dtype)
+        return evaluations
+
+    def _plane(self, state):
+        p = state['plane']
+        return _unit(p[:, :3]), p[:, 3]
+
+    def _objective(self, state, data, stage, prev):
+        """Total cost per batch row (B,) = sum of squared residuals, and the terms' costs."""
+        terms = self._residuals({k: v.double() for k, v in state.items()}, data, stage, prev)
+        costs = {k: (v ** 2).sum(-1) for k, v in terms.items()}
+        return sum(costs.values()), costs
+
+    def _residuals(self, state, data, stage, prev):
+        """Weighted residuals whose squares sum to the objective; name -> (B, M).
+
+        Objective: L_2d (+ L_2d') + priors (+ L_s, L_n for the paper formulations; the
+        plane prior for reflect). Robust terms use r * sigma / sqrt(sigma^2 + r^2), whose
+        square is exactly Geman-McClure; norm terms (L_s, L_n) use (|x|^2 + eps)^(1/4),
+        whose square is |x|.
+        """
+        w = self.w
+        model = self.model64
+        method = self.method
+        paper = method.startswith('paper')
+        betas, pose = state['betas'], state['body_pose']
+        b = betas.shape[0]
+        K = self.K64
+        if paper:
+            # One forward for both bodies: shared beta, theta' = S(theta), free R', T'.
+            out = model(betas=torch.cat([betas, betas]),
+                        body_pose=torch.cat([pose, flip_pose(pose)]),
+                        global_orient=torch.cat([state['global_orient'],
+                                                 state['mirror_orient']]),
+                        transl=torch.cat([state['transl'], state['mirror_transl']]))
+            kp, kp_m = out.keypoints[:b], out.keypoints[b:]
+            joints, joints_m = out.joints[:b], out.joints[b:]
+        else:
+            out = model(betas=betas, body_pose=pose, global_orient=state['global_orient'],
+                        transl=state['transl'])
+            kp, joints = out.keypoints, out.joints
+        res = {}
+        real = data.real
+        if stage.get('torso_only'):
+            mask = torch.as_tensor(TORSO_MASK, dtype=real.dtype)[None, :, None]
+            real = torch.cat([real[..., :2], real[..., 2:] * mask], -1)
+        if stage.get('data3d'):
+            diff = (kp - data.X3d) * torch.sqrt(w['kp3d'] * data.w3d)[..., None]
+            res['kp3d'] = _robust(diff, math.sqrt(w['kp3d']) * 0.15).reshape(b, -1)
+        else:
+            res['data'] = _reprojection(project(kp, K), real, data.scale_real, w['data_sigma'])
+        if method == 'reflect' and not stage.get('data3d'):
+            plane = state['plane']
+            n, d = _unit(plane[:, :3]), plane[:, 3]
+            kp_m = reflect_points(kp, n, d)[:, FLIP25]
+            res['data_m'] = _reprojection(project(kp_m, K), data.mirror, data.scale_mirror,
+                                          w['data_sigma'])
+            res['plane_norm'] = 100.0 * (plane[:, :3].norm(dim=-1, keepdim=True) - 1.0)
+            if self.normal_prior is not None:
+                np_t = torch.as_tensor(self.normal_prior).expand_as(n)
+                res['normal'] = math.sqrt(w['normal_prior']) * torch.cross(n, np_t, dim=-1)
+            if self.seq_plane is not None:
+                res['plane_seq'] = math.sqrt(self._seq_weight()) * (
+                    plane - self.seq_plane.double())
+        if paper and not stage.get('torso_only'):
+            res['data_m'] = _reprojection(project(kp_m, K), data.mirror, data.scale_mirror,
+                                          w['data_sigma'])
+            counterpart = joints_m[:, FLIP24]
+            if method in ('paper-nonormal', 'paper'):
+                res['L_s'] = _symmetry_residuals(joints, counterpart, w['mirror_symmetry'])
+            if method == 'paper' and self.normal_prior is not None:
+                res['L_n'] = _normal_residuals(torch.as_tensor(self.normal_prior), joints,
+                                               counterpart, w['mirror_normal'])
+        # Priors.
+        res['limits'] = math.sqrt(w['joint_limits']) * (torch.relu(self.lo64 - pose) +
+                                                        torch.relu(pose - self.hi64))
+        if paper and self._init_pose is not None:
+            res['L_p'] = math.sqrt(w['paper_pose_l2']) * (pose - self._init_pose.double())
+        else:
+            res['pose'] = math.sqrt(w['pose_l2']) * pose
+        if self.seq_betas is not None:
+            res['betas_seq'] = math.sqrt(self._seq_weight()) * (betas - self.seq_betas.double())
+            res['betas'] = math.sqrt(w['betas'] / max(self.seq_count, 1)) * betas
+        else:
+            res['betas'] = math.sqrt(w['betas']) * betas
+        if self.height is not None:
+            res['height'] = math.sqrt(w['height']) * (self.stature(betas) - self.height)[:, None]
+        if prev is not None:
+            res['smooth_pose'] = math.sqrt(w['smooth_pose']) * (pose - prev['body_pose'].double())
+            res['smooth_transl'] = math.sqrt(w['smooth_transl']) * (
+                state['transl'] - prev['transl'].double())
+        return res
+
+    def _seq_weight(self):
+        return self.w['sequence_shape'] * min(self.seq_count, 30) / 30.0
+
+    def _update_sequence(self, state):
+        self.seq_count += 1
+        a = 1.0 / self.seq_count
+        betas = state['betas'].detach()
+        self.seq_betas = betas.clone() if self.seq_betas is None else \
+            (1 - a) * self.seq_betas + a * betas
+        if 'plane' in state:
+            plane = state['plane'].detach()[0].clone()
+            plane[:3] = _unit(plane[:3])
+            self.seq_plane = plane if self.seq_plane is None else \
+                (1 - a) * self.seq_plane + a * plane
+
+    def _result(self, state, obs, iterations, time_ms):
+        with torch.no_grad():
+            s = {k: v.detach() for k, v in state.items()}
+            out = self.model(betas=s['betas'], body_pose=s['body_pose'],
+                             global_orient=s['global_orient'], transl=s['transl'])
+            kp = out.keypoints
+            if self.method == 'reflect':
+                n, d = self._plane(s)
+                m_orient, m_pose, m_transl = reflect_body_params(
+                    s['global_orient'], s['body_pose'], s['transl'], out.rest_root, n[0], d[0])
+                normal, offset = n[0].numpy().astype(np.float64), float(d[0])
+            elif self.method.startswith('paper'):
+                m_orient, m_pose, m_transl = s['mirror_orient'], flip_pose(s['body_pose']), \
+                    s['mirror_transl']
+            if self.method != 'single':
+                mout = self.model(betas=s['betas'], body_pose=m_pose, global_orient=m_orient,
+                                  transl=m_transl)
+                kp_m, joints_m = mout.keypoints, mout.joints
+            if self.method.startswith('paper'):
+                seg = joints_m[0, FLIP24] - out.joints[0]
+                ni = _unit(seg)
+                normal_t = _unit(ni.mean(0))
+                if normal_t[2] > 0:
+                    normal_t = -normal_t
+                mid = 0.5 * (joints_m[0, FLIP24] + out.joints[0])
+                normal = normal_t.numpy().astype(np.float64)
+                offset = float((mid @ normal_t).mean())
+        real_px = project(kp, self.K)[0].numpy()
+        res_real = _median_px(real_px, obs.real)
+        real = _params(s, 'global_orient', 'body_pose', 'transl')
+        if self.method == 'single':
+            return FitResult(real=real, mirror=None, plane_normal=None, plane_offset=None,
+                             joints=out.joints[0].numpy().astype(np.float64),
+                             keypoints=kp[0].numpy().astype(np.float64), mirror_joints=None,
+                             mirror_keypoints=None, reproj_px_real=res_real,
+                             reproj_px_mirror=None, iterations=iterations, time_ms=time_ms,
+                             method=self.method)
+        res_m = _median_px(project(kp_m, self.K)[0].numpy(), obs.mirror)
+        mirror = BodyParams(s['betas'][0].numpy(), m_orient[0].numpy(), m_pose[0].numpy(),
+                            m_transl[0].numpy())
+        spike = max(res_real, res_m) > 6.0 * max(self._res_baseline(res_real, res_m), 5.0)
+        return FitResult(real=real, mirror=mirror, plane_normal=normal, plane_offset=offset,
+                         joints=out.joints[0].numpy().astype(np.float64),
+                         keypoints=kp[0].numpy().astype(np.float64),
+                         mirror_joints=joints_m[0].numpy().astype(np.float64),
+                         mirror_keypoints=kp_m[0].numpy().astype(np.float64),
+                         reproj_px_real=res_real, reproj_px_mirror=res_m,
+                         iterations=iterations, time_ms=time_ms, method=self.method,
+                         extras={'spike': bool(spike)})
+
+    def _res_baseline(self, res_real, res_m):
+        """Running median-ish residual of the stream, for spike detection."""
+        value = max(res_real, res_m)
+        base = getattr(self, '_baseline', None)
+        self._baseline = value if base is None else 0.9 * base + 0.1 * min(value, 3 * base)
+        return base if base is not None else value
+
+
+def _robust(r, sigma):
+    """Residual whose square is Geman-McClure: r * sigma / sqrt(sigma^2 + r^2)."""
+    return r * sigma / torch.sqrt(sigma * sigma + r * r)
+
+
+def _reprojection(pred, observed, scale, sigma):
+    """sqrt(conf)-weighted robust reprojection residuals (B, 2K); their squares sum to
+    losses.reprojection_loss."""
+    res = (pred - observed[..., :2]) / scale[:, None, None]
+    out = _robust(res, sigma) * torch.sqrt(observed[..., 2:3])
+    return out.reshape(out.shape[0], -1)
+
+
+def _sqrt_norm(v, eps=1e-10):
+    """(|v|^2 + eps)^(1/4): its square is the norm |v| (smooth at 0)."""
+    return ((v ** 2).sum(-1) + eps) ** 0.25
+
+
+def _symmetry_residuals(joints, counterpart, weight):
+    """L_s as residuals (B, 2 N^2); squares sum to weight * losses.mirror_symmetry_loss."""
+    seg = counterpart - joints
+    n = seg / seg.norm(dim=-1, keepdim=True).clamp_min(1e-8)
+    p = 0.5 * (counterpart + joints)
+    nj = n.shape[1]
+    cross = torch.cross(n[:, :, None].expand(-1, -1, nj, -1),
+                        n[:, None, :].expand(-1, nj, -1, -1), dim=-1)
+    coplanar = ((p[:, None, :] - p[:, :, None]) * n[:, :, None]).sum(-1, keepdim=True)
+    scale = math.sqrt(weight / (nj * nj))
+    b = joints.shape[0]
+    return scale * torch.cat([_sqrt_norm(cross).reshape(b, -1),
+                              _sqrt_norm(coplanar).reshape(b, -1)], dim=1)
+
+
+def _normal_residuals(normal, joints, counterpart, weight):
+    """L_n as residuals (B, N); squares sum to weight * losses.mirror_normal_loss."""
+    seg = counterpart - joints
+    ni = seg / seg.norm(dim=-1, keepdim=True).clamp_min(1e-8)
+    c = torch.cross(normal.to(ni.dtype).expand_as(ni), ni, dim=-1)
+    return math.sqrt(weight / ni.shape[1]) * _sqrt_norm(c)
+
+
+def _params(s, orient, pose, transl):
+    return BodyParams(s['betas'][0].numpy(), s[orient][0].numpy(), s[pose][0].numpy(),
+                      s[transl][0].numpy())
+
+
+def _median_px(pred, obs):
+    vis = obs[:, 2] > 0
+    if not vis.any():
+        return float('nan')
+    return float(np.median(np.linalg.norm(pred[vis] - obs[vis, :2], axis=1)))
+
+
+def observations_from_scene(scene):
+    """Observations of a synthetic :class:`~mirror_pose_ros.synth.scene.Scene`."""
+    return [Observation(real=scene.kp2d[t], mirror=scene.mirror_kp2d[t],
+                        image_size=scene.image_size, stamp=t / 30.0, frame=f'{t:06d}')
+            for t in range(scene.frames)]
+
+
+def clone_config(config):
+    return copy.deepcopy(config)
