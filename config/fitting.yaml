@@ -16,11 +16,16 @@ weights:
   smooth_transl: 50000.0     # ||T_t - T_(t-1)||^2, metres
   sequence_shape: 2000.0     # pull of betas and the plane towards the sequence's running mean
   kp3d: 1000000.0            # 3D keypoint stage of the reflect initialization, metres^2
+  kp3d_sigma: 0.5            # its Geman-McClure scale, metres (epipolar gating removed outliers)
+  epipolar_gate: 40.0        # a pair farther than this from its line through v0 is not
+                             # triangulated (px per 1000 px of the reflection's height)
 
 stages:
   # Cold start: a frame with no previous solution.
+  # reflect: run from each root hypothesis (torso / legs alignment), the best is kept.
+  reflect_init:
+    - {name: triangulated-3d, params: [global_orient, transl, body_pose], iters: 15, data3d: true}
   reflect:
-    - {name: triangulated-3d, params: [global_orient, transl, body_pose], iters: 10, data3d: true}
     - {name: root-plane, params: [global_orient, transl, plane], iters: 6}
     - {name: pose, params: [global_orient, transl, body_pose, plane], iters: 10}
     - {name: shape, params: [global_orient, transl, body_pose, plane, betas], iters: 10}

@@ -60,6 +60,49 @@ def cmd_model_info(args):
     return 0
 
 
+def cmd_bench(args):
+    import json as _json
+
+    from mirror_pose_ros.body.io import load_body_model
+    from mirror_pose_ros.eval.bench import BenchConfig, format_table, run_bench
+
+    model = load_body_model(args.model)
+    if args.quick:
+        config = BenchConfig.quick(args.seed)
+    else:
+        config = BenchConfig(seed=args.seed)
+    for key in ('sequences', 'frames', 'noise', 'normal', 'threads'):
+        value = getattr(args, key)
+        if value is not None:
+            setattr(config, key, value)
+    if args.methods:
+        config.methods = tuple(m.strip() for m in args.methods.split(','))
+    total = len(config.methods) * config.sequences
+    done = [0]
+    t0 = time.perf_counter()
+
+    def progress(row, scene):
+        done[0] += 1
+        elapsed = time.perf_counter() - t0
+        eta = elapsed / done[0] * (total - done[0])
+        print(f'\r[{done[0]}/{total}] {row:<20} {scene.name} {scene.motion:<13} '
+              f'elapsed {elapsed:5.0f} s, eta {eta:5.0f} s', end='', file=sys.stderr, flush=True)
+
+    print(f'bench: seed {config.seed}, {config.sequences} sequences x {config.frames} frames, '
+          f'noise x{config.noise}, normal prior: {config.normal}; rows: '
+          f'{", ".join(config.methods)}', flush=True)
+    report = run_bench(model, config, progress=progress)
+    print(file=sys.stderr)
+    print(format_table(report))
+    if report['normal_prior_err_deg'] is not None:
+        print(f'normal prior ({config.normal}) error: {report["normal_prior_err_deg"]:.2f} deg')
+    if args.json:
+        with open(args.json, 'w') as fh:
+            _json.dump(report, fh, indent=2)
+        print(f'wrote {args.json}')
+    return 0
+
+
 def build_parser():
     parser = argparse.ArgumentParser(
         prog='mirror-pose',
@@ -75,6 +118,28 @@ def build_parser():
     _add_model_arg(p)
     p.add_argument('--json', action='store_true', help='print JSON instead of text')
     p.set_defaults(func=cmd_model_info)
+
+    p = sub.add_parser('bench', help='accuracy of every formulation on synthetic scenes',
+                       description='Generate synthetic gym-mirror sequences with ground truth, '
+                                   'fit them with every formulation (single, paper-nosym, '
+                                   'paper-nonormal, paper, reflect per frame, reflect sequence, '
+                                   'reflect sequence with the true stature) and print the '
+                                   'ablation table (MPJPE, PA-MPJPE, MRPE, scale-aligned MRPE '
+                                   'in mm; normal error in degrees; ms per frame).')
+    _add_model_arg(p)
+    p.add_argument('--seed', type=int, default=0, help='scene generator seed (default 0)')
+    p.add_argument('--sequences', type=int, default=None, help='sequences (default 4)')
+    p.add_argument('--frames', type=int, default=None, help='frames per sequence (default 30)')
+    p.add_argument('--noise', type=float, default=None,
+                   help='keypoint noise as a multiple of the default 5 px at 1080p')
+    p.add_argument('--normal', choices=['gt', 'vp', 'none'], default=None,
+                   help='mirror normal prior: ground truth, vanishing point (default) or none')
+    p.add_argument('--methods', default=None, help='comma-separated subset of the rows')
+    p.add_argument('--threads', type=int, default=None, help='torch threads')
+    p.add_argument('--quick', action='store_true',
+                   help='a small configuration (2 sequences x 8 frames) for tests')
+    p.add_argument('--json', metavar='PATH', help='also write the numbers as JSON')
+    p.set_defaults(func=cmd_bench)
     return parser
 
 

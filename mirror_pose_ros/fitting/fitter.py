@@ -42,6 +42,8 @@ FLIP24 = kpfmt.FLIP['smpl24']
 DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / 'config' / 'fitting.yaml'
 TORSO_MASK = np.zeros(25, dtype=bool)
 TORSO_MASK[finit.TORSO] = True
+LEGS_MASK = np.zeros(25, dtype=bool)
+LEGS_MASK[finit.LEGS] = True
 
 
 def load_config(path=None):
@@ -179,6 +181,28 @@ class MirrorFitter:
         if (obs.real[:, 2] > 0).sum() < 4:
             raise ValueError('fewer than 4 visible keypoints of the real person')
         data = self._data(obs)
+        state, iterations, cost = self._solve(obs, data, previous)
+        reinit = False
+        far = self._far_from_triangulation(obs, state) if previous is not None and \
+            self.method == 'reflect' else 0
+        if far >= 3:
+            # The warm start may hold a wrong local minimum (an arm flipped while one view
+            # did not see it): refit from the triangulated keypoints; keep the cold fit only
+            # when it agrees better with the triangulation and costs less.
+            cold, cold_iters, cold_cost = self._solve(obs, self._data(obs), None)
+            iterations += cold_iters
+            if cold_cost < cost and self._far_from_triangulation(obs, cold) < far:
+                state, cost, reinit = cold, cold_cost, True
+        self.previous_state = {k: v.detach().clone() for k, v in state.items()}
+        self._update_sequence(state)
+        result = self._result(state, obs, iterations, (time.perf_counter() - t0) * 1000.0)
+        result.extras['reinitialized'] = reinit
+        result.extras['cost'] = cost
+        return result
+
+    def _solve(self, obs, data, previous):
+        """Run the stages from a cold or warm start. Returns state, evaluations, and the
+        cost without temporal terms (comparable between cold and warm solutions)."""
         iterations = 0
         if previous is None:
             state, iterations = self._cold_start(obs, data)
@@ -187,15 +211,37 @@ class MirrorFitter:
             state = {k: v.detach().clone() for k, v in previous.items()}
             stages = self.config['stages'][self._family() + '_warm']
         prev = None if previous is None else {k: v.detach() for k, v in previous.items()}
-        reference_pose = state['body_pose'].detach().clone() if self.method.startswith(
+        self._init_pose = state['body_pose'].detach().clone() if self.method.startswith(
             'paper') and previous is None else None
-        self._init_pose = reference_pose
         for stage in stages:
             iterations += self._run_stage(state, data, stage, prev)
-        self.previous_state = {k: v.detach().clone() for k, v in state.items()}
-        self._update_sequence(state)
-        result = self._result(state, obs, iterations, (time.perf_counter() - t0) * 1000.0)
-        return result
+        with torch.no_grad():
+            cost, _ = self._objective(state, data, {}, None)
+        return state, iterations, float(cost[0])
+
+    def _far_from_triangulation(self, obs, state, far_m=0.2):
+        """How many keypoints of the fit are far from this frame's mirror triangulation.
+
+        Triangulates the keypoints seen in both views with the fitted plane normal, aligns
+        the scale, and counts keypoints farther than ``far_m`` from the fit.
+        """
+        mirror_as_real = obs.mirror[FLIP25]
+        both = (obs.real[:, 2] > 0) & (mirror_as_real[:, 2] > 0)
+        n = _unit(state['plane'][:, :3])[0].double().numpy()
+        dist = finit.epipolar_distance(obs.real[:, :2], mirror_as_real[:, :2],
+                                       self.camera.K @ n)
+        both &= dist < self.w.get('epipolar_gate', 40.0) * _person_scale(obs.mirror)
+        if both.sum() < 6:
+            return 0
+        X, _, _ = finit.triangulate_with_mirror(obs.real[both, :2], mirror_as_real[both, :2],
+                                                self.camera.K, n)
+        with torch.no_grad():
+            kp = self.model(betas=state['betas'], body_pose=state['body_pose'],
+                            global_orient=state['global_orient'],
+                            transl=state['transl']).keypoints[0].numpy().astype(np.float64)
+        fit = kp[both]
+        scale = float((X * fit).sum() / max((X * X).sum(), 1e-12))
+        return int((np.linalg.norm(scale * X - fit, axis=1) > far_m).sum())
 
     def fit_sequence(self, observations, independent=False, progress=None):
         """Fit frames in order; warm-started unless ``independent``. Returns FitResults.
@@ -276,6 +322,13 @@ class MirrorFitter:
         normal = self._mirror_view_hint(obs)
         mirror_as_real = obs.mirror[FLIP25]
         both = (obs.real[:, 2] > 0) & (mirror_as_real[:, 2] > 0)
+        # Epipolar gate: drop pairs off their line through v0 (swaps, outliers).
+        v0 = self.camera.K @ normal
+        dist = finit.epipolar_distance(obs.real[:, :2], mirror_as_real[:, :2], v0)
+        gate = self.w.get('epipolar_gate', 40.0) * float(data.scale_mirror[0])
+        consistent = both & (dist < gate)
+        if consistent.sum() >= 6:
+            both = consistent
         if both.sum() < 4:
             raise ValueError('fewer than 4 keypoints visible in both views')
         conf = np.minimum(obs.real[both, 2], mirror_as_real[both, 2])
@@ -292,22 +345,34 @@ class MirrorFitter:
         scale = finit.body_scale(full, ref, valid)
         full *= scale
         d *= scale
-        torso = valid & TORSO_MASK
-        if torso.sum() < 3:
-            torso = valid
-        rot, t = finit.kabsch(ref[torso], full[torso])
-        orient = matrix_to_axis_angle(torch.as_tensor(rot[None]))[0].numpy()
-        transl = t + rot @ self.rest_root - self.rest_root
-        state = self._new_state(orient, transl)
-        if self.seq_plane is not None:
-            state['plane'] = self.seq_plane.clone()[None]
-        else:
-            state['plane'] = torch.tensor([[*normal, d]], dtype=torch.float32)
         w3d = np.zeros(25)
         w3d[both] = conf
         data.X3d = torch.as_tensor(full, dtype=torch.float64)[None]
         data.w3d = torch.as_tensor(w3d, dtype=torch.float64)[None]
-        return state
+        # Root hypotheses: the rest body aligned on the torso, or on the pelvis and legs (a
+        # bent-over body aligned on its torso has its legs in the air); an inverse-
+        # kinematics stage on the triangulated keypoints from each, keep the best.
+        best, best_cost = None, None
+        for mask in (TORSO_MASK, LEGS_MASK):
+            part = valid & mask
+            if part.sum() < 3:
+                continue
+            rot, t = finit.robust_kabsch(ref[part], full[part])
+            orient = matrix_to_axis_angle(torch.as_tensor(rot[None]))[0].numpy()
+            state = self._new_state(orient, t + rot @ self.rest_root - self.rest_root)
+            if self.seq_plane is not None:
+                state['plane'] = self.seq_plane.clone()[None]
+            else:
+                state['plane'] = torch.tensor([[*normal, d]], dtype=torch.float32)
+            for stage in self.config['stages']['reflect_init']:
+                self._run_stage(state, data, stage, None)
+            with torch.no_grad():
+                cost = float(self._objective(state, data, {'data3d': True}, None)[0][0])
+            if best_cost is None or cost < best_cost:
+                best, best_cost = state, cost
+        if best is None:
+            raise ValueError('too few triangulated torso or leg keypoints')
+        return best
 
     def _single_view_init(self, kp, kp_t, scale):
         """Root hypotheses (four facings) for one view; keep the best after a short fit."""
@@ -418,7 +483,7 @@ class MirrorFitter:
             real = torch.cat([real[..., :2], real[..., 2:] * mask], -1)
         if stage.get('data3d'):
             diff = (kp - data.X3d) * torch.sqrt(w['kp3d'] * data.w3d)[..., None]
-            res['kp3d'] = _robust(diff, math.sqrt(w['kp3d']) * 0.15).reshape(b, -1)
+            res['kp3d'] = _robust(diff, math.sqrt(w['kp3d']) * w['kp3d_sigma']).reshape(b, -1)
         else:
             res['data'] = _reprojection(project(kp, K), real, data.scale_real, w['data_sigma'])
         if method == 'reflect' and not stage.get('data3d'):

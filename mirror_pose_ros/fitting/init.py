@@ -14,6 +14,8 @@ from mirror_pose_ros.body import keypoints as kpfmt
 
 TORSO = [kpfmt.BODY25.index(n) for n in ('neck', 'right_shoulder', 'left_shoulder', 'mid_hip',
                                          'right_hip', 'left_hip')]
+LEGS = [kpfmt.BODY25.index(n) for n in ('mid_hip', 'right_hip', 'left_hip', 'right_knee',
+                                        'left_knee', 'right_ankle', 'left_ankle')]
 # Segments whose length fixes the scale of a triangulated body.
 SCALE_SEGMENTS = [(kpfmt.BODY25.index(a), kpfmt.BODY25.index(b)) for a, b in (
     ('neck', 'mid_hip'), ('right_shoulder', 'left_shoulder'), ('right_hip', 'left_hip'),
@@ -56,6 +58,18 @@ def normal_from_vanishing_point(v0, K):
     n = np.linalg.solve(K, v0)
     n = n / np.linalg.norm(n)
     return -n if n[2] > 0 else n
+
+
+def epipolar_distance(real_xy, mirror_xy, v0):
+    """Distance (px) of each reflected point from the line through its real point and v0.
+
+    Every true correspondence lies on a line through the vanishing point of the mirror
+    normal (the mirror's epipolar geometry); a mislabelled pair (a detector's left/right
+    swap, an outlier) usually does not. real_xy, mirror_xy: (N, 2); v0: (3,) -> (N,).
+    """
+    lines = np.cross(homogeneous(real_xy), np.broadcast_to(v0, (len(real_xy), 3)))
+    norm = np.linalg.norm(lines[:, :2], axis=1)
+    return np.abs((homogeneous(mirror_xy) * lines).sum(1)) / np.maximum(norm, 1e-12)
 
 
 def triangulate_with_mirror(real_xy, mirror_xy, K, normal, weights=None):
@@ -117,6 +131,24 @@ def kabsch(src, dst, weights=None):
     s = np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))])
     rot = u @ s @ vt
     return rot, cd - rot @ cs
+
+
+def robust_kabsch(src, dst, weights=None):
+    """Kabsch that survives one wrong point: the best leave-one-out fit by median residual.
+
+    src, dst: (N, 3). Returns R (3, 3), t (3,).
+    """
+    n = len(src)
+    best, best_err = kabsch(src, dst, weights), None
+    subsets = [np.arange(n)] + ([np.delete(np.arange(n), i) for i in range(n)] if n >= 4
+                                else [])
+    for keep in subsets:
+        w = None if weights is None else np.asarray(weights)[keep]
+        rot, t = kabsch(src[keep], dst[keep], w)
+        err = np.median(np.linalg.norm(src @ rot.T + t - dst, axis=1))
+        if best_err is None or err < best_err - 1e-12:
+            best, best_err = (rot, t), err
+    return best
 
 
 def upright_root_hypotheses(yaws=(0.0, 90.0, 180.0, 270.0), pitch=0.0):

@@ -1,0 +1,157 @@
+"""Vanishing points from segments: RANSAC over pairs, then a confidence-weighted geometric
+refinement, in homogeneous coordinates (a vanishing point at infinity is fine).
+
+The error of a segment (endpoints a, b) against a vanishing point v is the distance of the
+endpoints to the line through v and the segment's midpoint; for v at infinity that line is
+parallel to v's direction.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class VanishingPoint:
+    """v: (3,) homogeneous unit vector; inliers: (N,) bool; rms_px: refined error;
+    sigma_deg: spread of the direction towards v (uncertainty) seen from the image centre."""
+
+    v: np.ndarray
+    inliers: np.ndarray
+    rms_px: float
+    sigma_deg: float
+
+    @property
+    def count(self):
+        return int(self.inliers.sum())
+
+
+def _h(p):
+    return np.concatenate([p, np.ones(p.shape[:-1] + (1,))], axis=-1)
+
+
+def segment_errors(a, b, v):
+    """Endpoint distance (px) of each segment to the line through v and its midpoint.
+
+    a, b: (N, 2) endpoints; v: (3,) homogeneous. -> (N,)
+    """
+    mid = 0.5 * (a + b)
+    line = np.cross(_h(mid), np.broadcast_to(v, (len(a), 3)))  # (N, 3)
+    norm = np.linalg.norm(line[:, :2], axis=1)
+    dist = np.abs((_h(a) * line).sum(1)) / np.maximum(norm, 1e-12)
+    return np.where(norm > 1e-12, dist, np.inf)
+
+
+def _weighted_vp(a, b, w):
+    """Least-squares point nearest (algebraically) to all segment lines; homogeneous."""
+    lines = np.cross(_h(a), _h(b))
+    lines /= np.maximum(np.linalg.norm(lines[:, :2], axis=1, keepdims=True), 1e-12)
+    s = 1000.0  # conditioning: pixel coordinates are ~1e3
+    m = lines * np.array([1.0, 1.0, 1.0 / s]) * np.sqrt(w)[:, None]
+    v = np.linalg.svd(m)[2][-1] * np.array([1.0, 1.0, 1.0 / s])
+    return v / np.linalg.norm(v)
+
+
+def refine(a, b, w, v, iters=10):
+    """Gauss-Newton refinement of the geometric error over v on the unit sphere."""
+    def cost(vv):
+        e = segment_errors(a, b, vv)
+        return float((w * e * e).sum())
+    best = cost(v)
+    for _ in range(iters):
+        # Tangent-plane parametrisation; numeric Jacobian of the 2-d update.
+        u1 = np.cross(v, [1.0, 0, 0] if abs(v[0]) < 0.9 else [0, 1.0, 0])
+        u1 /= np.linalg.norm(u1)
+        u2 = np.cross(v, u1)
+        r0 = np.sqrt(w) * segment_errors(a, b, v)
+        h = 1e-7
+        jac = np.stack([(np.sqrt(w) * segment_errors(a, b, (v + h * u) / np.linalg.norm(
+            v + h * u)) - r0) / h for u in (u1, u2)], axis=1)
+        step, *_ = np.linalg.lstsq(jac.T @ jac + 1e-9 * np.eye(2), -jac.T @ r0, rcond=None)
+        cand = v + step[0] * u1 + step[1] * u2
+        cand /= np.linalg.norm(cand)
+        c = cost(cand)
+        if c < best - 1e-12 * max(best, 1.0):
+            v, best = cand, c
+        else:
+            break
+    return v
+
+
+def estimate_vanishing_point(a, b, weights=None, threshold_px=6.0, iterations=500, seed=0,
+                             min_segment_px=5.0):
+    """Robust vanishing point of segments a_i -> b_i.
+
+    Args:
+        a, b: (N, 2) endpoints in pixels; weights: (N,) confidences or None.
+        threshold_px: inlier threshold on the endpoint distance.
+    Returns:
+        :class:`VanishingPoint`.
+    Raises:
+        ValueError: fewer than 2 usable segments, or all of them parallel with nothing
+        to refine (the message says which).
+    """
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    w = np.ones(len(a)) if weights is None else np.asarray(weights, dtype=np.float64)
+    usable = (np.linalg.norm(b - a, axis=1) >= min_segment_px) & (w > 0) & \
+        np.all(np.isfinite(a), 1) & np.all(np.isfinite(b), 1)
+    if usable.sum() < 2:
+        raise ValueError(f'need at least 2 usable segments for a vanishing point, got '
+                         f'{int(usable.sum())}')
+    idx = np.nonzero(usable)[0]
+    au, bu, wu = a[idx], b[idx], w[idx]
+    lines = np.cross(_h(au), _h(bu))
+    rng = np.random.default_rng(seed)
+    best_score, best_v = -1.0, None
+    n = len(idx)
+    pairs = [(i, j) for i in range(n) for j in range(i + 1, n)] if n * (n - 1) / 2 <= \
+        iterations else [tuple(rng.choice(n, 2, replace=False)) for _ in range(iterations)]
+    for i, j in pairs:
+        v = np.cross(lines[i], lines[j])
+        nv = np.linalg.norm(v)
+        if nv < 1e-12:
+            continue
+        v = v / nv
+        err = segment_errors(au, bu, v)
+        score = (wu * (err < threshold_px)).sum()
+        if score > best_score:
+            best_score, best_v = score, v
+    if best_v is None:
+        raise ValueError('all segments lie on one line: no vanishing point')
+    inl = segment_errors(au, bu, best_v) < threshold_px
+    if inl.sum() >= 2:
+        v = _weighted_vp(au[inl], bu[inl], wu[inl])
+        v = refine(au[inl], bu[inl], wu[inl], v)
+    else:
+        v = best_v
+    for _ in range(2):  # re-select inliers around the refined point
+        inl = segment_errors(au, bu, v) < threshold_px
+        if inl.sum() < 2:
+            break
+        v = refine(au[inl], bu[inl], wu[inl], _weighted_vp(au[inl], bu[inl], wu[inl]))
+    err = segment_errors(au, bu, v)
+    inliers = np.zeros(len(a), dtype=bool)
+    inliers[idx[inl]] = True
+    rms = float(np.sqrt(np.average(err[inl] ** 2, weights=wu[inl]))) if inl.any() else np.inf
+    # Uncertainty: spread of the inlier segments' directions about the direction to v.
+    mid = 0.5 * (au[inl] + bu[inl])
+    dirs = bu[inl] - au[inl]
+    to_v = v[:2][None] - mid * v[2]
+    ang = np.degrees(np.arccos(np.clip(np.abs((dirs * to_v).sum(1)) / np.maximum(
+        np.linalg.norm(dirs, axis=1) * np.linalg.norm(to_v, axis=1), 1e-12), 0, 1)))
+    sigma = float(np.sqrt(np.average(ang ** 2, weights=wu[inl])) / np.sqrt(max(inl.sum(), 1)))
+    if v[2] < 0:
+        v = -v
+    return VanishingPoint(v=v, inliers=inliers, rms_px=rms, sigma_deg=sigma)
+
+
+def mirror_correspondences(real, mirror, flip, min_conf=0.0):
+    """Segments joining each real keypoint to its reflection.
+
+    real, mirror: (T, K, 3) keypoints (mirror in detector labels); flip: the format's
+    left/right permutation. Returns a (N, 2), b (N, 2), weights (N,).
+    """
+    real = np.asarray(real, dtype=np.float64).reshape(-1, len(flip), 3)
+    mirror = np.asarray(mirror, dtype=np.float64).reshape(-1, len(flip), 3)[:, flip]
+    ok = (real[..., 2] > min_conf) & (mirror[..., 2] > min_conf)
+    return real[ok][:, :2], mirror[ok][:, :2], np.minimum(real[ok][:, 2], mirror[ok][:, 2])
