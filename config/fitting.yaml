@@ -7,7 +7,7 @@ weights:
   joint_limits: 10000.0
   pose_l2: 20.0              # pull of body_pose towards the reference pose
   betas: 40.0                # shape prior ||beta||^2 (or towards the sequence's mean)
-  height: 200000.0           # (stature(beta) - known height)^2, metres, when --height is given
+  height: 5000000.0          # (stature(beta) - known height)^2, metres, when --height is given
   normal_prior: 20000.0      # ||n x n_prior||^2 towards the vanishing-point normal (reflect)
   mirror_symmetry: 3000.0    # L_s (paper-nonormal, paper)
   mirror_normal: 3000.0      # L_n (paper)
@@ -19,6 +19,11 @@ weights:
   kp3d_sigma: 0.5            # its Geman-McClure scale, metres (epipolar gating removed outliers)
   epipolar_gate: 40.0        # a pair farther than this from its line through v0 is not
                              # triangulated (px per 1000 px of the reflection's height)
+
+# How the paper-* formulations start: 'triangulation' (the mirror triangulation that
+# reflect starts from: the formulations then differ in their objective only) or
+# 'single-view' (each body from its own view, as with a per-view CNN in the paper).
+paper_init: triangulation
 
 stages:
   # Cold start: a frame with no previous solution.

@@ -44,3 +44,16 @@ def body_pose_limits():
                 rng[1:] = -rng[1:, ::-1]
         lo[j], hi[j] = rng[:, 0], rng[:, 1]
     return lo.reshape(-1), hi.reshape(-1)
+
+
+def neutral_body_pose():
+    """A relaxed standing pose (arms ~30 degrees from the body, elbows slightly bent):
+    the reference of the fitting's pose prior and the start of every cold fit. SMPL's zero
+    pose (a T-pose) is a poor reference for people in gyms: their arms are mostly down.
+    (69,) radians."""
+    pose = np.zeros((24, 3))
+    pose[SMPL24.index('left_shoulder')] = (0.0, 0.0, -1.0)
+    pose[SMPL24.index('right_shoulder')] = (0.0, 0.0, 1.0)
+    pose[SMPL24.index('left_elbow')] = (0.0, -0.2, 0.0)
+    pose[SMPL24.index('right_elbow')] = (0.0, 0.2, 0.0)
+    return pose[1:].reshape(-1)

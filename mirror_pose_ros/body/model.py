@@ -164,8 +164,8 @@ class BodyModel(nn.Module):
         full_pose = torch.cat([global_orient, body_pose], dim=1)  # (B, 72)
         rot_mats = batch_rodrigues(full_pose.reshape(-1, 3)).view(batch, NUM_JOINTS, 3, 3)
         rest_joints = self.shaped_joints(betas)  # (B, 24, 3)
-        posed_joints, transforms = batch_rigid_transform(rot_mats, rest_joints, self._parents,
-                                                          self._levels)
+        posed_joints, transforms = batch_rigid_transform(
+            rot_mats, rest_joints, self._parents, self._levels)
         feature = pose_feature(rot_mats) if self.posedirs is not None else None
 
         vertices = None

@@ -14,6 +14,7 @@ one plane per sequence (running means the per-frame estimates are pulled towards
 temporal smoothness. Stage schedules and weights come from ``config/fitting.yaml``.
 """
 
+import collections
 import copy
 import logging
 import math
@@ -26,7 +27,7 @@ import torch
 import yaml
 
 from mirror_pose_ros.body import keypoints as kpfmt
-from mirror_pose_ros.body.limits import body_pose_limits
+from mirror_pose_ros.body.limits import body_pose_limits, neutral_body_pose
 from mirror_pose_ros.body.model import flip_pose
 from mirror_pose_ros.fitting import init as finit
 from mirror_pose_ros.fitting.solver import levenberg_marquardt
@@ -42,6 +43,7 @@ FLIP24 = kpfmt.FLIP['smpl24']
 DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / 'config' / 'fitting.yaml'
 TORSO_MASK = np.zeros(25, dtype=bool)
 TORSO_MASK[finit.TORSO] = True
+FLIP25_PAIRS = [(i, j) for i, j in enumerate(FLIP25) if i < j]
 LEGS_MASK = np.zeros(25, dtype=bool)
 LEGS_MASK[finit.LEGS] = True
 
@@ -136,8 +138,9 @@ class MirrorFitter:
         self.lo = torch.as_tensor(lo, dtype=torch.float32)
         self.hi = torch.as_tensor(hi, dtype=torch.float32)
         self.lo64, self.hi64 = torch.as_tensor(lo), torch.as_tensor(hi)
+        self.neutral = torch.as_tensor(neutral_body_pose(), dtype=torch.float32)[None]
         with torch.no_grad():
-            rest = model()  # betas = 0, zero pose: the reference body
+            rest = model()  # betas = 0, zero pose: the start of the reflect initialization
         self.rest_kp = rest.keypoints[0].numpy().astype(np.float64)
         self.rest_root = rest.rest_root[0].numpy().astype(np.float64)
         self._stature_ids = self._stature_vertices()
@@ -150,6 +153,7 @@ class MirrorFitter:
         self.seq_plane = None
         self.seq_count = 0
         self.previous_state = None
+        self._recent_costs = collections.deque(maxlen=30)
 
     def _stature_vertices(self):
         v = self.model.v_template.detach().numpy()
@@ -180,25 +184,116 @@ class MirrorFitter:
             raise ValueError(f'{self.method} needs the reflection (at least 4 keypoints)')
         if (obs.real[:, 2] > 0).sum() < 4:
             raise ValueError('fewer than 4 visible keypoints of the real person')
+        obs, swaps = self._correct_swaps(obs, previous)
         data = self._data(obs)
         state, iterations, cost = self._solve(obs, data, previous)
         reinit = False
-        far = self._far_from_triangulation(obs, state) if previous is not None and \
-            self.method == 'reflect' else 0
-        if far >= 3:
-            # The warm start may hold a wrong local minimum (an arm flipped while one view
-            # did not see it): refit from the triangulated keypoints; keep the cold fit only
-            # when it agrees better with the triangulation and costs less.
-            cold, cold_iters, cold_cost = self._solve(obs, self._data(obs), None)
-            iterations += cold_iters
-            if cold_cost < cost and self._far_from_triangulation(obs, cold) < far:
-                state, cost, reinit = cold, cold_cost, True
+        if previous is not None:
+            state, cost, reinit, extra = self._maybe_reinitialize(obs, data, previous, state,
+                                                                  cost)
+            iterations += extra
+        self._recent_costs.append(cost)
         self.previous_state = {k: v.detach().clone() for k, v in state.items()}
         self._update_sequence(state)
         result = self._result(state, obs, iterations, (time.perf_counter() - t0) * 1000.0)
         result.extras['reinitialized'] = reinit
+        result.extras['swaps_corrected'] = swaps
         result.extras['cost'] = cost
         return result
+
+    def _correct_swaps(self, obs, previous):
+        """Undo a detector's left/right swaps before fitting. Returns (observation, count).
+
+        Warm start: a left/right pair whose swapped labels land much nearer the previous
+        fit's projection is swapped back. Cold start (two views): a pair that is off the
+        mirror's epipolar lines as labelled but on them when swapped is swapped in one of
+        the views, and we cannot tell which: it is dropped from both.
+        """
+        if self.method == 'single' and previous is None:
+            return obs, 0
+        real, mirror = obs.real.copy(), None if obs.mirror is None else obs.mirror.copy()
+        count = 0
+        if previous is not None:
+            pred_real, pred_mirror = self._predict_2d(previous)
+            views = [(real, pred_real, FLIP25_PAIRS)]
+            if mirror is not None and pred_mirror is not None:
+                views.append((mirror, pred_mirror, FLIP25_PAIRS))
+            for kp, pred, pairs in views:
+                margin = 60.0 * _person_scale(kp)  # px: 60 per 1000 px of body height
+                for a, b in pairs:
+                    if kp[a, 2] <= 0 or kp[b, 2] <= 0:
+                        continue
+                    as_is = (np.linalg.norm(kp[a, :2] - pred[a]) +
+                             np.linalg.norm(kp[b, :2] - pred[b]))
+                    swapped = (np.linalg.norm(kp[b, :2] - pred[a]) +
+                               np.linalg.norm(kp[a, :2] - pred[b]))
+                    if swapped + margin < as_is and swapped < 0.5 * as_is:
+                        kp[[a, b]] = kp[[b, a]]
+                        count += 1
+        elif mirror is not None:
+            n = self._mirror_view_hint(obs)
+            v0 = self.camera.K @ n
+            mas = mirror[FLIP25]
+            gate = self.w.get('epipolar_gate', 40.0) * _person_scale(mirror)
+            for a, b in FLIP25_PAIRS:
+                if min(real[a, 2], real[b, 2], mas[a, 2], mas[b, 2]) <= 0:
+                    continue
+                d = finit.epipolar_distance(real[[a, b, a, b], :2], mas[[a, b, b, a], :2], v0)
+                if max(d[0], d[1]) > gate and max(d[2], d[3]) < gate:
+                    ma, mb = FLIP25[a], FLIP25[b]
+                    real[[a, b], 2] = 0.0
+                    mirror[[ma, mb], 2] = 0.0
+                    count += 1
+        if count == 0:
+            return obs, 0
+        return Observation(real=real, mirror=mirror, image_size=obs.image_size,
+                           stamp=obs.stamp, frame=obs.frame), count
+
+    def _predict_2d(self, state):
+        """Projected BODY_25 keypoints of a state: real (25, 2), mirror (25, 2) or None."""
+        with torch.no_grad():
+            kp = self.model(betas=state['betas'], body_pose=state['body_pose'],
+                            global_orient=state['global_orient'],
+                            transl=state['transl']).keypoints
+            real = project(kp, self.K)[0].numpy().astype(np.float64)
+            if 'plane' in state:
+                n, d = self._plane(state)
+                mirror = project(reflect_points(kp, n, d)[:, FLIP25], self.K)
+            elif 'mirror_orient' in state:
+                mirror = project(self.model(betas=state['betas'],
+                                            body_pose=flip_pose(state['body_pose']),
+                                            global_orient=state['mirror_orient'],
+                                            transl=state['mirror_transl']).keypoints, self.K)
+            else:
+                return real, None
+        return real, mirror[0].numpy().astype(np.float64)
+
+    def _maybe_reinitialize(self, obs, data, previous, state, cost):
+        """Refit from scratch when the warm-started fit looks lost; keep the better fit.
+
+        Two signs of a lost track: a cost spike (over 4x the stream's recent median), judged
+        on the frame alone; or (reflect) several keypoints far from this frame's mirror
+        triangulation -- a warm start can hold a wrong local minimum, e.g. an arm flipped
+        while one view did not see it -- judged with the temporal terms, so a refit must
+        also be plausible next to the previous frame.
+        """
+        spike = len(self._recent_costs) >= 3 and \
+            cost > 4.0 * float(np.median(self._recent_costs))
+        far = self._far_from_triangulation(obs, state) if self.method == 'reflect' else 0
+        if not spike and far < 3:
+            return state, cost, False, 0
+        cold, iters, cold_cost = self._solve(obs, self._data(obs), None)
+        if spike:
+            better = cold_cost < cost
+        else:
+            prev = {k: v.detach() for k, v in previous.items()}
+            with torch.no_grad():
+                full_warm = float(self._objective(state, data, {}, prev)[0][0])
+                full_cold = float(self._objective(cold, data, {}, prev)[0][0])
+            better = full_cold < full_warm and self._far_from_triangulation(obs, cold) < far
+        if better:
+            return cold, cold_cost, True, iters
+        return state, cost, False, iters
 
     def _solve(self, obs, data, previous):
         """Run the stages from a cold or warm start. Returns state, evaluations, and the
@@ -254,9 +349,6 @@ class MirrorFitter:
             try:
                 prev = None if independent else self.previous_state
                 res = self.fit_frame(obs, prev)
-                if not independent and res.extras.get('spike'):
-                    LOG.info('residual spike at frame %s: refitting from scratch', obs.frame)
-                    res = self.fit_frame(obs, None)
             except ValueError as exc:
                 LOG.warning('frame %s skipped: %s', obs.frame, exc)
                 self.previous_state = None
@@ -285,6 +377,8 @@ class MirrorFitter:
         s = {
             'betas': torch.zeros(1, self.model.num_betas),
             'global_orient': torch.as_tensor(orient, dtype=torch.float32).reshape(1, 3),
+            # The inverse-kinematics stage starts from SMPL's zero pose: its straight limbs
+            # reach the triangulated joints without passing a bent-elbow local minimum.
             'body_pose': torch.zeros(1, 69),
             'transl': torch.as_tensor(transl, dtype=torch.float32).reshape(1, 3),
         }
@@ -310,6 +404,24 @@ class MirrorFitter:
     def _cold_start(self, obs, data):
         if self.method == 'reflect':
             return self._reflect_init(obs, data), 0
+        if self.method.startswith('paper') and self.config.get('paper_init') == 'triangulation':
+            # The same starting point as reflect (there is no CNN to start from), then the
+            # published objective: the formulations differ in their objective only.
+            saved = self.method
+            self.method = 'reflect'
+            try:
+                state = self._reflect_init(obs, data)
+            finally:
+                self.method = saved
+            n, d = self._plane(state)
+            with torch.no_grad():
+                root = self.model(betas=state['betas']).rest_root
+                orient, _, transl = reflect_body_params(state['global_orient'],
+                                                        state['body_pose'], state['transl'],
+                                                        root, n[0], d[0])
+            del state['plane']
+            state['mirror_orient'], state['mirror_transl'] = orient.float(), transl.float()
+            return state, 0
         state, iters = self._single_view_init(obs.real, data.real, data.scale_real)
         if self.method.startswith('paper'):
             mstate, miters = self._single_view_init(obs.mirror, data.mirror, data.scale_mirror)
@@ -327,22 +439,29 @@ class MirrorFitter:
         dist = finit.epipolar_distance(obs.real[:, :2], mirror_as_real[:, :2], v0)
         gate = self.w.get('epipolar_gate', 40.0) * float(data.scale_mirror[0])
         consistent = both & (dist < gate)
-        if consistent.sum() >= 6:
-            both = consistent
-        if both.sum() < 4:
-            raise ValueError('fewer than 4 keypoints visible in both views')
-        conf = np.minimum(obs.real[both, 2], mirror_as_real[both, 2])
-        X, d, _ = finit.triangulate_with_mirror(obs.real[both, :2], mirror_as_real[both, :2],
-                                                self.camera.K, normal, conf)
-        full = np.zeros((25, 3))
-        full[both] = X
-        valid = both.copy()
         if self.seq_betas is not None:
             with torch.no_grad():
                 ref = self.model(betas=self.seq_betas).keypoints[0].numpy().astype(np.float64)
         else:
             ref = self.rest_kp
-        scale = finit.body_scale(full, ref, valid)
+        for candidate in (consistent, both):  # the gated set, else all pairs
+            if candidate.sum() < 4:
+                continue
+            conf = np.minimum(obs.real[candidate, 2], mirror_as_real[candidate, 2])
+            X, d, _ = finit.triangulate_with_mirror(obs.real[candidate, :2],
+                                                    mirror_as_real[candidate, :2],
+                                                    self.camera.K, normal, conf)
+            full = np.zeros((25, 3))
+            full[candidate] = X
+            try:
+                scale = finit.body_scale(full, ref, candidate)
+            except ValueError:
+                continue
+            both = candidate
+            break
+        else:
+            raise ValueError('too few keypoints visible in both views to triangulate a body')
+        valid = both.copy()
         full *= scale
         d *= scale
         w3d = np.zeros(25)
@@ -387,7 +506,7 @@ class MirrorFitter:
         state = {
             'betas': torch.zeros(b, self.model.num_betas),
             'global_orient': orient.float(),
-            'body_pose': torch.zeros(b, 69),
+            'body_pose': self.neutral.expand(b, -1).clone(),
             'transl': torch.as_tensor(np.tile(root - self.rest_root, (b, 1)),
                                       dtype=torch.float32),
         }
@@ -514,7 +633,7 @@ class MirrorFitter:
         if paper and self._init_pose is not None:
             res['L_p'] = math.sqrt(w['paper_pose_l2']) * (pose - self._init_pose.double())
         else:
-            res['pose'] = math.sqrt(w['pose_l2']) * pose
+            res['pose'] = math.sqrt(w['pose_l2']) * (pose - self.neutral.double())
         if self.seq_betas is not None:
             res['betas_seq'] = math.sqrt(self._seq_weight()) * (betas - self.seq_betas.double())
             res['betas'] = math.sqrt(w['betas'] / max(self.seq_count, 1)) * betas
@@ -583,22 +702,13 @@ class MirrorFitter:
         res_m = _median_px(project(kp_m, self.K)[0].numpy(), obs.mirror)
         mirror = BodyParams(s['betas'][0].numpy(), m_orient[0].numpy(), m_pose[0].numpy(),
                             m_transl[0].numpy())
-        spike = max(res_real, res_m) > 6.0 * max(self._res_baseline(res_real, res_m), 5.0)
         return FitResult(real=real, mirror=mirror, plane_normal=normal, plane_offset=offset,
                          joints=out.joints[0].numpy().astype(np.float64),
                          keypoints=kp[0].numpy().astype(np.float64),
                          mirror_joints=joints_m[0].numpy().astype(np.float64),
                          mirror_keypoints=kp_m[0].numpy().astype(np.float64),
                          reproj_px_real=res_real, reproj_px_mirror=res_m,
-                         iterations=iterations, time_ms=time_ms, method=self.method,
-                         extras={'spike': bool(spike)})
-
-    def _res_baseline(self, res_real, res_m):
-        """Running median-ish residual of the stream, for spike detection."""
-        value = max(res_real, res_m)
-        base = getattr(self, '_baseline', None)
-        self._baseline = value if base is None else 0.9 * base + 0.1 * min(value, 3 * base)
-        return base if base is not None else value
+                         iterations=iterations, time_ms=time_ms, method=self.method)
 
 
 def _robust(r, sigma):

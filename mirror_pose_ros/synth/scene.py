@@ -22,8 +22,8 @@ from mirror_pose_ros.synth.motions import MOTIONS, motion_sequence
 
 WIDTH, HEIGHT = 1920, 1080
 FLIP25 = kpfmt.FLIP['body25']
-FOOT_IDS = [kpfmt.BODY25.index(n) for n in ('left_ankle', 'right_ankle', 'left_heel',
-                                           'right_heel', 'left_big_toe', 'right_big_toe')]
+FOOT_IDS = [kpfmt.BODY25.index(n) for n in (
+    'left_ankle', 'right_ankle', 'left_heel', 'right_heel', 'left_big_toe', 'right_big_toe')]
 # Limb pairs a detector may swap (left <-> right) in one frame.
 SWAP_GROUPS = [['shoulder', 'elbow', 'wrist'], ['elbow', 'wrist'], ['hip', 'knee', 'ankle'],
                ['knee', 'ankle', 'big_toe', 'small_toe', 'heel']]
@@ -142,7 +142,7 @@ def detector_keypoints(clean, depth_offset, rng, noise, bbox_height):
     err = rng.normal(size=(t, k, 2)) * sigma[..., None]
     kp = clean + err
     # Confidence falls with the error (in units of sigma), plus jitter.
-    conf = np.clip(0.95 - 0.12 * np.linalg.norm(err, axis=-1) / sigma +
+    conf = np.clip(0.95 - 0.12 * np.linalg.norm(err, axis=-1) / np.maximum(sigma, 1e-9) +
                    rng.normal(0, 0.04, (t, k)), 0.3, 1.0)
     # Outliers: a wrong location inside the person's box, low-ish confidence.
     out = rng.random((t, k)) < noise.outliers

@@ -53,5 +53,5 @@ def test_upright_hypotheses_face_the_camera_first():
     hyp = finit.upright_root_hypotheses()
     assert hyp.shape == (4, 3, 3)
     # Model +Y (up) maps to camera -Y; model +Z (forward) to camera -Z for yaw 0.
-    assert np.allclose(hyp[0] @ [0, 1, 0], [0, -1, 0]) and np.allclose(hyp[0] @ [0, 0, 1],
-                                                                      [0, 0, -1])
+    assert np.allclose(hyp[0] @ [0, 1, 0], [0, -1, 0])
+    assert np.allclose(hyp[0] @ [0, 0, 1], [0, 0, -1])

@@ -67,18 +67,18 @@ def test_residual_forms_square_to_the_losses():
     joints, mirrored, n = _exact_reflection(2)
     mirrored = mirrored + 0.05 * torch.randn_like(mirrored)
     r = _symmetry_residuals(joints, mirrored, 7.0)
-    assert (r ** 2).sum(1) == pytest.approx(7.0 * losses.mirror_symmetry_loss(joints, mirrored),
-                                             rel=1e-3)
+    expected = 7.0 * losses.mirror_symmetry_loss(joints, mirrored)
+    assert (r ** 2).sum(1) == pytest.approx(expected, rel=1e-3)
     r = _normal_residuals(n, joints, mirrored, 3.0)
-    assert (r ** 2).sum(1) == pytest.approx(3.0 * losses.mirror_normal_loss(n, joints, mirrored),
-                                             rel=1e-3)
+    expected = 3.0 * losses.mirror_normal_loss(n, joints, mirrored)
+    assert (r ** 2).sum(1) == pytest.approx(expected, rel=1e-3)
     pred = torch.randn(2, 25, 2, dtype=torch.float64) * 50
     obs = torch.cat([torch.randn(2, 25, 2, dtype=torch.float64) * 50,
                      torch.rand(2, 25, 1, dtype=torch.float64)], -1)
     scale = torch.tensor([0.5, 2.0], dtype=torch.float64)
     r = _reprojection(pred, obs, scale, 30.0)
-    assert (r ** 2).sum(1) == pytest.approx(losses.reprojection_loss(pred, obs, scale, 30.0),
-                                             rel=1e-9)
+    expected = losses.reprojection_loss(pred, obs, scale, 30.0)
+    assert (r ** 2).sum(1) == pytest.approx(expected, rel=1e-9)
 
 
 def test_mirror_symmetry_loss_gradcheck():

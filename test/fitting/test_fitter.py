@@ -1,0 +1,90 @@
+"""The fitter on synthetic frames: exact data, warm starts, bad input, bench ordering."""
+
+import numpy as np
+import pytest
+
+from mirror_pose_ros.eval import metrics
+from mirror_pose_ros.eval.bench import BenchConfig, run_bench
+from mirror_pose_ros.fitting.fitter import MirrorFitter, observations_from_scene
+from mirror_pose_ros.synth.scene import make_scene, NoiseConfig
+from mirror_pose_ros.types import Camera, Observation
+
+EXACT = NoiseConfig(sigma_px=0.0, drop=0.0, occluded_drop=0.0, outliers=0.0, swap=0.0)
+
+
+@pytest.fixture(scope='module')
+def clean_scene(body_model):
+    return make_scene(body_model, np.random.default_rng(3), frames=4, motion='squat',
+                      noise=EXACT)
+
+
+def test_reflect_recovers_exact_data(body_model, clean_scene):
+    s = clean_scene
+    fitter = MirrorFitter(body_model, Camera(s.K), 'reflect', normal_prior=s.plane_normal,
+                          height=s.stature)
+    res = fitter.fit_frame(observations_from_scene(s)[0])
+    assert metrics.mpjpe(res.keypoints[None], s.kp3d[:1])[0] < 15.0
+    assert metrics.pa_mpjpe(res.keypoints[None], s.kp3d[:1])[0] < 10.0
+    # A known stature fixes the scale only up to the shape's proportions, which keypoints
+    # see partly (this subject is 1.54 m with betas far from the mean): within 4% of depth.
+    depth = float(np.linalg.norm(s.kp3d[0].mean(0)))
+    assert metrics.mrpe(res.keypoints[None], s.kp3d[:1])[0] < 0.04 * 1000 * depth
+    assert metrics.normal_angle_deg(res.plane_normal, s.plane_normal) < 0.5
+    assert res.reproj_px_real < 2.0 and res.reproj_px_mirror < 2.0
+    # The reflected body's keypoints are the exact reflection of the real ones.
+    refl = res.keypoints - 2.0 * (res.keypoints @ res.plane_normal - res.plane_offset)[:, None] \
+        * res.plane_normal
+    from mirror_pose_ros.body.keypoints import FLIP
+    assert np.allclose(refl[FLIP['body25']], res.mirror_keypoints, atol=1e-3)
+
+
+def test_warm_start_is_cheaper_than_cold(body_model, clean_scene):
+    s = clean_scene
+    fitter = MirrorFitter(body_model, Camera(s.K), 'reflect', normal_prior=s.plane_normal)
+    results = fitter.fit_sequence(observations_from_scene(s))
+    assert all(r is not None for r in results)
+    assert max(r.iterations for r in results[1:]) < results[0].iterations
+
+
+def test_missing_reflection_and_too_few_points_are_clear_errors(body_model, clean_scene):
+    s = clean_scene
+    fitter = MirrorFitter(body_model, Camera(s.K), 'reflect')
+    with pytest.raises(ValueError, match='needs the reflection'):
+        fitter.fit_frame(Observation(real=s.kp2d[0], mirror=None, image_size=(1920, 1080)))
+    sparse = s.kp2d[0].copy()
+    sparse[3:, 2] = 0.0
+    with pytest.raises(ValueError, match='fewer than 4 visible keypoints'):
+        fitter.fit_frame(Observation(real=sparse, mirror=s.mirror_kp2d[0],
+                                     image_size=(1920, 1080)))
+    with pytest.raises(ValueError, match='unknown method'):
+        MirrorFitter(body_model, Camera(s.K), 'smplify')
+    # A frame that cannot be fitted is skipped (None) and the sequence goes on.
+    obs = observations_from_scene(s)[:2]
+    obs[0] = Observation(real=sparse, mirror=s.mirror_kp2d[0], image_size=(1920, 1080))
+    results = fitter.fit_sequence(obs)
+    assert results[0] is None and results[1] is not None
+
+
+def test_observation_rejects_nan_and_wrong_shape():
+    with pytest.raises(ValueError, match=r'\(25, 3\)'):
+        Observation(real=np.zeros((17, 3)), mirror=None, image_size=(10, 10))
+    bad = np.zeros((25, 3))
+    bad[0, 0] = np.nan
+    with pytest.raises(ValueError, match='NaN'):
+        Observation(real=bad, mirror=None, image_size=(10, 10))
+
+
+def test_quick_bench_ordering(body_model):
+    """The paper's ordering on noisy frames, and ours ahead of the published objective."""
+    report = run_bench(body_model, BenchConfig.quick(seed=0))
+    rows = {r['method']: r for r in report['rows']}
+    mpjpe = {k: v['mpjpe_mm'] for k, v in rows.items()}
+    assert mpjpe['single'] > mpjpe['paper-nosym']
+    assert mpjpe['paper'] <= 0.5 * mpjpe['single']
+    # The full bench's bar is 0.8x (measured by `mirror-pose bench`); 8-frame clips leave
+    # the sequence mode little to average over.
+    assert mpjpe['reflect-seq'] <= 0.9 * mpjpe['paper']
+    assert rows['reflect-seq']['mrpe_scaled_mm'] <= 0.8 * rows['paper']['mrpe_scaled_mm']
+    assert rows['reflect-seq']['normal_err_deg'] < 2.0
+    assert rows['reflect-seq-height']['mrpe_mm'] < rows['reflect-seq']['mrpe_mm']
+    assert all(r['frames'] == 16 and r['frames_skipped'] == 0 for r in rows.values())
