@@ -24,6 +24,9 @@ weights:
 # reflect starts from: the formulations then differ in their objective only) or
 # 'single-view' (each body from its own view, as with a per-view CNN in the paper).
 paper_init: triangulation
+shape_every: 5            # frames between beta refinements in sequences
+reinit_every: 5           # at most one re-initialization (track check) per this many frames
+spike_factor: 10.0        # a frame costing this many times the recent median is refitted cold
 
 stages:
   # Cold start: a frame with no previous solution.
@@ -43,12 +46,20 @@ stages:
     - {name: pose, params: [global_orient, transl, body_pose], iters: 12}
     - {name: shape, params: [global_orient, transl, body_pose, betas], iters: 10}
   # Warm start from the previous frame's solution (sequences, the live pipeline).
+  # Sequences refine beta (one per stream, through its running mean) every
+  # `shape_every` frames; the frames between keep it fixed.
   reflect_warm:
-    - {name: warm, params: [global_orient, transl, body_pose, plane, betas], iters: 4}
+    - {name: warm, params: [global_orient, transl, body_pose, plane], iters: 4}
+  reflect_warm_shape:
+    - {name: warm-shape, params: [global_orient, transl, body_pose, plane, betas], iters: 4}
   paper_warm:
-    - {name: warm, params: [global_orient, transl, mirror_orient, mirror_transl, body_pose, betas], iters: 4}
+    - {name: warm, params: [global_orient, transl, mirror_orient, mirror_transl, body_pose], iters: 4}
+  paper_warm_shape:
+    - {name: warm-shape, params: [global_orient, transl, mirror_orient, mirror_transl, body_pose, betas], iters: 4}
   single_warm:
-    - {name: warm, params: [global_orient, transl, body_pose, betas], iters: 4}
+    - {name: warm, params: [global_orient, transl, body_pose], iters: 4}
+  single_warm_shape:
+    - {name: warm-shape, params: [global_orient, transl, body_pose, betas], iters: 4}
   # Single-view root hypotheses (single and paper initialization).
   hypotheses:
     - {name: root-hypotheses, params: [global_orient, transl], iters: 8, torso_only: true}

@@ -64,7 +64,8 @@ def cmd_bench(args):
     import json as _json
 
     from mirror_pose_ros.body.io import load_body_model
-    from mirror_pose_ros.eval.bench import BenchConfig, format_table, run_bench
+    from mirror_pose_ros.eval.bench import BenchConfig, format_calibration, format_table, \
+        run_bench
 
     model = load_body_model(args.model)
     if args.quick:
@@ -94,6 +95,7 @@ def cmd_bench(args):
     report = run_bench(model, config, progress=progress)
     print(file=sys.stderr)
     print(format_table(report))
+    print(format_calibration(report['calibration']))
     if report['normal_prior_err_deg'] is not None:
         print(f'normal prior ({config.normal}) error: {report["normal_prior_err_deg"]:.2f} deg')
     if args.json:
@@ -101,6 +103,95 @@ def cmd_bench(args):
             _json.dump(report, fh, indent=2)
         print(f'wrote {args.json}')
     return 0
+
+
+def cmd_synth(args):
+    import numpy as np
+
+    from mirror_pose_ros.body.io import load_body_model
+    from mirror_pose_ros.synth.scene import make_scene, NoiseConfig
+    from mirror_pose_ros.synth.write import write_scene
+
+    model = load_body_model(args.model)
+    rng = np.random.default_rng(args.seed)
+    scene = make_scene(model, rng, frames=args.frames, motion=args.motion,
+                       noise=NoiseConfig().scaled(args.noise))
+    annots = write_scene(scene, args.out, ids=not args.no_ids,
+                         shuffle_rng=rng if args.no_ids else None)
+    print(f'wrote {scene.frames} frames ({scene.motion}, stature {scene.stature:.2f} m, '
+          f'focal {scene.K[0, 0]:.0f} px) to {annots}; ground truth in {args.out}/gt.npz')
+    return 0
+
+
+def cmd_calibrate(args):
+    import json as _json
+
+    import numpy as np
+
+    from mirror_pose_ros.geometry.calibration import calibrate, read_edges_file
+    from mirror_pose_ros.io.annotations import read_folder
+
+    frames, errors = read_folder(args.annots)
+    for e in errors:
+        print(f'warning: skipped {e["file"]}: {e["reason"]}', file=sys.stderr)
+    if not frames:
+        print('mirror-pose calibrate: error: no readable annotation file', file=sys.stderr)
+        return 2
+    sizes = {fr.image_size for fr in frames if fr.image_size}
+    if args.image_size:
+        size = tuple(args.image_size)
+    elif len(sizes) == 1:
+        size = sizes.pop()
+    else:
+        print('mirror-pose calibrate: error: image size unknown or not the same in every '
+              'file; pass --image-size W H', file=sys.stderr)
+        return 2
+    edges = read_edges_file(args.edges) if args.edges else None
+    K = None
+    if args.K:
+        with open(args.K) as fh:
+            K = np.asarray(_json.load(fh), dtype=np.float64).reshape(3, 3)
+
+    def auto_focal(pairs, v0):
+        from mirror_pose_ros.body.io import load_body_model
+        from mirror_pose_ros.fitting.focal import focal_by_fit
+        from mirror_pose_ros.types import Observation
+
+        obs = [Observation(real=r, mirror=m, image_size=size, frame=name)
+               for name, r, m in pairs]
+        print('annotation-free focal: fitting the body at 7 focal lengths ...',
+              file=sys.stderr, flush=True)
+        f, _ = focal_by_fit(load_body_model(args.model), obs, v0, progress=lambda i, n: print(
+            f'  {i}/{n}', file=sys.stderr, flush=True))
+        return f
+
+    cal = calibrate(frames, size, edges=edges, focal=args.focal, K=K,
+                    free_principal_point=args.free_principal_point,
+                    auto_focal=auto_focal if args.auto_focal else None)
+    cal.errors = errors + cal.errors
+
+    def fmt(v):
+        return 'n/a' if v is None else np.array2string(np.asarray(v), precision=4,
+                                                       suppress_small=True)
+    print(f'frames: {len(frames)}  pairs: {len(cal.roles)}  correspondences: '
+          f'{cal.correspondences}  inliers: {cal.inliers}')
+    if cal.v0 is not None:
+        finite = abs(cal.v0[2]) > 1e-9
+        where = f'({cal.v0[0] / cal.v0[2]:.1f}, {cal.v0[1] / cal.v0[2]:.1f}) px' if finite \
+            else 'at infinity'
+        print(f'v0 (mirror normal): {fmt(cal.v0)} = {where}, sigma {cal.v0_sigma_deg:.3f} deg')
+    print(f'v1 (parallel to mirror): {fmt(cal.v1)}')
+    print(f'focal: {"n/a" if cal.focal_px is None else f"{cal.focal_px:.1f} px"} '
+          f'({cal.focal_source or "not determined"})')
+    print(f'K: {fmt(cal.K)}')
+    print(f'normal: {fmt(cal.normal)}')
+    for e in cal.errors:
+        print(f'note: {e.get("stage", e.get("frame", ""))}: {e["reason"]}')
+    if args.json:
+        from mirror_pose_ros.io.annotations import atomic_write_json
+        atomic_write_json(args.json, cal.to_json())
+        print(f'wrote {args.json}')
+    return 0 if cal.v0 is not None else 1
 
 
 def build_parser():
@@ -135,11 +226,48 @@ def build_parser():
     p.add_argument('--normal', choices=['gt', 'vp', 'none'], default=None,
                    help='mirror normal prior: ground truth, vanishing point (default) or none')
     p.add_argument('--methods', default=None, help='comma-separated subset of the rows')
-    p.add_argument('--threads', type=int, default=None, help='torch threads')
+    p.add_argument('--threads', type=int, default=None,
+                   help='torch threads (default 1: fastest for per-frame fitting)')
     p.add_argument('--quick', action='store_true',
                    help='a small configuration (2 sequences x 8 frames) for tests')
     p.add_argument('--json', metavar='PATH', help='also write the numbers as JSON')
     p.set_defaults(func=cmd_bench)
+
+    p = sub.add_parser('synth', help='write a synthetic clip (EasyMocap layout + ground truth)',
+                       description='Generate one synthetic gym-mirror clip and write it as '
+                                   'EasyMocap annotation JSONs (annots/) with gt.npz.')
+    _add_model_arg(p)
+    p.add_argument('out', help='output folder')
+    p.add_argument('--seed', type=int, default=0)
+    p.add_argument('--frames', type=int, default=60)
+    p.add_argument('--motion', default=None, help='squat, lunge, jumping_jack, arm_raises, '
+                   'torso_twist, bending or jump (default: random)')
+    p.add_argument('--noise', type=float, default=1.0, help='keypoint noise multiple')
+    p.add_argument('--no-ids', action='store_true',
+                   help='write personID -1 and shuffle the two people (role assignment test)')
+    p.set_defaults(func=cmd_synth)
+
+    p = sub.add_parser('calibrate', help='mirror normal and focal length from annotations',
+                       description='Estimate v0 (the mirror normal\'s vanishing point) from '
+                                   'person/reflection keypoint correspondences, v1 from '
+                                   'mirror-edge segments (--edges or the files\' vanish_line), '
+                                   'the focal length (or from the upright body direction when '
+                                   'there are no lines), K and the mirror normal.')
+    p.add_argument('annots', help='folder of EasyMocap or OpenPose annotation JSONs')
+    p.add_argument('--edges', metavar='FILE', help='YAML/JSON: parallel, perpendicular and '
+                   'vertical lists of [[x, y], [x, y]] segments')
+    p.add_argument('--focal', type=float, default=None, help='known focal length (px)')
+    p.add_argument('--K', metavar='FILE', help='known intrinsics: JSON 3x3')
+    p.add_argument('--image-size', type=int, nargs=2, metavar=('W', 'H'), default=None)
+    p.add_argument('--free-principal-point', action='store_true',
+                   help='estimate the principal point from three vanishing points '
+                        '(default: the image centre, more stable)')
+    p.add_argument('--auto-focal', action='store_true',
+                   help='with no edges and no --focal: estimate the focal length from the '
+                        'keypoints alone by fitting the body (about 20 s)')
+    _add_model_arg(p)
+    p.add_argument('--json', metavar='PATH', help='write the result as JSON')
+    p.set_defaults(func=cmd_calibrate)
     return parser
 
 

@@ -29,11 +29,12 @@ class BenchConfig:
     noise: float = 1.0          # multiple of the default detector noise (5 px at 1080p)
     normal: str = 'vp'          # normal prior: gt, vp (vanishing point) or none
     methods: tuple = ROWS
-    threads: int = 0
+    threads: int = 1            # torch threads (1 is fastest for per-frame fitting here)
+    auto_focal: bool = True     # run the annotation-free focal estimate (~20 s a scene)
 
     @staticmethod
     def quick(seed=0):
-        return BenchConfig(seed=seed, sequences=2, frames=8)
+        return BenchConfig(seed=seed, sequences=2, frames=8, auto_focal=False)
 
 
 def normal_prior_for(scene, mode):
@@ -67,12 +68,13 @@ def run_method(model, scene, row, normal_prior):
 def summarize(row, per_scene):
     """Metrics of one row over all scenes: per_scene = [(scene, results, seconds)]."""
     errs = {k: [] for k in ('mpjpe', 'pa', 'mrpe', 'mrpe_s', 'reproj')}
-    normals, frames, seconds, skipped = [], 0, 0.0, 0
+    normals, frames, seconds, skipped, warm_ms = [], 0, 0.0, 0, []
     for scene, results, secs in per_scene:
         ok = [i for i, r in enumerate(results) if r is not None]
         skipped += len(results) - len(ok)
         seconds += secs
         frames += len(results)
+        warm_ms += [r.time_ms for r in results[1:] if r is not None]
         if not ok:
             continue
         pred = np.stack([results[i].keypoints for i in ok])
@@ -95,7 +97,10 @@ def summarize(row, per_scene):
             'normal_err_deg': float(np.mean(normals)) if normals else None,
             'reproj_px': float(np.median(np.concatenate(errs['reproj']))) if errs['reproj']
             else float('nan'),
-            'ms_per_frame': 1000.0 * seconds / max(frames, 1)}
+            'ms_per_frame': 1000.0 * seconds / max(frames, 1),
+            # frames after each sequence's first (warm-started for the -seq rows)
+            'ms_per_frame_after_first': float(np.mean(warm_ms)) if warm_ms else None,
+            'ms_p99_after_first': float(np.percentile(warm_ms, 99)) if warm_ms else None}
 
 
 def run_bench(model, config, progress=None):
@@ -121,6 +126,8 @@ def run_bench(model, config, progress=None):
     prior_err = [metrics.normal_angle_deg(priors[s.name], s.plane_normal)
                  for s in scenes if priors[s.name] is not None]
     return {'config': cfg, 'rows': rows,
+            'calibration': run_calibration_bench(scenes, config.seed,
+                                                 model if config.auto_focal else None),
             'normal_prior_err_deg': float(np.mean(prior_err)) if prior_err else None,
             'scenes': [{'name': s.name, 'motion': s.motion, 'focal_px': float(s.K[0, 0]),
                         'stature_m': s.stature, 'frames': s.frames} for s in scenes]}
@@ -132,11 +139,119 @@ def format_table(report):
         return '     n/a' if x is None or (isinstance(x, float) and np.isnan(x)) else \
             fmt.format(x)
     lines = [f'{"method":<20}{"frames":>7}{"MPJPE":>8}{"PA-MPJPE":>9}{"MRPE":>8}'
-             f'{"MRPE-s":>8}{"normal":>8}{"reproj":>8}{"ms/frame":>9}',
-             f'{"":<20}{"":>7}{"mm":>8}{"mm":>9}{"mm":>8}{"mm":>8}{"deg":>8}{"px":>8}{"":>9}']
+             f'{"MRPE-s":>8}{"normal":>8}{"reproj":>8}{"ms/frame":>9}{"warm ms":>9}',
+             f'{"":<20}{"":>7}{"mm":>8}{"mm":>9}{"mm":>8}{"mm":>8}{"deg":>8}{"px":>8}{"":>9}'
+             f'{"":>9}']
     for r in report['rows']:
         lines.append(f'{r["method"]:<20}{r["frames"]:>7d}{f(r["mpjpe_mm"])}'
                      f'{f(r["pa_mpjpe_mm"], "{:9.1f}")}{f(r["mrpe_mm"])}'
                      f'{f(r["mrpe_scaled_mm"])}{f(r["normal_err_deg"], "{:8.2f}")}'
-                     f'{f(r["reproj_px"])}{f(r["ms_per_frame"], "{:9.1f}")}')
+                     f'{f(r["reproj_px"])}{f(r["ms_per_frame"], "{:9.1f}")}'
+                     f'{f(r["ms_per_frame_after_first"], "{:9.1f}")}')
     return '\n'.join(lines)
+
+
+def _auto_focal(model, scene):
+    from mirror_pose_ros.fitting.focal import focal_by_fit
+
+    def estimate(pairs, v0):
+        return focal_by_fit(model, observations_from_scene(scene), v0)[0]
+    return estimate
+
+
+def run_calibration_bench(scenes, seed=0, model=None):
+    """Calibration accuracy over scenes: normal error with true / estimated K, focal error
+    from one mirror-edge direction and annotation-free, role assignment accuracy."""
+    from mirror_pose_ros.geometry import intrinsics as intr
+    from mirror_pose_ros.geometry.calibration import calibrate
+    from mirror_pose_ros.geometry.roles import assign_roles_sequence
+    from mirror_pose_ros.io.annotations import Frame, Person
+
+    rng = np.random.default_rng(seed)
+    gt_k, est_k, f_edges, f_auto, auto_fail, roles_ok, roles_n = [], [], [], [], 0, 0, 0
+    per_scene = []
+    for s in scenes:
+        a, b, w = mirror_correspondences(s.kp2d, s.mirror_kp2d, kpfmt.FLIP['body25'])
+        vp = estimate_vanishing_point(a, b, w)
+        n_gt_k = intr.normal_from_vp(vp.v, s.K)
+        gt_k.append(metrics.normal_angle_deg(n_gt_k, s.plane_normal))
+        centre = (s.image_size[0] / 2, s.image_size[1] / 2)
+        row = {'scene': s.name, 'normal_err_deg_gtK': gt_k[-1]}
+        try:
+            v1 = estimate_vanishing_point(s.mirror_edges['parallel'][:, 0],
+                                          s.mirror_edges['parallel'][:, 1]).v
+            f = intr.focal_from_orthogonal_vps(vp.v, v1, centre)
+            f_edges.append(100 * abs(f - s.K[0, 0]) / s.K[0, 0])
+            est_k.append(metrics.normal_angle_deg(
+                intr.normal_from_vp(vp.v, intr.intrinsics_from_focal(f, centre)),
+                s.plane_normal))
+            row.update(focal_err_pct_edges=f_edges[-1], normal_err_deg_estK=est_k[-1])
+        except (ValueError, intr.DegenerateGeometry) as exc:
+            row['edges_error'] = str(exc)
+        frames = [Frame(name=f'{t:06d}', path='', image_size=s.image_size,
+                        people=[Person(s.kp2d[t], 0), Person(s.mirror_kp2d[t], 1)])
+                  for t in range(s.frames)]
+        cal = calibrate(frames, s.image_size, edges={},
+                        auto_focal=None if model is None else _auto_focal(model, s))
+        if cal.focal_px is not None:
+            f_auto.append(100 * abs(cal.focal_px - s.K[0, 0]) / s.K[0, 0])
+            row['focal_err_pct_auto'] = f_auto[-1]
+        else:
+            auto_fail += 1
+            row['auto_error'] = cal.errors[-1]['reason'] if cal.errors else 'no focal'
+        # Roles: people shuffled, no IDs, a left/right limb swap in every third frame.
+        frames_people, truth = [], []
+        for t in range(s.frames):
+            real, mirror = s.kp2d[t].copy(), s.mirror_kp2d[t].copy()
+            if t % 3 == 0:
+                kp = real if t % 2 else mirror
+                part = rng.choice(['wrist', 'elbow', 'knee', 'ankle'])
+                i, j = kpfmt.BODY25.index('left_' + part), kpfmt.BODY25.index('right_' + part)
+                kp[[i, j]] = kp[[j, i]]
+            order = rng.permutation(2)
+            frames_people.append([[real, mirror][k] for k in order])
+            truth.append(order)
+        assigned, _ = assign_roles_sequence(frames_people)
+        for order, r in zip(truth, assigned):
+            roles_n += 1
+            roles_ok += int(len(r) == 1 and order[r[0].real] == 0 and order[r[0].mirror] == 1
+                            and not r[0].mirror_relabelled)
+        per_scene.append(row)
+
+    def med(x):
+        return float(np.median(x)) if x else None
+
+    def spread(x):
+        return [float(np.min(x)), float(np.percentile(x, 25)), float(np.percentile(x, 75)),
+                float(np.max(x))] if x else None
+
+    return {'normal_err_deg_gtK_median': med(gt_k), 'normal_err_deg_estK_median': med(est_k),
+            'focal_err_pct_edges_median': med(f_edges), 'focal_err_pct_auto_median': med(f_auto),
+            'role_accuracy': roles_ok / max(roles_n, 1),
+            'spread_min_q1_q3_max': {'normal_err_deg_gtK': spread(gt_k),
+                                     'normal_err_deg_estK': spread(est_k),
+                                     'focal_err_pct_edges': spread(f_edges),
+                                     'focal_err_pct_auto': spread(f_auto)},
+            'focal_auto_failures': auto_fail, 'scenes': per_scene}
+
+
+def format_calibration(cal):
+    def f(x, unit):
+        return 'n/a' if x is None else f'{x:.2f}{unit}'
+    sp = cal['spread_min_q1_q3_max']
+
+    def s(key):
+        return '' if sp[key] is None else ' (min/q1/q3/max ' + '/'.join(
+            f'{v:.2f}' for v in sp[key]) + ')'
+    return '\n'.join([
+        'calibration (medians over scenes):',
+        f'  normal error, true K:          {f(cal["normal_err_deg_gtK_median"], " deg")}'
+        f'{s("normal_err_deg_gtK")}',
+        f'  normal error, K from edges:    {f(cal["normal_err_deg_estK_median"], " deg")}'
+        f'{s("normal_err_deg_estK")}',
+        f'  focal error, one edge dir.:    {f(cal["focal_err_pct_edges_median"], " %")}'
+        f'{s("focal_err_pct_edges")}',
+        f'  focal error, annotation-free:  {f(cal["focal_err_pct_auto_median"], " %")}'
+        f'{s("focal_err_pct_auto")}; refused on {cal["focal_auto_failures"]} of '
+        f'{len(cal["scenes"])} scenes',
+        f'  role assignment accuracy:      {100 * cal["role_accuracy"]:.1f} %'])

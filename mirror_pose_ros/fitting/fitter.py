@@ -154,6 +154,7 @@ class MirrorFitter:
         self.seq_count = 0
         self.previous_state = None
         self._recent_costs = collections.deque(maxlen=30)
+        self._last_reinit_check = -10 ** 9
 
     def _stature_vertices(self):
         v = self.model.v_template.detach().numpy()
@@ -278,11 +279,20 @@ class MirrorFitter:
         also be plausible next to the previous frame.
         """
         spike = len(self._recent_costs) >= 3 and \
-            cost > 4.0 * float(np.median(self._recent_costs))
-        far = self._far_from_triangulation(obs, state) if self.method == 'reflect' else 0
+            cost > float(self.config.get('spike_factor', 10.0)) * float(
+                np.median(self._recent_costs))
+        far = 0
+        if self.method == 'reflect' and self.seq_count - self._last_reinit_check >= \
+                int(self.config.get('reinit_every', 1)):
+            far = self._far_from_triangulation(obs, state)
         if not spike and far < 3:
             return state, cost, False, 0
-        cold, iters, cold_cost = self._solve(obs, self._data(obs), None)
+        self._last_reinit_check = self.seq_count
+        self._reinit_reason = 'spike' if spike else 'far'
+        if spike:
+            cold, iters, cold_cost = self._solve(obs, self._data(obs), None)
+        else:
+            cold, iters, cold_cost = self._refit_from_triangulation(obs, state, previous)
         if spike:
             better = cold_cost < cost
         else:
@@ -304,7 +314,9 @@ class MirrorFitter:
             stages = self.config['stages'][self._family()]
         else:
             state = {k: v.detach().clone() for k, v in previous.items()}
-            stages = self.config['stages'][self._family() + '_warm']
+            shape_frame = self.seq_count % int(self.config.get('shape_every', 1)) == 0
+            stages = self.config['stages'][self._family() + ('_warm_shape' if shape_frame
+                                                             else '_warm')]
         prev = None if previous is None else {k: v.detach() for k, v in previous.items()}
         self._init_pose = state['body_pose'].detach().clone() if self.method.startswith(
             'paper') and previous is None else None
@@ -430,8 +442,12 @@ class MirrorFitter:
             iters += miters
         return state, iters
 
-    def _reflect_init(self, obs, data):
-        normal = self._mirror_view_hint(obs)
+    def _triangulate(self, obs, data, normal, ref):
+        """Triangulate the keypoints seen in both views (epipolar-gated) into data.X3d.
+
+        Scaled to the reference body ``ref`` (25, 3). Returns (points (25, 3), valid (25,)
+        bool, plane offset d), in metres.
+        """
         mirror_as_real = obs.mirror[FLIP25]
         both = (obs.real[:, 2] > 0) & (mirror_as_real[:, 2] > 0)
         # Epipolar gate: drop pairs off their line through v0 (swaps, outliers).
@@ -439,11 +455,6 @@ class MirrorFitter:
         dist = finit.epipolar_distance(obs.real[:, :2], mirror_as_real[:, :2], v0)
         gate = self.w.get('epipolar_gate', 40.0) * float(data.scale_mirror[0])
         consistent = both & (dist < gate)
-        if self.seq_betas is not None:
-            with torch.no_grad():
-                ref = self.model(betas=self.seq_betas).keypoints[0].numpy().astype(np.float64)
-        else:
-            ref = self.rest_kp
         for candidate in (consistent, both):  # the gated set, else all pairs
             if candidate.sum() < 4:
                 continue
@@ -457,17 +468,45 @@ class MirrorFitter:
                 scale = finit.body_scale(full, ref, candidate)
             except ValueError:
                 continue
-            both = candidate
             break
         else:
             raise ValueError('too few keypoints visible in both views to triangulate a body')
-        valid = both.copy()
         full *= scale
-        d *= scale
         w3d = np.zeros(25)
-        w3d[both] = conf
+        w3d[candidate] = conf
         data.X3d = torch.as_tensor(full, dtype=torch.float64)[None]
         data.w3d = torch.as_tensor(w3d, dtype=torch.float64)[None]
+        return full, candidate.copy(), d * scale
+
+    def _refit_from_triangulation(self, obs, state, previous):
+        """A cheaper re-initialization: inverse kinematics from the current fit towards this
+        frame's triangulated keypoints, then the warm stage. Returns (state, evals, cost)."""
+        data = self._data(obs)
+        n = _unit(state['plane'][:, :3])[0].double().numpy()
+        with torch.no_grad():
+            ref = self.model(betas=state['betas'], body_pose=state['body_pose'],
+                             global_orient=state['global_orient'],
+                             transl=state['transl']).keypoints[0].numpy().astype(np.float64)
+        self._triangulate(obs, data, n, ref)  # scaled like the current fit
+        refit = {k: v.detach().clone() for k, v in state.items()}
+        evals = 0
+        for stage in self.config['stages']['reflect_init']:
+            evals += self._run_stage(refit, data, stage, None)
+        prev = {k: v.detach() for k, v in previous.items()}
+        for stage in self.config['stages']['reflect_warm']:
+            evals += self._run_stage(refit, data, stage, prev)
+        with torch.no_grad():
+            cost = float(self._objective(refit, data, {}, None)[0][0])
+        return refit, evals, cost
+
+    def _reflect_init(self, obs, data):
+        normal = self._mirror_view_hint(obs)
+        if self.seq_betas is not None:
+            with torch.no_grad():
+                ref = self.model(betas=self.seq_betas).keypoints[0].numpy().astype(np.float64)
+        else:
+            ref = self.rest_kp
+        full, valid, d = self._triangulate(obs, data, normal, ref)
         # Root hypotheses: the rest body aligned on the torso, or on the pelvis and legs (a
         # bent-over body aligned on its torso has its legs in the air); an inverse-
         # kinematics stage on the triangulated keypoints from each, keep the best.

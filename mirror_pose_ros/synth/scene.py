@@ -75,6 +75,8 @@ class Scene:
     mirror_kp2d: np.ndarray
     clean2d: np.ndarray
     mirror_clean2d: np.ndarray
+    up: np.ndarray = None            # (3,) world up in the camera frame
+    mirror_edges: dict = None        # 'parallel' / 'vertical': (2, 2, 2) segments, px
 
     @property
     def frames(self):
@@ -205,8 +207,26 @@ def _place(model, rng, betas, pose, lift, focal, margin=20.0, tries=200):
         if (uv[..., 0].min() < margin or uv[..., 0].max() > WIDTH - margin
                 or uv[..., 1].min() < margin or uv[..., 1].max() > HEIGHT - margin):
             continue
-        return K, n, d, orient.numpy().astype(np.float64), transl
+        return K, n, d, orient.numpy().astype(np.float64), transl, r_cw @ [0.0, -1.0, 0.0]
     raise RuntimeError('could not place a scene with both bodies in frame')
+
+
+def mirror_edges(K, normal, offset, up, near, rng, width=1.6, height=2.0, noise_px=1.0):
+    """The mirror frame's edges as image segments (1 px endpoint noise).
+
+    A width x height rectangle in the plane, centred on the point of the plane nearest
+    ``near``. 'parallel': top and bottom edges (horizontal, parallel to the mirror);
+    'vertical': left and right edges. Returns {name: (2, 2, 2)}.
+    """
+    centre = near - (near @ normal - offset) * normal
+    u = np.cross(normal, up)
+    u /= np.linalg.norm(u)
+    corners = {(i, j): centre + i * 0.5 * width * u + j * 0.5 * height * up
+               for i in (-1, 1) for j in (-1, 1)}
+    segs = {'parallel': [(corners[-1, j], corners[1, j]) for j in (-1, 1)],
+            'vertical': [(corners[i, -1], corners[i, 1]) for i in (-1, 1)]}
+    return {k: project_np(np.array(v), K) + rng.normal(0, noise_px, (2, 2, 2))
+            for k, v in segs.items()}
 
 
 def make_scene(model, rng, frames=60, fps=30.0, motion=None, noise=None, name='scene'):
@@ -218,7 +238,7 @@ def make_scene(model, rng, frames=60, fps=30.0, motion=None, noise=None, name='s
     height = float(stature(model, betas[None])[0])
     pose, lift = motion_sequence(motion, frames, fps, rng)
     focal = rng.uniform(1000, 2200)
-    K, n, d, orient, transl = _place(model, rng, betas, pose, lift, focal)
+    K, n, d, orient, transl, up = _place(model, rng, betas, pose, lift, focal)
     t = frames
     bt = torch.as_tensor(betas, dtype=torch.float32).expand(t, -1)
     args = dict(betas=bt, body_pose=torch.as_tensor(pose, dtype=torch.float32),
@@ -245,7 +265,8 @@ def make_scene(model, rng, frames=60, fps=30.0, motion=None, noise=None, name='s
                  mirror_body_pose=m_pose.numpy().astype(np.float64),
                  mirror_transl=m_transl.numpy().astype(np.float64),
                  joints3d=joints3d, kp3d=kp3d, mirror_kp3d=mkp3d, kp2d=kp2d,
-                 mirror_kp2d=mkp2d, clean2d=clean, mirror_clean2d=mclean)
+                 mirror_kp2d=mkp2d, clean2d=clean, mirror_clean2d=mclean, up=up,
+                 mirror_edges=mirror_edges(K, n, d, up, kp3d.reshape(-1, 3).mean(0), rng))
 
 
 def make_scenes(model, seed, sequences=4, frames=60, noise_scale=1.0):
