@@ -106,9 +106,10 @@ def assign_roles(people, v0=None, max_score=25.0):
         for j in range(i + 1, len(people)):
             flip, vf = pair_score(people[i], people[j], FLIP25, v0)
             same, vs = pair_score(people[i], people[j], IDENTITY, v0)
-            # With a free v0 a near-symmetric pose fits both labellings; prefer the
-            # flipped (normal) one unless the other is clearly better.
-            if same < 0.5 * flip:
+            # Detectors label a reflection by its looks, so the flipped labelling is the
+            # rule; a near-symmetric pose can fit both, so the whole-body relabelling is
+            # taken only when the flipped one is not acceptable at all.
+            if flip > max_score and same < 0.5 * flip:
                 score, lab, relabelled, vv = same, IDENTITY, True, vs
             else:
                 score, lab, relabelled, vv = flip, FLIP25, False, vf
