@@ -37,17 +37,11 @@ import sys
 import numpy as np
 import torch
 
-# SMPL-24 joint names and parents (the kinematic tree of SMPL).
-SMPL_JOINTS = [
-    'pelvis', 'left_hip', 'right_hip', 'spine1', 'left_knee', 'right_knee', 'spine2',
-    'left_ankle', 'right_ankle', 'spine3', 'left_foot', 'right_foot', 'neck',
-    'left_collar', 'right_collar', 'head', 'left_shoulder', 'right_shoulder',
-    'left_elbow', 'right_elbow', 'left_wrist', 'right_wrist', 'left_hand', 'right_hand',
-]
-SMPL_PARENTS = [-1, 0, 0, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 9, 9, 12, 13, 14, 16, 17, 18, 19,
-                20, 21]
-SMPL_FLIP = [0, 2, 1, 3, 5, 4, 6, 8, 7, 9, 11, 10, 12, 14, 13, 15, 17, 16, 19, 18, 21, 20,
-             23, 22]
+from mirror_pose_ros.body.keypoints import COCO17, FLIP, SMPL24 as SMPL_JOINTS, \
+    SMPL24_PARENTS as SMPL_PARENTS
+
+SMPL_FLIP = FLIP['smpl24']
+COCO17_FLIP = FLIP['coco17']
 
 # Anny bones whose head defines each SMPL joint (mean of the heads when several).
 JOINT_HEADS = {
@@ -63,11 +57,6 @@ for _s, _side in (('L', 'left'), ('R', 'right')):
         f'{_side}_elbow': [f'lowerarm01.{_s}'], f'{_side}_wrist': [f'wrist.{_s}'],
         f'{_side}_hand': [f'finger{i}-1.{_s}' for i in range(2, 6)],
     })
-
-COCO17 = ['nose', 'left_eye', 'right_eye', 'left_ear', 'right_ear', 'left_shoulder',
-          'right_shoulder', 'left_elbow', 'right_elbow', 'left_wrist', 'right_wrist',
-          'left_hip', 'right_hip', 'left_knee', 'right_knee', 'left_ankle', 'right_ankle']
-COCO17_FLIP = [0, 2, 1, 4, 3, 6, 5, 8, 7, 10, 9, 12, 11, 14, 13, 16, 15]
 
 # Anny (Z up, -Y forward, +X left) -> SMPL (Y up, +Z forward, +X left); a rotation.
 ANNY_TO_SMPL = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])

@@ -50,9 +50,17 @@ LEGS_MASK[finit.LEGS] = True
 
 def load_config(path=None):
     """The fitting configuration (weights, stage schedules) as a dict."""
-    path = Path(path) if path else DEFAULT_CONFIG
-    if not path.is_file():  # installed without the repo: the packaged copy
-        path = Path(__file__).resolve().parent / 'fitting.yaml'
+    if path is None:
+        # The source tree, else the installed share folder (colcon / ament).
+        import os
+        import sys
+        prefixes = [sys.prefix] + os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep)
+        candidates = [DEFAULT_CONFIG] + [Path(p) / 'share' / 'mirror_pose_ros' / 'config' /
+                                         'fitting.yaml' for p in prefixes if p]
+        path = next((c for c in candidates if c.is_file()), DEFAULT_CONFIG)
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f'fitting configuration {path} not found')
     with open(path) as fh:
         return yaml.safe_load(fh)
 
