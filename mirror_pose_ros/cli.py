@@ -64,8 +64,9 @@ def cmd_bench(args):
     import json as _json
 
     from mirror_pose_ros.body.io import load_body_model
-    from mirror_pose_ros.eval.bench import BenchConfig, format_calibration, format_table, \
-        run_bench
+    from mirror_pose_ros.eval.bench import BenchConfig, format_calibration, \
+        format_focal_sweep, format_table, plot_focal_sweep, run_bench, run_focal_sweep
+    from mirror_pose_ros.synth.scene import make_scenes
 
     model = load_body_model(args.model)
     if args.quick:
@@ -92,6 +93,23 @@ def cmd_bench(args):
     print(f'bench: seed {config.seed}, {config.sequences} sequences x {config.frames} frames, '
           f'noise x{config.noise}, normal prior: {config.normal}; rows: '
           f'{", ".join(config.methods)}', flush=True)
+    if args.no_auto_focal:
+        config.auto_focal = False
+    if args.focal_sweep:
+        scenes = make_scenes(model, config.seed, sequences=config.sequences,
+                             frames=config.frames, noise_scale=config.noise)
+        rows = run_focal_sweep(model, scenes, normal=config.normal)
+        print(format_focal_sweep(rows))
+        png = args.focal_sweep
+        plot_focal_sweep(rows, png)
+        print(f'wrote {png}')
+        if args.json:
+            with open(args.json, 'w') as fh:
+                _json.dump({'config': {'seed': config.seed, 'sequences': config.sequences,
+                                       'frames': config.frames, 'noise': config.noise},
+                            'focal_sweep': rows}, fh, indent=2)
+            print(f'wrote {args.json}')
+        return 0
     report = run_bench(model, config, progress=progress)
     print(file=sys.stderr)
     print(format_table(report))
@@ -231,6 +249,11 @@ def build_parser():
     p.add_argument('--quick', action='store_true',
                    help='a small configuration (2 sequences x 8 frames) for tests')
     p.add_argument('--json', metavar='PATH', help='also write the numbers as JSON')
+    p.add_argument('--focal-sweep', metavar='PNG', default=None,
+                   help='instead: reflect-seq accuracy with the focal length scaled 0.7-1.3x, '
+                        'a table and a plot written to PNG')
+    p.add_argument('--no-auto-focal', action='store_true',
+                   help='skip the annotation-free focal estimate in the calibration table')
     p.set_defaults(func=cmd_bench)
 
     p = sub.add_parser('synth', help='write a synthetic clip (EasyMocap layout + ground truth)',

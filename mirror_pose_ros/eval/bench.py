@@ -255,3 +255,78 @@ def format_calibration(cal):
         f'{s("focal_err_pct_auto")}; refused on {cal["focal_auto_failures"]} of '
         f'{len(cal["scenes"])} scenes',
         f'  role assignment accuracy:      {100 * cal["role_accuracy"]:.1f} %'])
+
+
+def run_focal_sweep(model, scenes, scales=(0.7, 0.8, 0.9, 1.0, 1.1, 1.2, 1.3), normal='vp'):
+    """reflect-seq accuracy when the focal length is off by a factor (Fang et al. report
+    < 5% pose change within +-10%). Returns a list of rows, one per scale."""
+    rows = []
+    for scale in scales:
+        per_scene = []
+        for s in scenes:
+            K = s.K.copy()
+            K[0, 0] *= scale
+            K[1, 1] *= scale
+            prior = normal_prior_for(s, normal)
+            if prior is not None and normal == 'vp':  # the normal follows the wrong K
+                a, b, w = mirror_correspondences(s.kp2d, s.mirror_kp2d, kpfmt.FLIP['body25'])
+                prior = normal_from_vanishing_point(estimate_vanishing_point(a, b, w).v, K)
+            fitter = MirrorFitter(model, Camera(K), 'reflect', normal_prior=prior)
+            t0 = time.perf_counter()
+            results = fitter.fit_sequence(observations_from_scene(s))
+            per_scene.append((s, results, time.perf_counter() - t0))
+        row = summarize('reflect-seq', per_scene)
+        row['focal_scale'] = scale
+        rows.append(row)
+    return rows
+
+
+def format_focal_sweep(rows):
+    base = next((r for r in rows if abs(r['focal_scale'] - 1.0) < 1e-9), rows[0])
+    lines = ['focal sweep (reflect-seq, focal scaled):',
+             f'{"scale":>7}{"MPJPE":>8}{"change":>8}{"PA-MPJPE":>9}{"MRPE-s":>8}{"normal":>8}']
+    for r in rows:
+        change = 100.0 * (r['mpjpe_mm'] - base['mpjpe_mm']) / base['mpjpe_mm']
+        lines.append(f'{r["focal_scale"]:>7.2f}{r["mpjpe_mm"]:>8.1f}{change:>7.1f}%'
+                     f'{r["pa_mpjpe_mm"]:>9.1f}{r["mrpe_scaled_mm"]:>8.1f}'
+                     f'{r["normal_err_deg"]:>8.2f}')
+    return '\n'.join(lines)
+
+
+def plot_focal_sweep(rows, path, size=(640, 400)):
+    """A PNG line plot of MPJPE and PA-MPJPE against the focal scale (OpenCV)."""
+    import cv2
+
+    w, h = size
+    img = np.full((h, w, 3), 255, np.uint8)
+    left, right, top, bottom = 60, 20, 30, 50
+    xs = np.array([r['focal_scale'] for r in rows])
+    series = {'MPJPE': ([r['mpjpe_mm'] for r in rows], (200, 60, 20)),
+              'PA-MPJPE': ([r['pa_mpjpe_mm'] for r in rows], (40, 140, 40))}
+    ymax = max(max(v) for v, _ in series.values()) * 1.15
+
+    def px(x, y):
+        u = left + (x - xs.min()) / max(np.ptp(xs), 1e-9) * (w - left - right)
+        return int(u), int(h - bottom - y / ymax * (h - top - bottom))
+    cv2.rectangle(img, (left, top), (w - right, h - bottom), (0, 0, 0), 1)
+    for x in xs:
+        cv2.putText(img, f'{x:.1f}', (px(x, 0)[0] - 12, h - bottom + 20),
+                    cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1)
+    for k in range(5):
+        y = ymax * k / 4
+        cv2.putText(img, f'{y:.0f}', (8, px(xs.min(), y)[1] + 4), cv2.FONT_HERSHEY_SIMPLEX,
+                    0.45, (0, 0, 0), 1)
+    for i, (name, (vals, colour)) in enumerate(series.items()):
+        pts = [px(x, y) for x, y in zip(xs, vals)]
+        for p, q in zip(pts, pts[1:]):
+            cv2.line(img, p, q, colour, 2)
+        for p in pts:
+            cv2.circle(img, p, 4, colour, -1)
+        cv2.putText(img, name, (left + 10 + 120 * i, top - 10), cv2.FONT_HERSHEY_SIMPLEX, 0.5,
+                    colour, 1)
+    cv2.putText(img, 'focal scale', (w // 2 - 40, h - 10), cv2.FONT_HERSHEY_SIMPLEX, 0.5,
+                (0, 0, 0), 1)
+    cv2.putText(img, 'mm', (8, top - 10), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1)
+    if not cv2.imwrite(str(path), img):
+        raise OSError(f'could not write {path}')
+    return path

@@ -155,3 +155,51 @@ def mirror_correspondences(real, mirror, flip, min_conf=0.0):
     mirror = np.asarray(mirror, dtype=np.float64).reshape(-1, len(flip), 3)[:, flip]
     ok = (real[..., 2] > min_conf) & (mirror[..., 2] > min_conf)
     return real[ok][:, :2], mirror[ok][:, :2], np.minimum(real[ok][:, 2], mirror[ok][:, 2])
+
+
+class IncrementalVanishingPoint:
+    """v0 updated frame by frame for a live stream (static camera and mirror).
+
+    Keeps the most recent ``capacity`` segments; re-runs the robust estimate every
+    ``every`` frames (or on demand) and reports whether it moved by more than
+    ``change_deg`` (direction seen from the image centre), so a node republishes only
+    on material changes.
+    """
+
+    def __init__(self, capacity=3000, every=10, change_deg=0.2, threshold_px=6.0,
+                 centre=(960.0, 540.0), focal_guess=1500.0):
+        self.capacity, self.every, self.change_deg = capacity, every, change_deg
+        self.threshold_px = threshold_px
+        self.ray = np.diag([1.0 / focal_guess, 1.0 / focal_guess, 1.0])
+        self.ray[:2, 2] = -np.asarray(centre) / focal_guess
+        self.a = np.zeros((0, 2))
+        self.b = np.zeros((0, 2))
+        self.w = np.zeros(0)
+        self.frames = 0
+        self.estimate = None
+
+    def add(self, a, b, w):
+        """Add one frame's segments; returns True when the estimate changed materially."""
+        self.a = np.vstack([self.a, a])[-self.capacity:]
+        self.b = np.vstack([self.b, b])[-self.capacity:]
+        self.w = np.concatenate([self.w, w])[-self.capacity:]
+        self.frames += 1
+        if self.frames % self.every and self.estimate is not None:
+            return False
+        return self.update()
+
+    def update(self):
+        if len(self.a) < 2:
+            return False
+        try:
+            new = estimate_vanishing_point(self.a, self.b, self.w,
+                                           threshold_px=self.threshold_px,
+                                           iterations=200, seed=self.frames)
+        except ValueError:
+            return False
+        old, self.estimate = self.estimate, new
+        if old is None:
+            return True
+        d0, d1 = self.ray @ old.v, self.ray @ new.v
+        cos = abs(d0 @ d1) / (np.linalg.norm(d0) * np.linalg.norm(d1))
+        return bool(np.degrees(np.arccos(min(cos, 1.0))) > self.change_deg)

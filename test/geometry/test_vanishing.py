@@ -57,3 +57,18 @@ def test_segment_errors_by_hand():
     err = segment_errors(np.array([[0.0, 0.0]]), np.array([[10.0, 0.0]]),
                          np.array([5.0, 5.0, 1.0]))
     assert err[0] == pytest.approx(5.0)
+
+
+def test_incremental_estimate_converges_and_reports_material_changes():
+    from mirror_pose_ros.geometry.vanishing import IncrementalVanishingPoint
+
+    rng = np.random.default_rng(5)
+    inc = IncrementalVanishingPoint(every=5)
+    changes = []
+    for frame in range(40):
+        a, b = _segments_through(np.array([3000.0, 600.0]), 20, rng, length=(200, 600))
+        changes.append(inc.add(a + rng.normal(0, 2.0, a.shape), b, np.ones(20)))
+    v = inc.estimate.v[:2] / inc.estimate.v[2]
+    assert np.linalg.norm(v - [3000.0, 600.0]) < 30.0
+    assert changes[0] and not any(changes[-10:])  # settled: no more republishing
+    assert sum(changes) < 8
