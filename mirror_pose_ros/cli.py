@@ -212,6 +212,75 @@ def cmd_calibrate(args):
     return 0 if cal.v0 is not None else 1
 
 
+def _read_K(path):
+    import json as _json
+
+    import numpy as np
+
+    with open(path) as fh:
+        data = _json.load(fh)
+    K = np.asarray(data['K'] if isinstance(data, dict) else data, dtype=np.float64)
+    if K.shape != (3, 3):
+        raise ValueError(f'{path}: K must be 3 x 3, got {K.shape}')
+    return K
+
+
+def cmd_fit(args):
+    import torch
+
+    from mirror_pose_ros.body.io import load_body_model
+    from mirror_pose_ros.geometry.calibration import read_edges_file
+    from mirror_pose_ros.offline import fit_folder, FitOptions
+
+    torch.set_num_threads(args.threads)
+    model = load_body_model(args.model)
+    opts = FitOptions(mode=args.mode, independent=args.frames_independent, resume=args.resume,
+                      focal=args.focal, K=_read_K(args.K) if args.K else None,
+                      edges=read_edges_file(args.edges) if args.edges else None,
+                      height=args.height, auto_focal=not args.no_auto_focal,
+                      image_size=tuple(args.image_size) if args.image_size else None)
+    try:
+        summary = fit_folder(args.input, args.out, model, opts, progress=not args.quiet)
+    except KeyboardInterrupt:
+        print(f'interrupted: the frames done so far are in {args.out}; rerun with --resume',
+              file=sys.stderr)
+        return 130
+    fps = summary['fps']
+    focal = 'n/a' if summary['focal_px'] is None else f'{summary["focal_px"]:.0f} px'
+    print(f'fitted {summary["frames_fitted"]} of {summary["frames_total"]} frames '
+          f'({summary["frames_skipped"]} skipped), '
+          f'{"n/a" if fps is None else f"{fps:.1f}"} frames/s; median reprojection '
+          f'{summary["reproj_px_median_real"]} px (real), '
+          f'{summary["reproj_px_median_mirror"]} px (mirror); focal {focal} '
+          f'({summary["focal_source"]}); wrote {args.out}')
+    for s in summary['skipped'][:10]:
+        print(f'  skipped {s["frame"]}: {s["reason"]}')
+    return 0 if summary['frames_fitted'] else 1
+
+
+def cmd_export_dataset(args):
+    from mirror_pose_ros.body.io import load_body_model
+    from mirror_pose_ros.export import export_dataset, format_export_table
+
+    model = load_body_model(args.model)
+    report = export_dataset(args.runs, args.out, model, min_quality=args.min_quality)
+    print(format_export_table(report))
+    print(f'wrote {args.out}: {report["frames_kept"]} frames')
+    return 0 if report['frames_kept'] else 1
+
+
+def cmd_render(args):
+    from mirror_pose_ros.body.io import load_body_model
+    from mirror_pose_ros.render.run import render_run
+
+    model = load_body_model(args.model)
+    count, missing = render_run(args.run, model, args.out, video=args.video, images=args.images,
+                                skeleton=args.skeleton, side=args.side_view)
+    note = f' ({missing} without a background image)' if missing else ''
+    print(f'rendered {count} frames{note} to {args.out}')
+    return 0
+
+
 def build_parser():
     parser = argparse.ArgumentParser(
         prog='mirror-pose',
@@ -291,6 +360,59 @@ def build_parser():
     _add_model_arg(p)
     p.add_argument('--json', metavar='PATH', help='write the result as JSON')
     p.set_defaults(func=cmd_calibrate)
+
+    p = sub.add_parser('fit', help='fit a folder of annotation JSONs (EasyMocap/OpenPose)',
+                       description='Fit SMPL bodies to the person and the reflection in every '
+                                   'frame of a folder of EasyMocap- or OpenPose-layout JSONs. '
+                                   'Writes smpl/NNNNNN.json (EasyMocap layout, id 0 real, 1 '
+                                   'reflection), keypoints3d/NNNNNN.json (BODY_25, camera '
+                                   'frame, metres), camera.json, mirror.json and summary.json.')
+    _add_model_arg(p)
+    p.add_argument('input', help='folder of annotation JSONs (or holding annots/)')
+    p.add_argument('--out', required=True, help='output folder')
+    p.add_argument('--mode', choices=['reflect', 'paper', 'single'], default='reflect',
+                   help='formulation (default reflect)')
+    p.add_argument('--frames-independent', action='store_true',
+                   help='fit every frame on its own (unrelated images)')
+    p.add_argument('--resume', action='store_true', help='continue an interrupted run')
+    p.add_argument('--focal', type=float, default=None, help='known focal length (px)')
+    p.add_argument('--K', metavar='FILE', help='known intrinsics: JSON 3x3 (or {"K": 3x3})')
+    p.add_argument('--edges', metavar='FILE', help='mirror-edge segments (see calibrate)')
+    p.add_argument('--height', type=float, default=None,
+                   help="the subject's stature in metres (fixes the metric scale)")
+    p.add_argument('--image-size', type=int, nargs=2, metavar=('W', 'H'), default=None,
+                   help='image size when the annotations do not give it (OpenPose)')
+    p.add_argument('--no-auto-focal', action='store_true',
+                   help='never run the annotation-free focal estimate (use a default focal)')
+    p.add_argument('--quiet', action='store_true', help='no progress bar')
+    p.add_argument('--threads', type=int, default=1,
+                   help='torch threads (default 1: fastest for per-frame fitting)')
+    p.set_defaults(func=cmd_fit)
+
+    p = sub.add_parser('export-dataset', help='collect fitted runs into one training file',
+                       description='Collect fit output folders into one .npz (image path, '
+                                   'SMPL parameters, 3D joints, 2D keypoints, K, quality per '
+                                   'frame), dropping frames below --min-quality.')
+    _add_model_arg(p)
+    p.add_argument('runs', nargs='+', help='fit output folders')
+    p.add_argument('--out', required=True, help='output .npz')
+    p.add_argument('--min-quality', type=float, default=0.5,
+                   help='keep frames with quality >= this (0..1, default 0.5)')
+    p.set_defaults(func=cmd_export_dataset)
+
+    p = sub.add_parser('render', help='draw a fitted run over its video or images',
+                       description='Draw the fitted real body and reflection (shaded mesh, or '
+                                   'skeleton) and the mirror outline over the frames; on a '
+                                   'blank canvas when no video or images are given.')
+    _add_model_arg(p)
+    p.add_argument('run', help='fit output folder')
+    p.add_argument('--video', default=None, help='the clip the annotations come from')
+    p.add_argument('--images', default=None, help='folder of the annotated images')
+    p.add_argument('--out', required=True, help='OUT.mp4 or a folder for PNGs')
+    p.add_argument('--skeleton', action='store_true', help='skeletons instead of meshes')
+    p.add_argument('--3d', dest='side_view', action='store_true',
+                   help='add a top-down view of camera, bodies and mirror')
+    p.set_defaults(func=cmd_render)
     return parser
 
 

@@ -45,9 +45,13 @@ def normal_prior_for(scene, mode):
         return None
     if mode != 'vp':
         raise ValueError(f'--normal must be gt, vp or none, got {mode!r}')
-    a, b, w = mirror_correspondences(scene.kp2d, scene.mirror_kp2d, kpfmt.FLIP['body25'])
-    vp = estimate_vanishing_point(a, b, w)
-    return normal_from_vanishing_point(vp.v, scene.K)
+    # The same calibration `mirror-pose fit` runs, so both see the same prior.
+    from mirror_pose_ros.geometry.calibration import calibrate
+    from mirror_pose_ros.io.annotations import Frame, Person
+    frames = [Frame(name=f'{t:06d}', path='', image_size=scene.image_size,
+                    people=[Person(scene.kp2d[t], 0), Person(scene.mirror_kp2d[t], 1)])
+              for t in range(scene.frames)]
+    return calibrate(frames, scene.image_size, K=scene.K).normal
 
 
 def _method_of(row):

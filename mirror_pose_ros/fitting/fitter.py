@@ -164,6 +164,24 @@ class MirrorFitter:
         self._recent_costs = collections.deque(maxlen=30)
         self._last_reinit_check = -10 ** 9
 
+    def stream_state(self):
+        """Everything a warm-started stream carries from frame to frame (for --resume)."""
+        def copy_(v):
+            return None if v is None else {k: t.clone() for k, t in v.items()} \
+                if isinstance(v, dict) else v.clone()
+        return {'previous_state': copy_(self.previous_state), 'seq_betas': copy_(self.seq_betas),
+                'seq_plane': copy_(self.seq_plane), 'seq_count': self.seq_count,
+                'recent_costs': list(self._recent_costs),
+                'last_reinit_check': self._last_reinit_check}
+
+    def restore_stream_state(self, saved):
+        """Continue a stream from :meth:`stream_state`."""
+        self.previous_state = saved['previous_state']
+        self.seq_betas, self.seq_plane = saved['seq_betas'], saved['seq_plane']
+        self.seq_count = int(saved['seq_count'])
+        self._recent_costs = collections.deque(saved['recent_costs'], maxlen=30)
+        self._last_reinit_check = saved['last_reinit_check']
+
     def _stature_vertices(self):
         v = self.model.v_template.detach().numpy()
         return int(np.argmax(v[:, 1])), int(np.argmin(v[:, 1]))

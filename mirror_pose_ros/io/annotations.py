@@ -186,7 +186,7 @@ def write_easymocap_frame(path, image_name, image_size, people, K=None, vanish_l
     """One EasyMocap annotation JSON. people: list of (person_id, keypoints (25, 3))."""
     obj = {'filename': image_name, 'height': int(image_size[1]), 'width': int(image_size[0]),
            'annots': [{'personID': int(pid), 'bbox': bbox_of(np.asarray(kp)),
-                       'keypoints': np.asarray(kp).round(3).tolist(), 'isKeyframe': False}
+                       'keypoints': np.asarray(kp).tolist(), 'isKeyframe': False}
                       for pid, kp in people],
            'isKeyframe': False}
     if K is not None:

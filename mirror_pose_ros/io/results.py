@@ -1,0 +1,57 @@
+"""Result writers: EasyMocap-layout SMPL and keypoints3d JSON, camera, mirror, summary.
+
+EasyMocap's SMPL files hold ``[{"id", "Rh": [[3]], "Th": [[3]], "poses": [[72]],
+"shapes": [[10]]}]`` where the body is ``R(Rh) @ smpl(poses with a zero root, shapes) +
+Th`` -- a rotation about the origin. SMPL's ``global_orient`` rotates about the shaped
+pelvis J0, so ``Th = transl + J0 - R J0``.
+"""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from mirror_pose_ros.body.lbs import batch_rodrigues
+from mirror_pose_ros.io.annotations import atomic_write_json
+from mirror_pose_ros.types import BodyParams
+
+
+def easymocap_smpl_entry(person_id, params, rest_root):
+    """One entry of an EasyMocap SMPL file from BodyParams and the rest pelvis (3,)."""
+    rot = batch_rodrigues(torch.as_tensor(params.global_orient, dtype=torch.float64)[None])[0]
+    rot = rot.numpy()
+    th = params.transl + rest_root - rot @ rest_root
+    poses = np.concatenate([np.zeros(3), params.body_pose])
+    return {'id': int(person_id), 'Rh': [params.global_orient.tolist()], 'Th': [th.tolist()],
+            'poses': [poses.tolist()], 'shapes': [params.betas.tolist()]}
+
+
+def params_from_easymocap(entry, rest_root_fn):
+    """BodyParams from an EasyMocap SMPL entry; rest_root_fn(betas (10,)) -> J0 (3,)."""
+    betas = np.asarray(entry['shapes'], dtype=np.float64).reshape(-1)
+    orient = np.asarray(entry['Rh'], dtype=np.float64).reshape(3)
+    poses = np.asarray(entry['poses'], dtype=np.float64).reshape(-1)
+    th = np.asarray(entry['Th'], dtype=np.float64).reshape(3)
+    rot = batch_rodrigues(torch.as_tensor(orient)[None])[0].numpy()
+    j0 = rest_root_fn(betas)
+    return BodyParams(betas, orient, poses[3:72], th - j0 + rot @ j0)
+
+
+def write_frame_results(out_dir, name, result, rest_root, rest_root_mirror=None):
+    """smpl/NAME.json and keypoints3d/NAME.json of one FitResult (id 0 real, 1 mirror)."""
+    out = Path(out_dir)
+    entries = [easymocap_smpl_entry(0, result.real, rest_root)]
+    kps = [{'id': 0, 'keypoints3d': np.c_[result.keypoints, np.ones(25)].round(6).tolist()}]
+    if result.mirror is not None:
+        entries.append(easymocap_smpl_entry(1, result.mirror, rest_root if rest_root_mirror
+                                            is None else rest_root_mirror))
+        kps.append({'id': 1, 'keypoints3d': np.c_[result.mirror_keypoints,
+                                                  np.ones(25)].round(6).tolist()})
+    atomic_write_json(out / 'smpl' / f'{name}.json', entries)
+    atomic_write_json(out / 'keypoints3d' / f'{name}.json', kps)
+
+
+def read_json(path):
+    with open(path) as fh:
+        return json.load(fh)

@@ -1,0 +1,123 @@
+"""``mirror-pose render``: draw a fitted run over its video or images (or a blank canvas)."""
+
+import logging
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from mirror_pose_ros.io.results import params_from_easymocap, read_json
+from mirror_pose_ros.render import overlay
+
+LOG = logging.getLogger(__name__)
+
+
+def load_run(run_dir, model):
+    """(summary, K (3, 3), image size, frames [(name, image, real BodyParams, mirror BodyParams
+    or None, plane or None)])."""
+    run = Path(run_dir)
+    for name in ('summary.json', 'camera.json'):
+        if not (run / name).is_file():
+            raise ValueError(f'{run}: not a fit output folder (no {name})')
+    summary = read_json(run / 'summary.json')
+    camera = read_json(run / 'camera.json')
+    mirror = read_json(run / 'mirror.json') if (run / 'mirror.json').is_file() else {}
+    plane = None if mirror.get('normal') is None else (np.array(mirror['normal']),
+                                                       float(mirror['offset']))
+
+    def rest_root(betas):
+        with torch.no_grad():
+            return model(betas=torch.as_tensor(betas, dtype=torch.float32)[None]) \
+                .rest_root[0].numpy().astype(np.float64)
+    frames = []
+    for entry in summary['per_frame']:
+        path = run / 'smpl' / f'{entry["frame"]}.json'
+        if not path.is_file():
+            LOG.warning('no %s: frame skipped', path)
+            continue
+        bodies = {e['id']: params_from_easymocap(e, rest_root) for e in read_json(path)}
+        frames.append((entry['frame'], entry.get('image'), bodies.get(0), bodies.get(1), plane))
+    return summary, np.array(camera['K']), tuple(camera['image_size']), frames
+
+
+def _pose(model, params, vertices):
+    t = {k: torch.as_tensor(getattr(params, k), dtype=torch.float32)[None]
+         for k in ('betas', 'body_pose', 'global_orient', 'transl')}
+    with torch.no_grad():
+        out = model(**t, return_vertices=vertices)
+    kp = out.keypoints[0].numpy().astype(np.float64)
+    return kp, None if out.vertices is None else out.vertices[0].numpy().astype(np.float64)
+
+
+def render_frame(model, K, size, real, mirror, plane, background=None, skeleton=False):
+    """One annotated image (H, W, 3) BGR."""
+    w, h = size
+    img = np.full((h, w, 3), 40, np.uint8) if background is None else background.copy()
+    faces = model.faces.numpy()
+    drawn = []
+    for params, colour in ((mirror, overlay.MIRROR_BGR), (real, overlay.REAL_BGR)):
+        if params is None:
+            continue
+        kp, verts = _pose(model, params, not skeleton)
+        drawn.append(kp)
+        if skeleton:
+            overlay.draw_skeleton(img, overlay.project(kp, K)[0], colour)
+        else:
+            overlay.draw_mesh(img, verts, faces, K, colour)
+    if plane is not None and drawn:
+        near = drawn[-1].mean(0)
+        up = np.array([0.0, -1.0, 0.0])
+        overlay.draw_plane(img, overlay.plane_outline(plane[0], plane[1], near, up), K)
+    return img
+
+
+def render_run(run_dir, model, out, video=None, images=None, skeleton=False, side=False):
+    """Render every fitted frame. ``out``: a .mp4 path or a folder of PNGs.
+
+    Returns (frames written, frames without a background image)."""
+    summary, K, size, frames = load_run(run_dir, model)
+    if not frames:
+        raise ValueError(f'{run_dir}: no fitted frame to render')
+    out = Path(out)
+    writer = None
+    cap = cv2.VideoCapture(str(video)) if video else None
+    if video and not cap.isOpened():
+        raise ValueError(f'{video}: cannot open the video')
+    if out.suffix.lower() in ('.mp4', '.avi'):
+        out.parent.mkdir(parents=True, exist_ok=True)
+    else:
+        out.mkdir(parents=True, exist_ok=True)
+    missing = 0
+    for name, image, real, mirror, plane in frames:
+        bg = None
+        if cap is not None:
+            ok, bg = cap.read()
+            if not ok:
+                bg = None
+        elif images is not None and image:
+            bg = cv2.imread(str(Path(images) / Path(image).name))
+        if (video or images) and bg is None:
+            missing += 1
+            if missing == 1:
+                LOG.warning('frame %s: no background image (video shorter than the '
+                            'annotations, or image missing); drawing on a blank canvas', name)
+        if bg is not None and (bg.shape[1], bg.shape[0]) != size:
+            bg = cv2.resize(bg, size)
+        img = render_frame(model, K, size, real, mirror, plane, bg, skeleton)
+        if side:
+            kp_r = _pose(model, real, False)[0]
+            kp_m = None if mirror is None else _pose(model, mirror, False)[0]
+            corners = None if plane is None else overlay.plane_outline(
+                plane[0], plane[1], kp_r.mean(0), np.array([0.0, -1.0, 0.0]))
+            view = overlay.top_view(kp_r, kp_m, corners, size=(size[1] // 2, size[1] // 2))
+            img[:view.shape[0], -view.shape[1]:] = view
+        if out.suffix.lower() in ('.mp4', '.avi'):
+            if writer is None:
+                writer = cv2.VideoWriter(str(out), cv2.VideoWriter_fourcc(*'mp4v'), 30.0, size)
+            writer.write(img)
+        else:
+            cv2.imwrite(str(out / f'{name}.png'), img)
+    if writer is not None:
+        writer.release()
+    return len(frames), missing

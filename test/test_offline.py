@@ -1,0 +1,198 @@
+"""`mirror-pose fit / export-dataset / render` on synthetic clips written by the generator."""
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from mirror_pose_ros.body import keypoints as kpfmt
+from mirror_pose_ros.eval import metrics
+from mirror_pose_ros.eval.bench import normal_prior_for, run_method
+from mirror_pose_ros.export import export_dataset
+from mirror_pose_ros.io.results import params_from_easymocap
+from mirror_pose_ros.offline import fit_folder, FitOptions
+from mirror_pose_ros.render.run import render_run
+from mirror_pose_ros.synth.scene import make_scene
+from mirror_pose_ros.synth.write import write_scene
+
+FRAMES = 12
+
+
+@pytest.fixture(scope='module')
+def clip(body_model, tmp_path_factory):
+    scene = make_scene(body_model, np.random.default_rng(8), frames=FRAMES, motion='squat')
+    root = tmp_path_factory.mktemp('clip')
+    return scene, write_scene(scene, root)
+
+
+@pytest.fixture(scope='module')
+def run(body_model, clip, tmp_path_factory):
+    scene, annots = clip
+    out = tmp_path_factory.mktemp('run')
+    summary = fit_folder(annots, out, body_model, FitOptions(), progress=False)
+    return out, summary
+
+
+def _kp3d(run_dir):
+    return np.stack([np.array(json.load(open(p))[0]['keypoints3d'])[:, :3]
+                     for p in sorted((Path(run_dir) / 'keypoints3d').glob('*.json'))])
+
+
+def test_fit_reproduces_the_bench_sequence_accuracy(body_model, clip, run):
+    scene, _ = clip
+    out, summary = run
+    assert summary['frames_fitted'] == FRAMES and summary['frames_skipped'] == 0
+    assert summary['focal_source'] == 'given'
+    fit_mpjpe = metrics.mpjpe(_kp3d(out), scene.kp3d).mean()
+    results, _ = run_method(body_model, scene, 'reflect-seq', normal_prior_for(scene, 'vp'))
+    bench_mpjpe = metrics.mpjpe(np.stack([r.keypoints for r in results]), scene.kp3d).mean()
+    assert abs(fit_mpjpe - bench_mpjpe) <= 0.05 * bench_mpjpe + 0.5
+    for key in ('frames_total', 'frames_fitted', 'frames_skipped', 'skipped',
+                'reproj_px_median_real', 'reproj_px_median_mirror', 'focal_px',
+                'focal_source', 'mirror_normal', 'fps', 'per_frame'):
+        assert key in summary
+    assert set(summary['per_frame'][0]) >= {'frame', 'reproj_px_real', 'reproj_px_mirror',
+                                            'quality'}
+    assert metrics.normal_angle_deg(summary['mirror_normal'], scene.plane_normal) < 2.0
+
+
+def test_smpl_files_load_back_and_reproject(body_model, clip, run):
+    scene, _ = clip
+    out, summary = run
+    K = np.array(json.load(open(out / 'camera.json'))['K'])
+
+    def rest_root(betas):
+        with torch.no_grad():
+            return body_model(betas=torch.as_tensor(betas, dtype=torch.float32)[None]) \
+                .rest_root[0].numpy().astype(np.float64)
+    errors = []
+    for t in range(FRAMES):
+        entries = json.load(open(out / 'smpl' / f'{t:06d}.json'))
+        assert [e['id'] for e in entries] == [0, 1]
+        p = params_from_easymocap(entries[0], rest_root)
+        tens = {k: torch.as_tensor(getattr(p, k), dtype=torch.float32)[None]
+                for k in ('betas', 'body_pose', 'global_orient', 'transl')}
+        with torch.no_grad():
+            kp = body_model(**tens).keypoints[0].numpy().astype(np.float64)
+        uvw = kp @ K.T
+        obs = scene.kp2d[t]
+        vis = obs[:, 2] > 0
+        errors.append(np.median(np.linalg.norm(uvw[vis, :2] / uvw[vis, 2:] - obs[vis, :2],
+                                               axis=1)))
+    assert abs(np.median(errors) - summary['reproj_px_median_real']) < 1.0
+
+
+def _to_openpose(annots, dest):
+    dest.mkdir()
+    for path in sorted(annots.glob('*.json')):
+        data = json.load(open(path))
+        people = [{'pose_keypoints_2d': np.asarray(a['keypoints']).reshape(-1).tolist()}
+                  for a in data['annots'][::-1]]  # order swapped, no ids
+        json.dump({'version': 1.3, 'people': people}, open(dest / path.name, 'w'))
+
+
+def test_openpose_layout_without_ids_gives_the_same_result(body_model, clip, run, tmp_path):
+    scene, annots = clip
+    out, summary = run
+    _to_openpose(annots, tmp_path / 'openpose')
+    s2 = fit_folder(tmp_path / 'openpose', tmp_path / 'run2', body_model,
+                    FitOptions(focal=float(scene.K[0, 0]), image_size=scene.image_size),
+                    progress=False)
+    assert s2['frames_fitted'] == FRAMES
+    assert all(r['source'] == 'geometry' for r in s2['roles'].values())
+    assert np.abs(_kp3d(tmp_path / 'run2') - _kp3d(out)).max() < 0.01
+
+
+def test_bad_input_is_skipped_counted_and_named(body_model, clip, tmp_path):
+    scene, annots = clip
+    bad = tmp_path / 'bad'
+    bad.mkdir()
+    for path in sorted(annots.glob('*.json'))[:6]:
+        (bad / path.name).write_text(path.read_text())
+    (bad / '000002.json').write_text('{"annots": [')                 # malformed
+    data = json.load(open(bad / '000003.json'))
+    data['annots'] = data['annots'][:1]                               # no reflection
+    json.dump(data, open(bad / '000003.json', 'w'))
+    data = json.load(open(bad / '000004.json'))
+    data['width'] = 1280                                              # another image size
+    json.dump(data, open(bad / '000004.json', 'w'))
+    summary = fit_folder(bad, tmp_path / 'out', body_model, FitOptions(), progress=False)
+    reasons = {s['frame']: s['reason'] for s in summary['skipped']}
+    assert summary['frames_total'] == 6 and summary['frames_fitted'] == 3
+    assert 'malformed JSON' in reasons['000002'] and '000002.json' in reasons['000002']
+    assert 'pair' in reasons['000003'] and 'image size' in reasons['000004']
+
+
+def test_cli_exit_code_nonzero_only_when_nothing_fitted(tmp_path):
+    empty = tmp_path / 'junk'
+    empty.mkdir()
+    (empty / '000000.json').write_text('not json')
+    proc = subprocess.run([sys.executable, '-m', 'mirror_pose_ros.cli', 'fit', str(empty),
+                           '--out', str(tmp_path / 'o'), '--quiet', '--no-auto-focal'],
+                          capture_output=True, text=True)
+    assert proc.returncode == 1 and 'fitted 0 of 1' in proc.stdout
+
+
+def test_interrupt_and_resume_give_the_same_outputs(clip, tmp_path):
+    scene, annots = clip
+    out_ref, out = tmp_path / 'uninterrupted', tmp_path / 'resumed'
+    cmd = [sys.executable, '-m', 'mirror_pose_ros.cli', 'fit', str(annots), '--quiet', '--out']
+    subprocess.run(cmd + [str(out_ref)], check=True, capture_output=True, timeout=300)
+    cmd = cmd + [str(out)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    deadline = time.time() + 120
+    while time.time() < deadline and len(list(out.glob('smpl/*.json'))) < 4:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    proc.communicate(timeout=60)
+    done = len(list((out / 'smpl').glob('*.json')))
+    assert 0 < done < FRAMES, 'the run should have been interrupted part-way'
+    assert not list(out.rglob('*.tmp'))  # no half-written file
+    subprocess.run(cmd + ['--resume'], check=True, capture_output=True, timeout=300)
+    for sub in ('smpl', 'keypoints3d'):
+        for path in sorted((out_ref / sub).glob('*.json')):
+            assert json.load(open(out / sub / path.name)) == json.load(open(path)), path.name
+
+
+def test_render_draws_both_bodies_on_their_keypoints(body_model, clip, run, tmp_path):
+    scene, _ = clip
+    out, _ = run
+    count, missing = render_run(out, body_model, tmp_path / 'png')
+    assert count == FRAMES and missing == 0
+    img = cv2.imread(str(tmp_path / 'png' / '000005.png'))
+    assert img.shape == (1080, 1920, 3)
+    bodies = ((scene.clean2d[5], (60, 200, 60)), (scene.mirror_clean2d[5], (30, 140, 255)))
+    for kp, colour in bodies:
+        idx = [kpfmt.BODY25.index(n) for n in ('neck', 'mid_hip', 'left_knee', 'right_knee')]
+        hits = 0
+        for x, y in np.round(kp[idx]).astype(int):
+            patch = img[max(y - 6, 0):y + 7, max(x - 6, 0):x + 7].astype(int)
+            # Shaded body colour: a pixel whose hue matches the body's colour.
+            target = np.array(colour, float) / max(colour)
+            ratio = patch / np.maximum(patch.max(-1, keepdims=True), 1)
+            hits += bool((np.abs(ratio - target).max(-1) < 0.25).any())
+        assert hits >= 3
+    background = img[5:60, 5:60]
+    assert (background == 40).all()  # blank canvas away from the bodies
+    render_run(out, body_model, tmp_path / 'skel', skeleton=True, side=True)
+    assert (tmp_path / 'skel' / '000000.png').is_file()
+
+
+def test_export_dataset_filters_by_quality(body_model, run, tmp_path):
+    out, summary = run
+    qualities = [p['quality'] for p in summary['per_frame']]
+    threshold = float(np.median(qualities))
+    report = export_dataset([out], tmp_path / 'ds.npz', body_model, min_quality=threshold)
+    kept = sum(q >= threshold for q in qualities)
+    assert report['frames_kept'] == kept and report['frames_dropped'] == FRAMES - kept
+    data = np.load(tmp_path / 'ds.npz')
+    assert data['keypoints3d'].shape == (kept, 25, 3) and data['K'].shape == (kept, 3, 3)
+    assert data['joints3d'].shape == (kept, 24, 3) and (data['quality'] >= threshold).all()
+    assert data['keypoints2d'].shape == (kept, 25, 3)
