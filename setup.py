@@ -28,6 +28,12 @@ setup(
     entry_points={
         'console_scripts': [
             'mirror-pose = mirror_pose_ros.cli:main',
+            'keypoint_ingestion = mirror_pose_ros.ros.keypoint_ingestion:main',
+            'mirror_calibration = mirror_pose_ros.ros.mirror_calibration:main',
+            'pose_fitting = mirror_pose_ros.ros.pose_fitting:main',
+            'mcap_recorder = mirror_pose_ros.ros.mcap_recorder:main',
+            'mcap_player = mirror_pose_ros.ros.mcap_player:main',
+            'pipeline = mirror_pose_ros.ros.pipeline:main',
         ],
     },
 )

@@ -281,6 +281,21 @@ def cmd_render(args):
     return 0
 
 
+def cmd_demo(args):
+    from mirror_pose_ros.ros.demo import format_report, run_demo
+
+    t0 = time.perf_counter()
+    report = run_demo(args.out, args.annots, seed=args.seed, frames=args.frames,
+                      rate=args.rate, log=lambda m: print(m, flush=True))
+    print(format_report(report))
+    print(f'demo finished in {time.perf_counter() - t0:.0f} s')
+    if args.json:
+        with open(args.json, 'w') as fh:
+            json.dump(report, fh, indent=2)
+        print(f'wrote {args.json}')
+    return 0 if report['frames_out'] else 1
+
+
 def build_parser():
     parser = argparse.ArgumentParser(
         prog='mirror-pose',
@@ -360,6 +375,20 @@ def build_parser():
     _add_model_arg(p)
     p.add_argument('--json', metavar='PATH', help='write the result as JSON')
     p.set_defaults(func=cmd_calibrate)
+
+    p = sub.add_parser('demo', help='the live ROS 2 pipeline on a synthetic clip',
+                       description='Write a synthetic clip (or take --annots), run ingestion, '
+                                   'calibration, fitting and the MCAP recorder as separate '
+                                   'processes over DDS on loopback at 30 fps, then print '
+                                   'accuracy, output rate, latency and the MCAP path.')
+    p.add_argument('--annots', default=None, help='annotation folder instead of a synthetic '
+                   'clip')
+    p.add_argument('--out', default=None, help='output folder (default: a temp folder)')
+    p.add_argument('--seed', type=int, default=0)
+    p.add_argument('--frames', type=int, default=90)
+    p.add_argument('--rate', type=float, default=30.0, help='frames per second streamed')
+    p.add_argument('--json', metavar='PATH', help='write the figures as JSON')
+    p.set_defaults(func=cmd_demo)
 
     p = sub.add_parser('fit', help='fit a folder of annotation JSONs (EasyMocap/OpenPose)',
                        description='Fit SMPL bodies to the person and the reflection in every '

@@ -154,6 +154,12 @@ class MirrorFitter:
         self._stature_ids = self._stature_vertices()
         self.reset()
 
+    def set_camera(self, camera):
+        """New intrinsics for the same stream (a refined calibration); the warm start stays."""
+        self.camera = camera
+        self.K = torch.as_tensor(camera.K, dtype=torch.float32)
+        self.K64 = torch.as_tensor(camera.K, dtype=torch.float64)
+
     # ----------------------------------------------------------------- sequence state
     def reset(self):
         """Forget the stream: running beta / plane means and the previous frame."""

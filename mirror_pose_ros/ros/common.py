@@ -1,0 +1,92 @@
+"""Shared bits of the nodes: parameters with descriptors and validation, diagnostics, QoS."""
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                     reliability=ReliabilityPolicy.RELIABLE)
+STREAM = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
+
+
+def declare(node, specs):
+    """Declare parameters: specs = {name: (default, description, validator or None)}.
+
+    Validators return an error string or None; a parameter callback refuses bad values.
+    """
+    validators = {}
+    for name, (default, text, check) in specs.items():
+        node.declare_parameter(name, default, ParameterDescriptor(description=text))
+        if check is not None:
+            validators[name] = check
+    for name, check in validators.items():
+        error = check(node.get_parameter(name).value)
+        if error:
+            raise ValueError(f'parameter {name}: {error}')
+
+    def on_set(params):
+        for p in params:
+            if p.name in validators:
+                error = validators[p.name](p.value)
+                if error:
+                    return SetParametersResult(successful=False, reason=f'{p.name}: {error}')
+        return SetParametersResult(successful=True)
+    node.add_on_set_parameters_callback(on_set)
+    return {name: node.get_parameter(name).value for name in specs}
+
+
+def positive(value):
+    return None if value > 0 else 'must be > 0'
+
+
+def non_negative(value):
+    return None if value >= 0 else 'must be >= 0'
+
+
+def one_of(*choices):
+    def check(value):
+        return None if value in choices else f'must be one of {choices}'
+    return check
+
+
+def diagnostic(node, stamp, level, message, values):
+    """A DiagnosticArray with one status named after the node."""
+    status = DiagnosticStatus(level=level, name=node.get_name(), message=message,
+                              hardware_id='mirror_pose_ros',
+                              values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
+    msg = DiagnosticArray(status=[status])
+    msg.header.stamp = stamp
+    return msg
+
+
+OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
+
+
+def spin_node(node_class, args=None, **kwargs):
+    """Entry-point body: init, spin until Ctrl-C / SIGTERM, clean shutdown."""
+    import signal
+
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
+    from mirror_pose_ros.ros.env import apply_ros_safety
+
+    apply_ros_safety()
+    rclpy.init(args=args)
+    node = None
+
+    def on_term(signum, frame):
+        raise KeyboardInterrupt
+    signal.signal(signal.SIGTERM, on_term)
+    try:
+        node = node_class(**kwargs)
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            close = getattr(node, 'close', None)
+            if close:
+                close()
+            node.destroy_node()
+        rclpy.try_shutdown()

@@ -1,0 +1,157 @@
+"""ROS messages <-> core types, at the edge of the ROS layer (standard messages only).
+
+Conventions (see msg_docs/):
+* 2D keypoints ride in geometry_msgs/PolygonStamped: points x, y in pixels, z = confidence
+  (0 = missing), people in consecutive blocks of the format's size (BODY_25: 25, COCO-17:
+  17). The paired ``observation`` topic carries exactly two blocks of 25: the real person,
+  then the reflection in the labels a detector gives it. header.frame_id = camera optical
+  frame; header.stamp = the image's stamp.
+* fit/smpl is sensor_msgs/JointState with named scalar entries (``betas_0``..``betas_9``,
+  ``global_orient_x/y/z``, ``body_pose_0``..``body_pose_68``, ``transl_x/y/z``; the
+  reflection under ``mirror/`` names), in ``position``.
+"""
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import Point, Point32, Polygon, PolygonStamped, Pose, PoseArray, \
+    PoseStamped, Quaternion
+from sensor_msgs.msg import CameraInfo, JointState
+from std_msgs.msg import Header
+
+from mirror_pose_ros.types import BodyParams, Camera, Observation
+
+BLOCK = {'body25': 25, 'coco17': 17}
+
+
+def stamp_to_sec(stamp):
+    return stamp.sec + stamp.nanosec * 1e-9
+
+
+def sec_to_stamp(t):
+    sec = int(np.floor(t))
+    return Time(sec=sec, nanosec=int(round((t - sec) * 1e9)) % 1000000000)
+
+
+def people_to_polygon(people, stamp, frame_id='camera_optical'):
+    """PolygonStamped from a list of (K, 3) keypoint arrays."""
+    pts = [Point32(x=float(x), y=float(y), z=float(c)) for kp in people for x, y, c in kp]
+    return PolygonStamped(header=Header(stamp=stamp, frame_id=frame_id),
+                          polygon=Polygon(points=pts))
+
+
+def polygon_to_people(msg, fmt='body25'):
+    """List of (K, 3) arrays from a PolygonStamped. Raises ValueError (message says why)."""
+    k = BLOCK[fmt]
+    n = len(msg.polygon.points)
+    if n == 0 or n % k:
+        raise ValueError(f'{n} points is not a whole number of {fmt} people ({k} each)')
+    arr = np.array([(p.x, p.y, p.z) for p in msg.polygon.points], dtype=np.float64)
+    if not np.all(np.isfinite(arr)):
+        raise ValueError('keypoints contain NaN or inf')
+    return list(arr.reshape(-1, k, 3))
+
+
+def observation_to_msg(obs, stamp, frame_id='camera_optical'):
+    return people_to_polygon([obs.real, obs.mirror], stamp, frame_id)
+
+
+def msg_to_observation(msg, image_size):
+    people = polygon_to_people(msg)
+    if len(people) != 2:
+        raise ValueError(f'an observation holds 2 people (real, reflection), got {len(people)}')
+    return Observation(real=people[0], mirror=people[1], image_size=image_size,
+                       stamp=stamp_to_sec(msg.header.stamp), frame=msg.header.frame_id)
+
+
+def camera_to_msg(camera, image_size, stamp, frame_id='camera_optical'):
+    K = camera.K
+    w, h = image_size
+    return CameraInfo(header=Header(stamp=stamp, frame_id=frame_id), width=int(w), height=int(h),
+                      distortion_model='plumb_bob', d=[0.0] * 5,
+                      k=[float(v) for v in K.reshape(-1)],
+                      r=[1.0, 0, 0, 0, 1.0, 0, 0, 0, 1.0],
+                      p=[float(K[0, 0]), 0.0, float(K[0, 2]), 0.0, 0.0, float(K[1, 1]),
+                         float(K[1, 2]), 0.0, 0.0, 0.0, 1.0, 0.0])
+
+
+def msg_to_camera(msg):
+    K = np.array(msg.k, dtype=np.float64).reshape(3, 3)
+    return Camera(K, 'camera_info'), (int(msg.width), int(msg.height))
+
+
+def quaternion_z_to(n):
+    """Quaternion (x, y, z, w) rotating +Z onto the unit vector n."""
+    z = np.array([0.0, 0.0, 1.0])
+    n = np.asarray(n, dtype=np.float64) / np.linalg.norm(n)
+    c = float(z @ n)
+    if c < -1 + 1e-12:
+        return (1.0, 0.0, 0.0, 0.0)
+    axis = np.cross(z, n)
+    q = np.array([axis[0], axis[1], axis[2], 1.0 + c])
+    q /= np.linalg.norm(q)
+    return tuple(float(v) for v in q)
+
+
+def plane_to_msg(normal, offset, stamp, frame_id='camera_optical'):
+    """PoseStamped: position = the plane point nearest the camera (d n), z axis = normal."""
+    n = np.asarray(normal, dtype=np.float64)
+    p = n * float(offset)
+    x, y, z, w = quaternion_z_to(n)
+    return PoseStamped(header=Header(stamp=stamp, frame_id=frame_id),
+                       pose=Pose(position=Point(x=float(p[0]), y=float(p[1]), z=float(p[2])),
+                                 orientation=Quaternion(x=x, y=y, z=z, w=w)))
+
+
+def msg_to_plane(msg):
+    """(normal (3,), offset) from a PoseStamped written by plane_to_msg."""
+    q = msg.pose.orientation
+    x, y, z, w = q.x, q.y, q.z, q.w
+    normal = np.array([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)])
+    p = msg.pose.position
+    return normal, float(normal @ np.array([p.x, p.y, p.z]))
+
+
+SMPL_FIELDS = (('betas', 10), ('global_orient', 3), ('body_pose', 69), ('transl', 3))
+
+
+def smpl_names(prefix=''):
+    names = []
+    for field, size in SMPL_FIELDS:
+        if size == 3 and field != 'body_pose':
+            names += [f'{prefix}{field}_{a}' for a in 'xyz']
+        else:
+            names += [f'{prefix}{field}_{i}' for i in range(size)]
+    return names
+
+
+def smpl_to_msg(real, mirror, stamp, frame_id='camera_optical'):
+    names, values = [], []
+    for prefix, params in (('', real), ('mirror/', mirror)):
+        if params is None:
+            continue
+        names += smpl_names(prefix)
+        for field, size in SMPL_FIELDS:
+            values += [float(v) for v in np.asarray(getattr(params, field))[:size]]
+    return JointState(header=Header(stamp=stamp, frame_id=frame_id), name=names,
+                      position=values)
+
+
+def msg_to_smpl(msg):
+    """Decode fit/smpl: returns (real BodyParams, mirror BodyParams or None)."""
+    table = dict(zip(msg.name, msg.position))
+
+    def params(prefix):
+        if f'{prefix}betas_0' not in table:
+            return None
+        out = {}
+        for field, size in SMPL_FIELDS:
+            out[field] = np.array([table[n] for n in smpl_names(prefix)
+                                   if n.startswith(f'{prefix}{field}_')])
+        return BodyParams(**out)
+    return params(''), params('mirror/')
+
+
+def points_to_pose_array(points, stamp, frame_id='camera_optical'):
+    return PoseArray(header=Header(stamp=stamp, frame_id=frame_id),
+                     poses=[Pose(position=Point(x=float(x), y=float(y), z=float(z)),
+                                 orientation=Quaternion(w=1.0)) for x, y, z in points])

@@ -1,0 +1,217 @@
+"""``mirror-pose demo``: the live pipeline end to end on a synthetic gym-mirror clip.
+
+Writes a clip with ground truth (or takes ``--annots``), starts the nodes as separate
+processes over DDS on loopback (recorder, fitting, calibration, ingestion at 30 fps),
+watches the outputs, stops everything, reads the MCAP back and prints accuracy against
+ground truth, output rate, latency and the MCAP path.
+"""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from mirror_pose_ros.ros.env import apply_ros_safety
+
+NODES = ('mcap_recorder', 'pose_fitting', 'mirror_calibration', 'keypoint_ingestion')
+
+
+def _node_cmd(name, params):
+    cmd = [sys.executable, '-m', f'mirror_pose_ros.ros.{name}', '--ros-args']
+    for k, v in params.items():
+        cmd += ['-p', f'{k}:={v}']
+    return cmd
+
+
+def _edges_from_annotation(annots, out):
+    """The first frame's vanish_line as an edges file (None when there is none)."""
+    first = sorted(Path(annots).glob('*.json'))[0]
+    lines = json.load(open(first)).get('vanish_line')
+    if not lines:
+        return None
+    with open(out, 'w') as fh:
+        json.dump(lines, fh)
+    return out
+
+
+def run_demo(out_dir=None, annots=None, seed=0, frames=90, rate=30.0, log=print):
+    """Run the demo; returns the report dict."""
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import PoseArray, PoseStamped
+    from sensor_msgs.msg import CameraInfo
+
+    from mirror_pose_ros.eval import metrics
+    from mirror_pose_ros.io.annotations import read_frame
+    from mirror_pose_ros.ros import common, convert
+
+    apply_ros_safety()
+    out = Path(out_dir or tempfile.mkdtemp(prefix='mirror_pose_demo_'))
+    out.mkdir(parents=True, exist_ok=True)
+    gt = None
+    if annots is None:
+        from mirror_pose_ros.body.io import load_body_model
+        from mirror_pose_ros.synth.scene import make_scene
+        from mirror_pose_ros.synth.write import write_scene
+        scene = make_scene(load_body_model(), np.random.default_rng(seed), frames=frames)
+        annots = write_scene(scene, out / 'clip')
+        gt = np.load(out / 'clip' / 'gt.npz')
+        log(f'demo: synthetic {scene.motion} clip, {frames} frames, stature '
+            f'{scene.stature:.2f} m, focal {scene.K[0, 0]:.0f} px -> {annots}')
+    annots = Path(annots)
+    files = sorted(annots.glob('*.json'))
+    first = read_frame(files[0])
+    size = first.image_size or (1920, 1080)
+    edges = _edges_from_annotation(annots, out / 'edges.json')
+    mcap_path = out / 'capture.mcap'
+    params = {
+        'mcap_recorder': {'output': str(mcap_path)},
+        'pose_fitting': {},
+        'mirror_calibration': {'image_width': size[0], 'image_height': size[1],
+                               **({'edges_file': str(edges)} if edges else {})},
+        'keypoint_ingestion': {'source': 'folder', 'folder': str(annots), 'rate': rate,
+                               'wait_for_subscribers': 3},  # recorder, calibration, fitting
+    }
+    env = dict(os.environ)
+    procs = {}
+    logs = {}
+    rclpy.init()
+    node = rclpy.create_node('mirror_pose_demo')
+    received, latencies, cams, planes = {}, [], [], []
+    t_first_out = t_last_out = None
+
+    def on_joints(msg):
+        nonlocal t_first_out, t_last_out
+        now = time.time()
+        t_first_out = t_first_out or now
+        t_last_out = now
+        received[convert.stamp_to_sec(msg.header.stamp)] = np.array(
+            [(p.position.x, p.position.y, p.position.z) for p in msg.poses])
+        if len(received) % 15 == 0:
+            log(f'  frames out: {len(received)}')
+
+    def on_diag(msg):
+        for st in msg.status:
+            if st.name == 'pose_fitting':
+                kv = {v.key: v.value for v in st.values}
+                if 'latency_ms' in kv:
+                    latencies.append(float(kv['latency_ms']))
+    node.create_subscription(PoseArray, 'fit/joints3d', on_joints, common.STREAM)
+    node.create_subscription(DiagnosticArray, 'diagnostics', on_diag, 50)
+    node.create_subscription(CameraInfo, 'camera_info', lambda m: cams.append(m),
+                             common.LATCHED)
+    node.create_subscription(PoseStamped, 'fit/mirror_plane', lambda m: planes.append(m),
+                             common.STREAM)
+    try:
+        for name in NODES[:3]:
+            logs[name] = open(out / f'{name}.log', 'w')
+            procs[name] = subprocess.Popen(_node_cmd(name, params[name]), env=env,
+                                           stdout=logs[name], stderr=subprocess.STDOUT)
+        deadline = time.time() + 60
+        while time.time() < deadline and (node.count_subscribers('observation') < 3 or
+                                          node.count_subscribers('fit/smpl') < 1 or
+                                          node.count_publishers('fit/joints3d') < 1):
+            rclpy.spin_once(node, timeout_sec=0.1)  # recorder, calibration, fitting ready
+        time.sleep(1.0)
+        logs['keypoint_ingestion'] = open(out / 'keypoint_ingestion.log', 'w')
+        procs['keypoint_ingestion'] = subprocess.Popen(
+            _node_cmd('keypoint_ingestion', params['keypoint_ingestion']), env=env,
+            stdout=logs['keypoint_ingestion'], stderr=subprocess.STDOUT)
+        log(f'demo: streaming {len(files)} frames at {rate:.0f} fps through ingestion -> '
+            'calibration -> fitting')
+        deadline = time.time() + len(files) / rate + 30
+        while time.time() < deadline and len(received) < len(files):
+            rclpy.spin_once(node, timeout_sec=0.05)
+            if t_last_out and time.time() - t_last_out > 10:
+                break
+        settle = time.time() + 1.0  # let the recorder take the last messages too
+        while time.time() < settle:
+            rclpy.spin_once(node, timeout_sec=0.05)
+    finally:
+        for name in NODES:  # recorder first: everything received so far is written
+            if name in procs and procs[name].poll() is None:
+                procs[name].send_signal(signal.SIGINT)
+                try:
+                    procs[name].wait(timeout=15)
+                except subprocess.TimeoutExpired:
+                    procs[name].kill()
+        for fh in logs.values():
+            fh.close()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    counts = mcap_counts(mcap_path)
+    report = {'frames_in': len(files), 'frames_out': len(received),
+              'output_fps': (len(received) - 1) / (t_last_out - t_first_out)
+              if t_last_out and t_first_out and t_last_out > t_first_out else None,
+              'latency_p50_ms': float(np.percentile(latencies, 50)) if latencies else None,
+              'latency_p99_ms': float(np.percentile(latencies, 99)) if latencies else None,
+              'mpjpe_mm': None, 'mrpe_mm': None, 'mrpe_scaled_mm': None,
+              'normal_err_deg': None, 'focal_err_pct': None,
+              'mcap': str(mcap_path), 'mcap_messages': counts}
+    if gt is not None and received:
+        # The i-th recorded observation is the i-th annotation file: stamps -> frames.
+        frame_of = {round(t, 6): i for i, t in enumerate(observation_stamps(mcap_path))}
+        stamps = [t for t in sorted(received) if round(t, 6) in frame_of]
+        idx = np.array([frame_of[round(t, 6)] for t in stamps], dtype=int)
+        pred = np.stack([received[s] for s in stamps])
+        truth = gt['kp3d'][idx]
+        report['mpjpe_mm'] = float(metrics.mpjpe(pred, truth).mean())
+        report['pa_mpjpe_mm'] = float(metrics.pa_mpjpe(pred, truth).mean())
+        report['mrpe_mm'] = float(metrics.mrpe(pred, truth).mean())
+        report['mrpe_scaled_mm'] = float(metrics.scale_aligned_mrpe(pred, truth).mean())
+        if planes:
+            n, _ = convert.msg_to_plane(planes[-1])
+            report['normal_err_deg'] = metrics.normal_angle_deg(n, gt['plane_normal'])
+        if cams:
+            f = float(cams[-1].k[0])
+            report['focal_err_pct'] = 100.0 * abs(f - gt['K'][0, 0]) / gt['K'][0, 0]
+    return report
+
+
+def observation_stamps(path):
+    """Header stamps (s) of the recorded observations, in order."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    out = []
+    with open(path, 'rb') as fh:
+        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+        for _, _, _, msg in reader.iter_decoded_messages(topics=['/observation']):
+            out.append(msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9)
+    return out
+
+
+def mcap_counts(path):
+    """Messages per topic of an MCAP file (read back with the mcap-ros2 decoder)."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    counts = {}
+    if not Path(path).is_file():
+        return counts
+    with open(path, 'rb') as fh:
+        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+        for _, channel, _, _ in reader.iter_decoded_messages():
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+    return counts
+
+
+def format_report(r):
+    def f(x, unit='', fmt='{:.1f}'):
+        return 'n/a' if x is None else fmt.format(x) + unit
+    return '\n'.join([
+        f'frames in/out: {r["frames_in"]}/{r["frames_out"]}   output rate '
+        f'{f(r["output_fps"], " fps")}   latency p50 {f(r["latency_p50_ms"], " ms")}, '
+        f'p99 {f(r["latency_p99_ms"], " ms")}',
+        f'accuracy: MPJPE {f(r["mpjpe_mm"], " mm")}, PA-MPJPE '
+        f'{f(r.get("pa_mpjpe_mm"), " mm")}, MRPE {f(r["mrpe_mm"], " mm")} (scale-aligned '
+        f'{f(r["mrpe_scaled_mm"], " mm")}), normal {f(r["normal_err_deg"], " deg", "{:.2f}")}'
+        f', focal {f(r["focal_err_pct"], " %", "{:.2f}")}',
+        f'MCAP: {r["mcap"]}',
+        '  ' + ', '.join(f'{k}: {v}' for k, v in sorted(r['mcap_messages'].items()))])

@@ -1,0 +1,119 @@
+"""keypoint_ingestion: raw 2D detections (topic) or an annotation folder (file source) ->
+paired observations (real person, reflection) on ``observation``."""
+
+import numpy as np
+from geometry_msgs.msg import PolygonStamped
+from rclpy.node import Node
+
+from mirror_pose_ros.body.keypoints import coco17_to_body25
+from mirror_pose_ros.geometry.calibration import pairs_from_frames
+from mirror_pose_ros.geometry.roles import assign_roles, mirror_in_detector_labels
+from mirror_pose_ros.geometry.vanishing import IncrementalVanishingPoint, \
+    mirror_correspondences
+from mirror_pose_ros.io.annotations import read_folder
+from mirror_pose_ros.ros import common, convert
+from mirror_pose_ros.body import keypoints as kpfmt
+
+
+class KeypointIngestion(Node):
+    def __init__(self, **kwargs):
+        super().__init__('keypoint_ingestion', **kwargs)
+        self.p = common.declare(self, {
+            'source': ('topic', 'topic (subscribe keypoints) or folder (read JSON files)',
+                       common.one_of('topic', 'folder')),
+            'folder': ('', 'annotation folder for source=folder', None),
+            'rate': (30.0, 'frames per second published from a folder', common.positive),
+            'format': ('body25', 'keypoint format of the input topic',
+                       common.one_of('body25', 'coco17')),
+            'min_confidence': (0.1, 'keypoints below this confidence are dropped',
+                               common.non_negative),
+            'frame_id': ('camera_optical', 'frame of the published observations', None),
+            'wait_for_subscribers': (0, 'folder source: wait until this many subscribers '
+                                     'listen to observation before publishing',
+                                     common.non_negative),
+        })
+        self.pub = self.create_publisher(PolygonStamped, 'observation', common.STREAM)
+        self.diag = self.create_publisher(common.DiagnosticArray, 'diagnostics', 10)
+        self.vp = IncrementalVanishingPoint()
+        self.dropped = 0
+        self.published = 0
+        self.last_stamp = None
+        if self.p['source'] == 'folder':
+            frames, errors = read_folder(self.p['folder'])
+            for e in errors:
+                self.get_logger().warning(f'skipped {e["file"]}: {e["reason"]}')
+            self.pairs, _, pair_errors = pairs_from_frames(frames)
+            for e in pair_errors:
+                self.get_logger().warning(f'frame {e["frame"]}: {e["reason"]}')
+            self.index = 0
+            self.t0 = None
+            self.timer = self.create_timer(1.0 / self.p['rate'], self.publish_next)
+            self.get_logger().info(f'publishing {len(self.pairs)} frames from '
+                                   f'{self.p["folder"]} at {self.p["rate"]} fps')
+        else:
+            self.create_subscription(PolygonStamped, 'keypoints', self.on_keypoints,
+                                     common.STREAM)
+
+    def _clean(self, kp):
+        kp = np.array(kp, dtype=np.float64)
+        kp[kp[:, 2] < self.p['min_confidence']] = 0.0
+        return kp
+
+    def publish_next(self):
+        if self.t0 is None:
+            if self.pub.get_subscription_count() < self.p['wait_for_subscribers']:
+                return
+            self.t0 = self.get_clock().now().nanoseconds * 1e-9
+        if self.index >= len(self.pairs):
+            self.timer.cancel()
+            self.get_logger().info(f'finished: {self.published} observations published')
+            return
+        name, real, mirror = self.pairs[self.index]
+        stamp = convert.sec_to_stamp(self.t0 + self.index / self.p['rate'])
+        self.index += 1
+        self.pub.publish(convert.people_to_polygon([self._clean(real), self._clean(mirror)],
+                                                   stamp, self.p['frame_id']))
+        self.published += 1
+
+    def on_keypoints(self, msg):
+        stamp = convert.stamp_to_sec(msg.header.stamp)
+        try:
+            people = convert.polygon_to_people(msg, self.p['format'])
+        except ValueError as exc:
+            return self._drop(msg, str(exc))
+        if self.last_stamp is not None and stamp <= self.last_stamp:
+            return self._drop(msg, f'stamp {stamp:.3f} not after the previous one')
+        if self.p['format'] == 'coco17':
+            people = [coco17_to_body25(kp) for kp in people]
+        people = [self._clean(kp) for kp in people]
+        people = [kp for kp in people if (kp[:, 2] > 0).sum() >= 4]
+        if len(people) < 2:
+            return self._drop(msg, f'{len(people)} person(s) with keypoints: need the person '
+                              'and the reflection')
+        v0 = None if self.vp.estimate is None else self.vp.estimate.v
+        roles = assign_roles(people, v0=v0)
+        if not roles:
+            return self._drop(msg, 'no person/reflection pair found')
+        role = roles[0]
+        real, mirror = people[role.real], mirror_in_detector_labels(role, people)
+        a, b, w = mirror_correspondences(real[None], mirror[None], kpfmt.FLIP['body25'])
+        self.vp.add(a, b, w)
+        self.last_stamp = stamp
+        self.pub.publish(convert.people_to_polygon([real, mirror], msg.header.stamp,
+                                                   msg.header.frame_id or self.p['frame_id']))
+        self.published += 1
+
+    def _drop(self, msg, reason):
+        self.dropped += 1
+        self.get_logger().warning(f'keypoints dropped: {reason}')
+        self.diag.publish(common.diagnostic(self, msg.header.stamp, common.WARN, reason,
+                                            {'dropped': self.dropped,
+                                             'published': self.published}))
+
+
+def main(args=None):
+    common.spin_node(KeypointIngestion, args)
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,66 @@
+"""mcap_player: publishes an MCAP's messages onto their topics, at the recorded timing
+scaled by ``rate`` (0: as fast as possible)."""
+
+import time
+
+from mcap.reader import make_reader
+from rclpy.node import Node
+from rclpy.serialization import deserialize_message
+
+from mirror_pose_ros.ros import common
+from mirror_pose_ros.ros.msgdefs import import_message
+
+
+class McapPlayer(Node):
+    def __init__(self, **kwargs):
+        super().__init__('mcap_player', **kwargs)
+        self.p = common.declare(self, {
+            'input': ('capture.mcap', 'MCAP file to play', None),
+            'topics': (['observation', 'camera_info', 'mirror/plane'],
+                       'topics to publish (the inputs, to replay through the pipeline)', None),
+            'rate': (1.0, 'playback speed factor; 0: as fast as possible',
+                     common.non_negative),
+            'start_delay': (1.0, 'seconds to wait for subscribers before playing',
+                            common.non_negative),
+        })
+        self.pubs, self.sent = {}, 0
+        self.timer = self.create_timer(self.p['start_delay'] or 0.01, self.play)
+
+    def play(self):
+        self.timer.cancel()
+        wanted = {self.resolve_topic_name(t) for t in self.p['topics']}
+        with open(self.p['input'], 'rb') as fh:
+            reader = make_reader(fh)
+            summary = reader.get_summary()
+            channels = {c.id: c for c in summary.channels.values()}
+            schemas = summary.schemas
+            t_first = wall0 = None
+            for schema, channel, message in reader.iter_messages():
+                if channel.topic not in wanted:
+                    continue
+                type_name = schemas[channel.schema_id].name.replace('/', '/msg/', 1)
+                if channel.topic not in self.pubs:
+                    qos = common.LATCHED if channel.topic.endswith(
+                        ('camera_info', 'mirror/plane')) else common.STREAM
+                    self.pubs[channel.topic] = (self.create_publisher(
+                        import_message(type_name), channel.topic, qos),
+                        import_message(type_name))
+                    time.sleep(0.2)  # let the new publisher match
+                pub, cls = self.pubs[channel.topic]
+                if self.p['rate'] > 0:
+                    if t_first is None:
+                        t_first, wall0 = message.log_time, time.monotonic()
+                    due = wall0 + (message.log_time - t_first) * 1e-9 / self.p['rate']
+                    time.sleep(max(0.0, due - time.monotonic()))
+                pub.publish(deserialize_message(message.data, cls))
+                self.sent += 1
+        del channels
+        self.get_logger().info(f'played {self.sent} messages from {self.p["input"]}')
+
+
+def main(args=None):
+    common.spin_node(McapPlayer, args)
+
+
+if __name__ == '__main__':
+    main()

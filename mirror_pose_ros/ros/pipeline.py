@@ -1,0 +1,67 @@
+"""pipeline: ingestion, calibration, fitting (and optionally the recorder) composed in one
+process with a multi-threaded executor."""
+
+import argparse
+import sys
+
+from rclpy.parameter import Parameter
+
+
+def build_nodes(folder=None, focal=0.0, record=None, rate=30.0, image_size=(1920, 1080)):
+    from mirror_pose_ros.ros.keypoint_ingestion import KeypointIngestion
+    from mirror_pose_ros.ros.mcap_recorder import McapRecorder
+    from mirror_pose_ros.ros.mirror_calibration import MirrorCalibration
+    from mirror_pose_ros.ros.pose_fitting import PoseFitting
+
+    def params(**kw):
+        return [Parameter(k, value=v) for k, v in kw.items()]
+    nodes = []
+    if record:
+        nodes.append(McapRecorder(parameter_overrides=params(output=record)))
+    nodes.append(PoseFitting())
+    nodes.append(MirrorCalibration(parameter_overrides=params(
+        focal=float(focal), image_width=image_size[0], image_height=image_size[1])))
+    nodes.append(KeypointIngestion(parameter_overrides=params(
+        source='folder' if folder else 'topic', folder=folder or '', rate=float(rate))))
+    return nodes
+
+
+def main(args=None):
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+
+    from mirror_pose_ros.ros.env import apply_ros_safety
+
+    parser = argparse.ArgumentParser(prog='pipeline', description=__doc__.split('\n')[0])
+    parser.add_argument('--folder', help='annotation folder to stream (default: subscribe to '
+                        'the keypoints topic)')
+    parser.add_argument('--focal', type=float, default=0.0, help='known focal length (px)')
+    parser.add_argument('--rate', type=float, default=30.0, help='frames/s from a folder')
+    parser.add_argument('--record', metavar='MCAP', help='also record to this MCAP file')
+    parser.add_argument('--image-size', type=int, nargs=2, default=(1920, 1080))
+    argv = sys.argv[1:] if args is None else args
+    ros_args = argv[argv.index('--ros-args'):] if '--ros-args' in argv else []
+    opts = parser.parse_args([a for a in argv if a not in ros_args])
+    apply_ros_safety()
+    rclpy.init(args=ros_args or None)
+    nodes = []
+    try:
+        nodes = build_nodes(opts.folder, opts.focal, opts.record, opts.rate,
+                            tuple(opts.image_size))
+        executor = MultiThreadedExecutor(num_threads=4)
+        for n in nodes:
+            executor.add_node(n)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        for n in nodes:
+            if hasattr(n, 'close'):
+                n.close()
+            n.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

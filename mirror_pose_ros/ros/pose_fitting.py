@@ -1,0 +1,199 @@
+"""pose_fitting: fits every paired observation, warm-started from the previous frame's
+solution (one beta and plane per stream); publishes SMPL parameters, 3D keypoints, markers
+and diagnostics."""
+
+import time
+
+import numpy as np
+import torch
+from geometry_msgs.msg import Point, PolygonStamped, PoseArray, PoseStamped
+from rclpy.node import Node
+from sensor_msgs.msg import CameraInfo, JointState
+from std_msgs.msg import ColorRGBA
+from visualization_msgs.msg import Marker, MarkerArray
+
+from mirror_pose_ros.body import keypoints as kpfmt
+from mirror_pose_ros.body.io import load_body_model
+from mirror_pose_ros.fitting.fitter import MirrorFitter
+from mirror_pose_ros.ros import common, convert
+
+
+class PoseFitting(Node):
+    def __init__(self, **kwargs):
+        super().__init__('pose_fitting', **kwargs)
+        self.p = common.declare(self, {
+            'method': ('reflect', 'formulation: reflect, paper or single',
+                       common.one_of('reflect', 'paper', 'single')),
+            'model': ('', 'SMPL model file; empty: the embedded model', None),
+            'height': (0.0, "subject's stature in metres; 0: unknown", common.non_negative),
+            'reset_gap_s': (1.0, 'a gap in stamps longer than this resets the warm start',
+                            common.positive),
+            'mesh_every': (30, 'publish the mesh marker every N frames (0: never)',
+                           common.non_negative),
+            'mesh_faces': (4000, 'faces of the published mesh marker (a uniform subset of '
+                           'the model\'s; 0: all)', common.non_negative),
+            'frame_id': ('camera_optical', 'frame of the outputs', None),
+        })
+        torch.set_num_threads(1)
+        self.model = load_body_model(self.p['model'] or None)
+        faces = self.model.faces.numpy()
+        step = max(1, len(faces) // self.p['mesh_faces']) if self.p['mesh_faces'] else 1
+        self.faces = faces[::step]  # a marker of all 27k triangles costs ~0.3 s to build
+        self.camera = self.size = self.normal = None
+        self.fitter = None
+        self.last_stamp = None
+        self.frames = self.dropped = 0
+        self.waiting = []  # observations that arrived before camera_info (at most 30)
+        self.pub = {
+            'smpl': self.create_publisher(JointState, 'fit/smpl', common.STREAM),
+            'joints': self.create_publisher(PoseArray, 'fit/joints3d', common.STREAM),
+            'mirror_joints': self.create_publisher(PoseArray, 'fit/mirror_joints3d',
+                                                   common.STREAM),
+            'markers': self.create_publisher(MarkerArray, 'fit/markers', common.STREAM),
+            'plane': self.create_publisher(PoseStamped, 'fit/mirror_plane', common.STREAM),
+            'diag': self.create_publisher(common.DiagnosticArray, 'diagnostics', 10),
+        }
+        self.create_subscription(CameraInfo, 'camera_info', self.on_camera, common.LATCHED)
+        self.create_subscription(PoseStamped, 'mirror/plane', self.on_plane, common.LATCHED)
+        self.create_subscription(PolygonStamped, 'observation', self.on_observation,
+                                 common.STREAM)
+
+    def on_camera(self, msg):
+        try:
+            camera, size = convert.msg_to_camera(msg)
+        except ValueError as exc:
+            self._warn(msg.header.stamp, f'camera_info ignored: {exc}')
+            return
+        if self.camera is None or self.size != size:
+            self.camera, self.size = camera, size
+            self._new_fitter()
+        elif not np.allclose(camera.K, self.camera.K, rtol=1e-6):
+            # A refined focal: keep the stream (a large jump restarts it).
+            big = abs(camera.focal - self.camera.focal) > 0.05 * self.camera.focal
+            self.camera = camera
+            if big:
+                self._new_fitter()
+            else:
+                self.fitter.set_camera(camera)
+
+    def on_plane(self, msg):
+        normal, _ = convert.msg_to_plane(msg)
+        if np.all(np.isfinite(normal)) and np.linalg.norm(normal) > 0.5:
+            self.normal = normal / np.linalg.norm(normal)
+            if self.fitter is not None:  # a new prior; the warm start stays
+                self.fitter.normal_prior = self.normal
+
+    def _new_fitter(self):
+        if self.camera is None:
+            return
+        height = self.p['height'] or None
+        self.fitter = MirrorFitter(self.model, self.camera, self.p['method'],
+                                   normal_prior=self.normal, height=height)
+        self.get_logger().info(f'fitter ready: focal {self.camera.focal:.0f} px, normal '
+                               f'{None if self.normal is None else np.round(self.normal, 3)}')
+        waiting, self.waiting = self.waiting, []
+        for msg in waiting:
+            self.on_observation(msg)
+
+    def on_observation(self, msg):
+        t0 = time.perf_counter()
+        if self.fitter is None:
+            if len(self.waiting) < 30:
+                self.waiting.append(msg)
+                return None
+            return self._warn(msg.header.stamp, 'no camera_info yet: frame dropped')
+        try:
+            obs = convert.msg_to_observation(msg, self.size)
+        except ValueError as exc:
+            return self._warn(msg.header.stamp, f'observation dropped: {exc}')
+        stamp = obs.stamp
+        if self.last_stamp is not None and stamp <= self.last_stamp:
+            return self._warn(msg.header.stamp, f'stamp {stamp:.3f} not after the previous '
+                              f'{self.last_stamp:.3f}: frame dropped')
+        if self.last_stamp is not None and stamp - self.last_stamp > self.p['reset_gap_s']:
+            self.fitter.reset()  # track lost: cold start
+        self.last_stamp = stamp
+        try:
+            res = self.fitter.fit_frame(obs, self.fitter.previous_state)
+        except ValueError as exc:
+            self.fitter.previous_state = None
+            return self._warn(msg.header.stamp, f'frame not fitted: {exc}')
+        self.frames += 1
+        self._publish(msg.header.stamp, res)
+        now = self.get_clock().now().nanoseconds * 1e-9
+        self.pub['diag'].publish(common.diagnostic(self, msg.header.stamp, common.OK, 'fitted', {
+            'residual_px_real': f'{res.reproj_px_real:.2f}',
+            'residual_px_mirror': f'{res.reproj_px_mirror or 0:.2f}',
+            'iterations': res.iterations, 'fit_ms': f'{res.time_ms:.1f}',
+            'latency_ms': f'{1000 * (now - stamp):.1f}',
+            'callback_ms': f'{1000 * (time.perf_counter() - t0):.1f}',
+            'frames': self.frames, 'frames_dropped': self.dropped}))
+
+    def _publish(self, stamp, res):
+        fid = self.p['frame_id']
+        self.pub['smpl'].publish(convert.smpl_to_msg(res.real, res.mirror, stamp, fid))
+        self.pub['joints'].publish(convert.points_to_pose_array(res.keypoints, stamp, fid))
+        if res.mirror_keypoints is not None:
+            self.pub['mirror_joints'].publish(convert.points_to_pose_array(
+                res.mirror_keypoints, stamp, fid))
+        if res.plane_normal is not None:
+            self.pub['plane'].publish(convert.plane_to_msg(res.plane_normal, res.plane_offset,
+                                                           stamp, fid))
+        markers = [self._skeleton(0, res.keypoints, (0.2, 0.8, 0.2), stamp)]
+        if res.mirror_keypoints is not None:
+            markers.append(self._skeleton(1, res.mirror_keypoints, (1.0, 0.55, 0.1), stamp))
+        if self.p['mesh_every'] and self.frames % self.p['mesh_every'] == 1:
+            markers.append(self._mesh(2, res.real, (0.2, 0.8, 0.2), stamp))
+        if res.plane_normal is not None:
+            markers.append(self._plane(3, res, stamp))
+        self.pub['markers'].publish(MarkerArray(markers=markers))
+
+    def _marker(self, mid, kind, colour, stamp):
+        m = Marker(type=kind, id=mid, action=Marker.ADD, ns='mirror_pose')
+        m.header.stamp, m.header.frame_id = stamp, self.p['frame_id']
+        m.pose.orientation.w = 1.0
+        m.color = ColorRGBA(r=colour[0], g=colour[1], b=colour[2], a=1.0)
+        m.scale.x = m.scale.y = m.scale.z = 1.0
+        return m
+
+    def _skeleton(self, mid, kp, colour, stamp):
+        m = self._marker(mid, Marker.LINE_LIST, colour, stamp)
+        m.scale.x = 0.02
+        m.points = [Point(x=float(kp[i][0]), y=float(kp[i][1]), z=float(kp[i][2]))
+                    for a, b in kpfmt.edges('body25') for i in (a, b)]
+        return m
+
+    def _mesh(self, mid, params, colour, stamp):
+        t = {k: torch.as_tensor(getattr(params, k), dtype=torch.float32)[None]
+             for k in ('betas', 'body_pose', 'global_orient', 'transl')}
+        with torch.no_grad():
+            v = self.model(**t, return_vertices=True).vertices[0].numpy()
+        m = self._marker(mid, Marker.TRIANGLE_LIST, colour, stamp)
+        tri = v[self.faces.reshape(-1)]
+        m.points = [Point(x=float(x), y=float(y), z=float(z)) for x, y, z in tri]
+        return m
+
+    def _plane(self, mid, res, stamp):
+        m = self._marker(mid, Marker.CUBE, (0.6, 0.8, 1.0), stamp)
+        m.color.a = 0.3
+        centre = res.keypoints.mean(0)
+        n = res.plane_normal
+        p = centre - (centre @ n - res.plane_offset) * n
+        m.pose = convert.plane_to_msg(n, 0.0, stamp).pose
+        m.pose.position = Point(x=float(p[0]), y=float(p[1]), z=float(p[2]))
+        m.scale.x, m.scale.y, m.scale.z = 1.6, 2.0, 0.01
+        return m
+
+    def _warn(self, stamp, text):
+        self.dropped += 1
+        self.get_logger().warning(text)
+        self.pub['diag'].publish(common.diagnostic(self, stamp, common.WARN, text, {
+            'frames': self.frames, 'frames_dropped': self.dropped}))
+
+
+def main(args=None):
+    common.spin_node(PoseFitting, args)
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,152 @@
+"""The nodes as separate processes exchanging real messages over DDS (loopback only)."""
+
+import os
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from mirror_pose_ros.ros.demo import run_demo
+
+
+@pytest.fixture(scope='module')
+def demo(tmp_path_factory):
+    out = tmp_path_factory.mktemp('demo')
+    return out, run_demo(out, seed=3, frames=30, rate=30.0, log=lambda m: None)
+
+
+def test_pipeline_end_to_end_and_mcap_readback(demo):
+    out, report = demo
+    assert report['frames_in'] == 30 and report['frames_out'] == 30
+    counts = report['mcap_messages']
+    assert counts['/observation'] == 30 and counts['/fit/smpl'] == 30
+    assert counts['/fit/joints3d'] == 30 and counts['/camera_info'] >= 1
+    # Sanity of the live path on a 30-frame clip (the focal comes from the mirror edges and
+    # the normal from the incremental v0); `mirror-pose demo` reports the full figures.
+    assert report['pa_mpjpe_mm'] < 60.0 and report['normal_err_deg'] < 3.0
+    assert report['focal_err_pct'] < 3.0
+    # rosbags reads the same file (rosbag2-style MCAP: ros2msg schemas, cdr).
+    from rosbags.highlevel import AnyReader
+    from pathlib import Path
+    with AnyReader([Path(report['mcap'])]) as reader:
+        seen = {}
+        for conn, _, raw in reader.messages():
+            msg = reader.deserialize(raw, conn.msgtype)
+            seen[conn.topic] = seen.get(conn.topic, 0) + 1
+            if conn.topic == '/fit/smpl':
+                assert len(msg.name) == 170 and msg.name[0] == 'betas_0'
+    assert seen == counts
+
+
+def _publisher_node():
+    import rclpy
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    return context, rclpy.create_node('fault_injector', context=context)
+
+
+def test_ingestion_survives_bad_keypoint_messages(tmp_path):
+    """Wrong point counts, NaN, one person, three people, repeated stamps: warned, skipped,
+    and the node keeps publishing good frames."""
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import PolygonStamped
+    from rclpy.executors import SingleThreadedExecutor
+
+    from mirror_pose_ros.body.io import load_body_model
+    from mirror_pose_ros.ros import common, convert
+    from mirror_pose_ros.synth.scene import make_scene
+
+    scene = make_scene(load_body_model(), np.random.default_rng(1), frames=10)
+    proc = subprocess.Popen([sys.executable, '-m', 'mirror_pose_ros.ros.keypoint_ingestion'],
+                            env=dict(os.environ), stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT)
+    context, node = _publisher_node()
+    try:
+        got, warnings = [], []
+        node.create_subscription(PolygonStamped, 'observation', lambda m: got.append(m),
+                                 common.STREAM)
+        node.create_subscription(DiagnosticArray, 'diagnostics',
+                                 lambda m: warnings.extend(s.message for s in m.status), 50)
+        pub = node.create_publisher(PolygonStamped, 'keypoints', common.STREAM)
+        ex = SingleThreadedExecutor(context=context)
+        ex.add_node(node)
+        deadline = time.time() + 30
+        while pub.get_subscription_count() < 1 and time.time() < deadline:
+            ex.spin_once(timeout_sec=0.1)
+        time.sleep(0.5)
+        t = 100.0
+        for i in range(4):  # good frames first: the node accumulates the mirror's v0
+            t += 0.1
+            pub.publish(convert.people_to_polygon([scene.kp2d[i], scene.mirror_kp2d[i]],
+                                                  convert.sec_to_stamp(t)))
+        nan = scene.kp2d[5].copy()
+        nan[2, 0] = np.nan
+        bad = [
+            [scene.kp2d[4][:24]],                       # wrong number of points
+            [nan, scene.mirror_kp2d[5]],                # NaN
+            [scene.kp2d[6]],                            # one person only
+        ]
+        for people in bad:
+            t += 0.1
+            pub.publish(convert.people_to_polygon(people, convert.sec_to_stamp(t)))
+        pub.publish(convert.people_to_polygon([scene.kp2d[7], scene.mirror_kp2d[7]],
+                                              convert.sec_to_stamp(100.4)))  # out of order
+        pub.publish(convert.people_to_polygon(
+            [np.zeros((25, 3)), scene.mirror_kp2d[8], scene.kp2d[8]],
+            convert.sec_to_stamp(t + 1)))  # three people (one empty), reflection first
+        deadline = time.time() + 15
+        while time.time() < deadline and (len(got) < 5 or len(warnings) < 4):
+            ex.spin_once(timeout_sec=0.1)
+        assert proc.poll() is None, 'the node must keep running'
+        # Four good frames and the three-person one pass, in the right roles.
+        assert len(got) == 5
+        last = convert.msg_to_observation(got[-1], (1920, 1080))
+        vis = last.real[:, 2] > 0
+        assert np.allclose(last.real[vis, :2], scene.kp2d[8][vis, :2], atol=1e-3)
+        text = ' | '.join(warnings)
+        for expected in ('whole number', 'NaN', 'need the person and the reflection',
+                         'not after the previous'):
+            assert expected in text
+    finally:
+        proc.send_signal(2)
+        proc.wait(timeout=15)
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+
+def test_fitting_ignores_zero_focal_camera_info():
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.executors import SingleThreadedExecutor
+    from sensor_msgs.msg import CameraInfo
+
+    from mirror_pose_ros.ros import common
+
+    proc = subprocess.Popen([sys.executable, '-m', 'mirror_pose_ros.ros.pose_fitting'],
+                            env=dict(os.environ), stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT)
+    context, node = _publisher_node()
+    try:
+        warnings = []
+        node.create_subscription(DiagnosticArray, 'diagnostics',
+                                 lambda m: warnings.extend(s.message for s in m.status), 50)
+        pub = node.create_publisher(CameraInfo, 'camera_info', common.LATCHED)
+        ex = SingleThreadedExecutor(context=context)
+        ex.add_node(node)
+        deadline = time.time() + 40
+        while pub.get_subscription_count() < 1 and time.time() < deadline:
+            ex.spin_once(timeout_sec=0.1)
+        pub.publish(CameraInfo(width=1920, height=1080, k=[0.0] * 9))
+        deadline = time.time() + 10
+        while time.time() < deadline and not warnings:
+            ex.spin_once(timeout_sec=0.1)
+        assert any('camera_info ignored' in w for w in warnings)
+        assert proc.poll() is None
+    finally:
+        proc.send_signal(2)
+        proc.wait(timeout=15)
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
