@@ -38,7 +38,9 @@ class McapPlayer(Node):
             for schema, channel, message in reader.iter_messages():
                 if channel.topic not in wanted:
                     continue
-                type_name = schemas[channel.schema_id].name.replace('/', '/msg/', 1)
+                type_name = schemas[channel.schema_id].name
+                if '/msg/' not in type_name:  # 'pkg/Type' written by other tools
+                    type_name = type_name.replace('/', '/msg/', 1)
                 if channel.topic not in self.pubs:
                     qos = common.LATCHED if channel.topic.endswith(
                         ('camera_info', 'mirror/plane')) else common.STREAM

@@ -37,7 +37,7 @@ class McapRecorder(Node):
             if name not in self.pending or not types:
                 continue
             type_name = types[0]
-            schema = self.writer.register_schema(name=type_name.replace('/msg/', '/'),
+            schema = self.writer.register_schema(name=type_name,  # as rosbag2: pkg/msg/Type
                                                  encoding='ros2msg',
                                                  data=message_definition(type_name).encode())
             channel = self.writer.register_channel(topic=name, message_encoding='cdr',

@@ -150,3 +150,50 @@ def test_fitting_ignores_zero_focal_camera_info():
         proc.wait(timeout=15)
         node.destroy_node()
         rclpy.try_shutdown(context=context)
+
+
+def _joints_by_stamp(path):
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    out = {}
+    with open(path, 'rb') as fh:
+        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+        for _, _, _, msg in reader.iter_decoded_messages(topics=['/fit/joints3d']):
+            t = round(msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9, 6)
+            out[t] = np.array([(p.position.x, p.position.y, p.position.z) for p in msg.poses])
+    return out
+
+
+def test_replaying_recorded_inputs_reproduces_the_outputs(demo, tmp_path):
+    """The recorded inputs (observation, camera_info, mirror/plane) played back at the
+    recorded timing through a fresh fitting node give the recorded outputs again."""
+    out, report = demo
+    env = dict(os.environ)
+    replay = tmp_path / 'replay.mcap'
+    cmds = {
+        'recorder': [sys.executable, '-m', 'mirror_pose_ros.ros.mcap_recorder', '--ros-args',
+                     '-p', f'output:={replay}', '-p', 'topics:=["fit/joints3d"]'],
+        'fitting': [sys.executable, '-m', 'mirror_pose_ros.ros.pose_fitting'],
+    }
+    procs = {k: subprocess.Popen(v, env=env, stdout=subprocess.DEVNULL,
+                                 stderr=subprocess.DEVNULL) for k, v in cmds.items()}
+    try:
+        time.sleep(4.0)  # the fitting node loads its model
+        player = subprocess.Popen([sys.executable, '-m', 'mirror_pose_ros.ros.mcap_player',
+                                   '--ros-args', '-p', f'input:={report["mcap"]}', '-p',
+                                   'start_delay:=2.0'], env=env, stdout=subprocess.DEVNULL,
+                                  stderr=subprocess.DEVNULL)
+        time.sleep(12.0)
+        player.send_signal(2)
+        player.wait(timeout=15)
+    finally:
+        for name in ('recorder', 'fitting'):
+            procs[name].send_signal(2)
+            procs[name].wait(timeout=15)
+    original = _joints_by_stamp(report['mcap'])
+    replayed = _joints_by_stamp(replay)
+    common = sorted(set(original) & set(replayed))
+    assert len(common) == len(original) == 30
+    diff = np.array([np.abs(original[t] - replayed[t]).max() for t in common])
+    # Same inputs, same order, same warm-start path: equal to float32 round-off.
+    assert np.median(diff) < 1e-3 and diff.max() < 5e-3, diff
