@@ -25,7 +25,7 @@ $(STAMP): requirements.txt requirements-dev.txt requirements-build.txt setup.py
 
 demo: $(STAMP)
 	$(ROS_SAFE) $(VENV)/bin/mirror-pose model-info
-	$(ROS_SAFE) $(VENV)/bin/mirror-pose bench --quick
+	$(ROS_SAFE) $(VENV)/bin/mirror-pose demo
 
 lint: $(STAMP)
 	$(PY) -m flake8 mirror_pose_ros test tools setup.py

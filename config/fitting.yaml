@@ -25,7 +25,7 @@ weights:
 # 'single-view' (each body from its own view, as with a per-view CNN in the paper).
 paper_init: triangulation
 shape_every: 5            # frames between beta refinements in sequences
-reinit_every: 5           # at most one re-initialization (track check) per this many frames
+reinit_every: 5           # the track check (and a re-initialization) at most every N frames
 spike_factor: 10.0        # a frame costing this many times the recent median is refitted cold
 
 stages:

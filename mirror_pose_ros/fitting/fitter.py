@@ -316,10 +316,10 @@ class MirrorFitter:
         far = 0
         if self.method == 'reflect' and self.seq_count - self._last_reinit_check >= \
                 int(self.config.get('reinit_every', 1)):
+            self._last_reinit_check = self.seq_count  # checked at most every N frames
             far = self._far_from_triangulation(obs, state)
         if not spike and far < 3:
             return state, cost, False, 0
-        self._last_reinit_check = self.seq_count
         self._reinit_reason = 'spike' if spike else 'far'
         if spike:
             cold, iters, cold_cost = self._solve(obs, self._data(obs), None)

@@ -40,8 +40,10 @@ def _edges_from_annotation(annots, out):
     return out
 
 
-def run_demo(out_dir=None, annots=None, seed=0, frames=90, rate=30.0, log=print):
-    """Run the demo; returns the report dict."""
+def run_demo(out_dir=None, annots=None, seed=0, frames=90, rate=30.0, log=print,
+             queue_depth=2):
+    """Run the demo; returns the report dict. ``queue_depth``: observations the fitting node
+    queues (2 keeps the latency bounded live; a large value fits every frame)."""
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import PoseArray, PoseStamped
@@ -72,7 +74,7 @@ def run_demo(out_dir=None, annots=None, seed=0, frames=90, rate=30.0, log=print)
     mcap_path = out / 'capture.mcap'
     params = {
         'mcap_recorder': {'output': str(mcap_path)},
-        'pose_fitting': {},
+        'pose_fitting': {'queue_depth': queue_depth},
         'mirror_calibration': {'image_width': size[0], 'image_height': size[1],
                                **({'edges_file': str(edges)} if edges else {})},
         'keypoint_ingestion': {'source': 'folder', 'folder': str(annots), 'rate': rate,

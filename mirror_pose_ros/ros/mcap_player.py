@@ -22,6 +22,7 @@ class McapPlayer(Node):
                      common.non_negative),
             'start_delay': (1.0, 'seconds to wait for subscribers before playing',
                             common.non_negative),
+            'exit_when_done': (True, 'stop the node after the last message', None),
         })
         self.pubs, self.sent = {}, 0
         self.timer = self.create_timer(self.p['start_delay'] or 0.01, self.play)
@@ -33,21 +34,20 @@ class McapPlayer(Node):
             reader = make_reader(fh)
             summary = reader.get_summary()
             channels = {c.id: c for c in summary.channels.values()}
-            schemas = summary.schemas
-            t_first = wall0 = None
-            for schema, channel, message in reader.iter_messages():
-                if channel.topic not in wanted:
+            # Publishers first (and a moment to match), so playback timing is not disturbed.
+            for channel in channels.values():
+                if channel.topic not in wanted or channel.topic in self.pubs:
                     continue
-                type_name = schemas[channel.schema_id].name
+                type_name = summary.schemas[channel.schema_id].name
                 if '/msg/' not in type_name:  # 'pkg/Type' written by other tools
                     type_name = type_name.replace('/', '/msg/', 1)
-                if channel.topic not in self.pubs:
-                    qos = common.LATCHED if channel.topic.endswith(
-                        ('camera_info', 'mirror/plane')) else common.STREAM
-                    self.pubs[channel.topic] = (self.create_publisher(
-                        import_message(type_name), channel.topic, qos),
-                        import_message(type_name))
-                    time.sleep(0.2)  # let the new publisher match
+                cls = import_message(type_name)
+                qos = common.LATCHED if channel.topic.endswith(('camera_info', 'mirror/plane')) \
+                    else common.STREAM
+                self.pubs[channel.topic] = (self.create_publisher(cls, channel.topic, qos), cls)
+            time.sleep(0.5)
+            t_first = wall0 = None
+            for _, channel, message in reader.iter_messages(topics=sorted(self.pubs)):
                 pub, cls = self.pubs[channel.topic]
                 if self.p['rate'] > 0:
                     if t_first is None:
@@ -58,6 +58,9 @@ class McapPlayer(Node):
                 self.sent += 1
         del channels
         self.get_logger().info(f'played {self.sent} messages from {self.p["input"]}')
+        if self.p['exit_when_done']:
+            time.sleep(0.5)  # let the last messages leave
+            self.context.try_shutdown()
 
 
 def main(args=None):

@@ -8,6 +8,7 @@ import numpy as np
 import torch
 from geometry_msgs.msg import Point, PolygonStamped, PoseArray, PoseStamped
 from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, JointState
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
@@ -33,6 +34,9 @@ class PoseFitting(Node):
             'mesh_faces': (4000, 'faces of the published mesh marker (a uniform subset of '
                            'the model\'s; 0: all)', common.non_negative),
             'frame_id': ('camera_optical', 'frame of the outputs', None),
+            'queue_depth': (2, 'observations queued while a fit runs; older ones are dropped '
+                            'so latency stays bounded when fitting is slower than the '
+                            'stream', common.positive),
         })
         torch.set_num_threads(1)
         self.model = load_body_model(self.p['model'] or None)
@@ -42,6 +46,7 @@ class PoseFitting(Node):
         self.camera = self.size = self.normal = None
         self.fitter = None
         self.last_stamp = None
+        self.period = None  # the stream's frame interval (smallest stamp gap seen)
         self.frames = self.dropped = 0
         self.waiting = []  # observations that arrived before camera_info (at most 30)
         self.pub = {
@@ -56,7 +61,8 @@ class PoseFitting(Node):
         self.create_subscription(CameraInfo, 'camera_info', self.on_camera, common.LATCHED)
         self.create_subscription(PoseStamped, 'mirror/plane', self.on_plane, common.LATCHED)
         self.create_subscription(PolygonStamped, 'observation', self.on_observation,
-                                 common.STREAM)
+                                 QoSProfile(depth=self.p['queue_depth'],
+                                            reliability=ReliabilityPolicy.RELIABLE))
 
     def on_camera(self, msg):
         try:
@@ -112,6 +118,12 @@ class PoseFitting(Node):
                               f'{self.last_stamp:.3f}: frame dropped')
         if self.last_stamp is not None and stamp - self.last_stamp > self.p['reset_gap_s']:
             self.fitter.reset()  # track lost: cold start
+        if self.last_stamp is not None and self.period is not None:
+            skipped = int(round((stamp - self.last_stamp) / self.period)) - 1
+            self.dropped += max(skipped, 0)  # frames the queue dropped while we fitted
+        if self.last_stamp is not None and stamp > self.last_stamp:
+            gap = stamp - self.last_stamp
+            self.period = gap if self.period is None else min(self.period, gap)
         self.last_stamp = stamp
         try:
             res = self.fitter.fit_frame(obs, self.fitter.previous_state)

@@ -1,0 +1,34 @@
+import ast
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import yaml
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def test_launch_file_compiles_and_names_the_console_scripts():
+    src = (ROOT / 'launch' / 'pipeline.launch.py').read_text()
+    compile(src, 'pipeline.launch.py', 'exec')
+    names = {n.value for n in ast.walk(ast.parse(src)) if isinstance(n, ast.Constant)}
+    setup = (ROOT / 'setup.py').read_text()
+    for node in ('keypoint_ingestion', 'mirror_calibration', 'pose_fitting', 'mcap_recorder'):
+        assert node in names and f"'{node} = mirror_pose_ros.ros." in setup
+
+
+def test_params_file_matches_the_declared_parameters():
+    params = yaml.safe_load((ROOT / 'config' / 'pipeline.yaml').read_text())
+    fitting = params['pose_fitting']['ros__parameters']
+    assert fitting['method'] == 'reflect' and fitting['mesh_every'] == 30
+    src = (ROOT / 'mirror_pose_ros' / 'ros' / 'pose_fitting.py').read_text()
+    for key in fitting:
+        assert f"'{key}'" in src, key
+
+
+def test_package_xml_is_format_3_with_the_message_dependencies():
+    root = ET.parse(ROOT / 'package.xml').getroot()
+    assert root.get('format') == '3' and root.find('name').text == 'mirror_pose_ros'
+    deps = {e.text for e in root.findall('exec_depend')}
+    assert {'rclpy', 'std_msgs', 'sensor_msgs', 'geometry_msgs', 'visualization_msgs',
+            'diagnostic_msgs'} <= deps
+    assert root.find('export/build_type').text == 'ament_python'
