@@ -11,7 +11,7 @@ import torch
 from mirror_pose_ros.body import keypoints as kpfmt
 from mirror_pose_ros.eval import metrics
 from mirror_pose_ros.fitting.fitter import MirrorFitter, observations_from_scene
-from mirror_pose_ros.fitting.init import normal_from_vanishing_point
+from mirror_pose_ros.geometry.intrinsics import normal_from_vp
 from mirror_pose_ros.geometry.vanishing import estimate_vanishing_point, mirror_correspondences
 from mirror_pose_ros.synth.scene import make_scenes
 from mirror_pose_ros.types import Camera
@@ -274,7 +274,7 @@ def run_focal_sweep(model, scenes, scales=(0.7, 0.8, 0.9, 1.0, 1.1, 1.2, 1.3), n
             prior = normal_prior_for(s, normal)
             if prior is not None and normal == 'vp':  # the normal follows the wrong K
                 a, b, w = mirror_correspondences(s.kp2d, s.mirror_kp2d, kpfmt.FLIP['body25'])
-                prior = normal_from_vanishing_point(estimate_vanishing_point(a, b, w).v, K)
+                prior = normal_from_vp(estimate_vanishing_point(a, b, w).v, K)
             fitter = MirrorFitter(model, Camera(K), 'reflect', normal_prior=prior)
             t0 = time.perf_counter()
             results = fitter.fit_sequence(observations_from_scene(s))

@@ -31,6 +31,9 @@ from mirror_pose_ros.body.limits import body_pose_limits, neutral_body_pose
 from mirror_pose_ros.body.model import flip_pose
 from mirror_pose_ros.fitting import init as finit
 from mirror_pose_ros.fitting.solver import levenberg_marquardt
+from mirror_pose_ros.geometry.intrinsics import normal_from_vp
+from mirror_pose_ros.geometry.vanishing import correspondence_lines, epipolar_distance, \
+    vanishing_point
 from mirror_pose_ros.geometry.camera import project
 from mirror_pose_ros.geometry.mirror import matrix_to_axis_angle, reflect_body_params, \
     reflect_points
@@ -271,7 +274,7 @@ class MirrorFitter:
             for a, b in FLIP25_PAIRS:
                 if min(real[a, 2], real[b, 2], mas[a, 2], mas[b, 2]) <= 0:
                     continue
-                d = finit.epipolar_distance(real[[a, b, a, b], :2], mas[[a, b, b, a], :2], v0)
+                d = epipolar_distance(real[[a, b, a, b], :2], mas[[a, b, b, a], :2], v0)
                 if max(d[0], d[1]) > gate and max(d[2], d[3]) < gate:
                     ma, mb = FLIP25[a], FLIP25[b]
                     real[[a, b], 2] = 0.0
@@ -367,8 +370,7 @@ class MirrorFitter:
         mirror_as_real = obs.mirror[FLIP25]
         both = (obs.real[:, 2] > 0) & (mirror_as_real[:, 2] > 0)
         n = _unit(state['plane'][:, :3])[0].double().numpy()
-        dist = finit.epipolar_distance(obs.real[:, :2], mirror_as_real[:, :2],
-                                       self.camera.K @ n)
+        dist = epipolar_distance(obs.real[:, :2], mirror_as_real[:, :2], self.camera.K @ n)
         both &= dist < self.w.get('epipolar_gate', 40.0) * _person_scale(obs.mirror)
         if both.sum() < 6:
             return 0
@@ -440,10 +442,9 @@ class MirrorFitter:
         both = (obs.real[:, 2] > 0) & (obs.mirror[FLIP25, 2] > 0)
         if both.sum() < 2:
             raise ValueError('fewer than 2 keypoints visible in both views')
-        lines = finit.correspondence_lines(obs.real[both, :2], obs.mirror[FLIP25][both, :2])
-        v0 = finit.vanishing_point(lines, np.minimum(obs.real[both, 2],
-                                                     obs.mirror[FLIP25][both, 2]))
-        return finit.normal_from_vanishing_point(v0, self.camera.K)
+        lines = correspondence_lines(obs.real[both, :2], obs.mirror[FLIP25][both, :2])
+        v0 = vanishing_point(lines, np.minimum(obs.real[both, 2], obs.mirror[FLIP25][both, 2]))
+        return normal_from_vp(v0, self.camera.K)
 
     def _cold_start(self, obs, data):
         if self.method == 'reflect':
@@ -484,7 +485,7 @@ class MirrorFitter:
         both = (obs.real[:, 2] > 0) & (mirror_as_real[:, 2] > 0)
         # Epipolar gate: drop pairs off their line through v0 (swaps, outliers).
         v0 = self.camera.K @ normal
-        dist = finit.epipolar_distance(obs.real[:, :2], mirror_as_real[:, :2], v0)
+        dist = epipolar_distance(obs.real[:, :2], mirror_as_real[:, :2], v0)
         gate = self.w.get('epipolar_gate', 40.0) * float(data.scale_mirror[0])
         consistent = both & (dist < gate)
         for candidate in (consistent, both):  # the gated set, else all pairs

@@ -11,6 +11,7 @@ body is triangulated up to one global scale, which the body's proportions fix.
 import numpy as np
 
 from mirror_pose_ros.body import keypoints as kpfmt
+from mirror_pose_ros.geometry.vanishing import homogeneous
 
 TORSO = [kpfmt.BODY25.index(n) for n in ('neck', 'right_shoulder', 'left_shoulder', 'mid_hip',
                                          'right_hip', 'left_hip')]
@@ -22,54 +23,6 @@ SCALE_SEGMENTS = [(kpfmt.BODY25.index(a), kpfmt.BODY25.index(b)) for a, b in (
     ('right_hip', 'right_knee'), ('left_hip', 'left_knee'), ('right_knee', 'right_ankle'),
     ('left_knee', 'left_ankle'), ('right_shoulder', 'right_elbow'),
     ('left_shoulder', 'left_elbow'), ('neck', 'nose'))]
-
-
-def homogeneous(xy):
-    """(N, 2) -> (N, 3) with w = 1."""
-    return np.concatenate([xy, np.ones((len(xy), 1))], axis=1)
-
-
-def correspondence_lines(real_xy, mirror_xy):
-    """Image lines through each real keypoint and its reflection. (N, 2) x2 -> (N, 3) unit."""
-    lines = np.cross(homogeneous(real_xy), homogeneous(mirror_xy))
-    return lines / np.linalg.norm(lines[:, :2], axis=1, keepdims=True).clip(1e-12)
-
-
-def vanishing_point(lines, weights=None):
-    """Least-squares common point of lines, homogeneous (may be at infinity).
-
-    Args:
-        lines: (N, 3) with unit normals (a^2 + b^2 = 1), so l . v is a point-line distance
-        for v = (x, y, 1); weights: (N,) or None.
-    Returns:
-        (3,) unit vector v with sum_i w_i (l_i . v)^2 minimal.
-    """
-    w = np.ones(len(lines)) if weights is None else np.asarray(weights, dtype=np.float64)
-    # Precondition: points are ~1000 px, so scale the third coordinate for conditioning.
-    s = 1000.0
-    a = lines * np.array([1.0, 1.0, 1.0 / s])[None] * np.sqrt(w)[:, None]
-    v = np.linalg.svd(a)[2][-1]
-    v = v * np.array([1.0, 1.0, 1.0 / s])
-    return v / np.linalg.norm(v)
-
-
-def normal_from_vanishing_point(v0, K):
-    """Unit mirror normal n ~ K^-1 v0 (sign: pointing back towards the camera, n_z < 0)."""
-    n = np.linalg.solve(K, v0)
-    n = n / np.linalg.norm(n)
-    return -n if n[2] > 0 else n
-
-
-def epipolar_distance(real_xy, mirror_xy, v0):
-    """Distance (px) of each reflected point from the line through its real point and v0.
-
-    Every true correspondence lies on a line through the vanishing point of the mirror
-    normal (the mirror's epipolar geometry); a mislabelled pair (a detector's left/right
-    swap, an outlier) usually does not. real_xy, mirror_xy: (N, 2); v0: (3,) -> (N,).
-    """
-    lines = np.cross(homogeneous(real_xy), np.broadcast_to(v0, (len(real_xy), 3)))
-    norm = np.linalg.norm(lines[:, :2], axis=1)
-    return np.abs((homogeneous(mirror_xy) * lines).sum(1)) / np.maximum(norm, 1e-12)
 
 
 def triangulate_with_mirror(real_xy, mirror_xy, K, normal, weights=None):

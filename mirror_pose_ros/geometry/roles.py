@@ -17,7 +17,7 @@ from typing import Optional
 import numpy as np
 
 from mirror_pose_ros.body import keypoints as kpfmt
-from mirror_pose_ros.fitting.init import correspondence_lines, epipolar_distance, \
+from mirror_pose_ros.geometry.vanishing import correspondence_lines, epipolar_distance, \
     vanishing_point
 
 FLIP25 = np.array(kpfmt.FLIP['body25'])

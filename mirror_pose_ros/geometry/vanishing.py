@@ -44,12 +44,48 @@ def segment_errors(a, b, v):
 
 def _weighted_vp(a, b, w):
     """Least-squares point nearest (algebraically) to all segment lines; homogeneous."""
-    lines = np.cross(_h(a), _h(b))
-    lines /= np.maximum(np.linalg.norm(lines[:, :2], axis=1, keepdims=True), 1e-12)
-    s = 1000.0  # conditioning: pixel coordinates are ~1e3
-    m = lines * np.array([1.0, 1.0, 1.0 / s]) * np.sqrt(w)[:, None]
-    v = np.linalg.svd(m)[2][-1] * np.array([1.0, 1.0, 1.0 / s])
+    return vanishing_point(correspondence_lines(a, b), w)
+
+
+def homogeneous(xy):
+    """(N, 2) -> (N, 3) with w = 1."""
+    return np.concatenate([xy, np.ones((len(xy), 1))], axis=1)
+
+
+def correspondence_lines(real_xy, mirror_xy):
+    """Image lines through each real keypoint and its reflection. (N, 2) x2 -> (N, 3) unit."""
+    lines = np.cross(homogeneous(real_xy), homogeneous(mirror_xy))
+    return lines / np.linalg.norm(lines[:, :2], axis=1, keepdims=True).clip(1e-12)
+
+
+def vanishing_point(lines, weights=None):
+    """Least-squares common point of lines, homogeneous (may be at infinity).
+
+    Args:
+        lines: (N, 3) with unit normals (a^2 + b^2 = 1), so l . v is a point-line distance
+        for v = (x, y, 1); weights: (N,) or None.
+    Returns:
+        (3,) unit vector v with sum_i w_i (l_i . v)^2 minimal.
+    """
+    w = np.ones(len(lines)) if weights is None else np.asarray(weights, dtype=np.float64)
+    # Precondition: points are ~1000 px, so scale the third coordinate for conditioning.
+    s = 1000.0
+    a = lines * np.array([1.0, 1.0, 1.0 / s])[None] * np.sqrt(w)[:, None]
+    v = np.linalg.svd(a)[2][-1]
+    v = v * np.array([1.0, 1.0, 1.0 / s])
     return v / np.linalg.norm(v)
+
+
+def epipolar_distance(real_xy, mirror_xy, v0):
+    """Distance (px) of each reflected point from the line through its real point and v0.
+
+    Every true correspondence lies on a line through the vanishing point of the mirror
+    normal (the mirror's epipolar geometry); a mislabelled pair (a detector's left/right
+    swap, an outlier) usually does not. real_xy, mirror_xy: (N, 2); v0: (3,) -> (N,).
+    """
+    lines = np.cross(homogeneous(real_xy), np.broadcast_to(v0, (len(real_xy), 3)))
+    norm = np.linalg.norm(lines[:, :2], axis=1)
+    return np.abs((homogeneous(mirror_xy) * lines).sum(1)) / np.maximum(norm, 1e-12)
 
 
 def refine(a, b, w, v, iters=10):

@@ -32,9 +32,10 @@ def test_triangulation_with_mirror_is_exact_up_to_scale():
 
 def test_vanishing_point_of_correspondences_gives_the_normal():
     pts, refl, n, _ = _scene(1)
-    lines = finit.correspondence_lines(_project(pts), _project(refl))
-    v0 = finit.vanishing_point(lines)
-    est = finit.normal_from_vanishing_point(v0, K)
+    from mirror_pose_ros.geometry.intrinsics import normal_from_vp
+    from mirror_pose_ros.geometry.vanishing import correspondence_lines, vanishing_point
+    v0 = vanishing_point(correspondence_lines(_project(pts), _project(refl)))
+    est = normal_from_vp(v0, K)
     assert abs(abs(est @ n) - 1.0) < 1e-9
 
 
