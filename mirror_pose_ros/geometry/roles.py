@@ -22,6 +22,10 @@ from mirror_pose_ros.geometry.vanishing import correspondence_lines, epipolar_di
 
 FLIP25 = np.array(kpfmt.FLIP['body25'])
 IDENTITY = np.arange(25)
+# Keypoints no detector limb swap moves: the hips and the face's sides.
+CORE = np.isin(np.arange(25), [kpfmt.BODY25.index(n) for n in (
+    'mid_hip', 'left_hip', 'right_hip', 'left_eye', 'right_eye', 'left_ear', 'right_ear',
+    'nose', 'neck')])
 SEGMENTS = [(kpfmt.BODY25.index(a), kpfmt.BODY25.index(b)) for a, b in kpfmt.BODY25_EDGES]
 
 
@@ -52,7 +56,7 @@ def _person_height(kp):
     return max(float(np.ptp(vis[:, 1])) if len(vis) > 1 else 0.0, 1.0)
 
 
-def pair_score(a, b, labelling, v0=None, min_points=4):
+def pair_score(a, b, labelling, v0=None, min_points=4, mask=None):
     """Median epipolar distance (per 1000 px of height) of b's points against a's.
 
     a, b: (25, 3); labelling: index array mapping a's joint i to b's joint. Returns
@@ -60,6 +64,9 @@ def pair_score(a, b, labelling, v0=None, min_points=4):
     """
     bb = b[labelling]
     ok = (a[:, 2] > 0) & (bb[:, 2] > 0)
+    if mask is not None:
+        ok &= mask
+        min_points = min(min_points, 3)
     if ok.sum() < min_points:
         return np.inf, None
     if v0 is None:
@@ -109,10 +116,20 @@ def assign_roles(people, v0=None, max_score=25.0):
             # Detectors label a reflection by its looks, so the flipped labelling is the
             # rule; a near-symmetric pose can fit both, so the whole-body relabelling is
             # taken only when the flipped one is not acceptable at all.
+            score, lab, relabelled, vv = flip, FLIP25, False, vf
             if flip > max_score and same < 0.5 * flip:
-                score, lab, relabelled, vv = same, IDENTITY, True, vs
-            else:
-                score, lab, relabelled, vv = flip, FLIP25, False, vf
+                # Whole-body relabelling, or limb swaps in one view? Decide on the keypoints
+                # no limb swap moves (hips, eyes, ears).
+                # Each against its own labelling's v0 (a v0 fitted to the few core points
+                # alone would fit either labelling).
+                core_flip, _ = pair_score(people[i], people[j], FLIP25,
+                                          vf if v0 is None else v0, mask=CORE)
+                core_same, _ = pair_score(people[i], people[j], IDENTITY,
+                                          vs if v0 is None else v0, mask=CORE)
+                if core_same < core_flip:
+                    score, lab, relabelled, vv = same, IDENTITY, True, vs
+                elif core_flip <= max_score:
+                    score = core_flip
             if score <= max_score:
                 candidates.append((score, i, j, lab, relabelled, vv))
     candidates.sort(key=lambda c: c[0])

@@ -237,8 +237,14 @@ def make_scene(model, rng, frames=60, fps=30.0, motion=None, noise=None, name='s
     betas = betas_for_stature(model, target, rng)
     height = float(stature(model, betas[None])[0])
     pose, lift = motion_sequence(motion, frames, fps, rng)
-    focal = rng.uniform(1000, 2200)
-    K, n, d, orient, transl, up = _place(model, rng, betas, pose, lift, focal)
+    for attempt in range(20):  # a long focal may not fit both bodies: draw another
+        focal = rng.uniform(1000, 2200)
+        try:
+            K, n, d, orient, transl, up = _place(model, rng, betas, pose, lift, focal)
+            break
+        except RuntimeError:
+            if attempt == 19:
+                raise
     t = frames
     bt = torch.as_tensor(betas, dtype=torch.float32).expand(t, -1)
     args = dict(betas=bt, body_pose=torch.as_tensor(pose, dtype=torch.float32),

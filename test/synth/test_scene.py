@@ -63,3 +63,10 @@ def test_motions_respect_joint_limits():
         assert pose.shape == (90, 69) and (pose >= lo - 1e-12).all() and (pose <= hi + 1e-12).all()
         assert np.abs(np.diff(pose, axis=0)).max() < 0.2  # smooth at 30 fps
         assert (lift >= 0).all()
+
+
+def test_every_seed_places_its_scenes(body_model):
+    """Seed 2 once failed to place a long-focal scene: placement now redraws the focal."""
+    for seed in (2, 5):
+        scenes = make_scenes(body_model, seed=seed, sequences=4, frames=4)
+        assert len(scenes) == 4
