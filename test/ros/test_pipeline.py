@@ -209,3 +209,75 @@ def test_replaying_recorded_inputs_reproduces_the_outputs(demo, tmp_path):
     # run itself, so later frames agree within a stated 0.1 m (measured: ~0.04 m).
     assert diff[:8].max() < 1e-3, diff
     assert diff.max() < 0.1, diff
+
+
+def test_fitting_node_restarted_mid_stream_resumes_from_latched_calibration():
+    """Kill the fitting node mid-stream and start it again: the latched camera_info and
+    mirror/plane reach the new process and outputs resume."""
+    import rclpy
+    from geometry_msgs.msg import PolygonStamped
+    from rclpy.executors import SingleThreadedExecutor
+    from sensor_msgs.msg import JointState
+
+    from mirror_pose_ros.body.io import load_body_model
+    from mirror_pose_ros.ros import common, convert
+    from mirror_pose_ros.synth.scene import make_scene
+
+    scene = make_scene(load_body_model(), np.random.default_rng(2), frames=24)
+    env = dict(os.environ)
+    fit_cmd = [sys.executable, '-m', 'mirror_pose_ros.ros.pose_fitting', '--ros-args', '-p',
+               'queue_depth:=50']
+    cal = subprocess.Popen([sys.executable, '-m', 'mirror_pose_ros.ros.mirror_calibration',
+                            '--ros-args', '-p', f'focal:={scene.K[0, 0]}'], env=env,
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    fit = subprocess.Popen(fit_cmd, env=env, stdout=subprocess.DEVNULL,
+                           stderr=subprocess.DEVNULL)
+    context, node = _publisher_node()
+    try:
+        outputs = []
+        node.create_subscription(JointState, 'fit/smpl', lambda m: outputs.append(
+            convert.stamp_to_sec(m.header.stamp)), common.STREAM)
+        pub = node.create_publisher(PolygonStamped, 'observation', common.STREAM)
+        ex = SingleThreadedExecutor(context=context)
+        ex.add_node(node)
+
+        def wait_for_subscribers(count, timeout=40):
+            deadline = time.time() + timeout
+            while pub.get_subscription_count() < count and time.time() < deadline:
+                ex.spin_once(timeout_sec=0.1)
+
+        def stream(frames):
+            for t in frames:
+                pub.publish(convert.people_to_polygon(
+                    [scene.kp2d[t], scene.mirror_kp2d[t]], convert.sec_to_stamp(50 + t / 10)))
+                end = time.time() + 0.1
+                while time.time() < end:
+                    ex.spin_once(timeout_sec=0.02)
+
+        def settle(expected, timeout=30):
+            deadline = time.time() + timeout
+            while len(outputs) < expected and time.time() < deadline:
+                ex.spin_once(timeout_sec=0.1)
+
+        wait_for_subscribers(2)  # calibration and fitting
+        time.sleep(1.0)
+        stream(range(12))
+        settle(12)
+        first = len(outputs)
+        fit.send_signal(2)
+        fit.wait(timeout=15)
+        fit = subprocess.Popen(fit_cmd, env=env, stdout=subprocess.DEVNULL,
+                               stderr=subprocess.DEVNULL)
+        wait_for_subscribers(2)
+        time.sleep(1.0)
+        stream(range(12, 24))
+        settle(first + 12)
+        assert first == 12
+        assert len(outputs) - first == 12, 'the restarted node fits every new frame'
+        assert cal.poll() is None
+    finally:
+        for proc in (fit, cal):
+            proc.send_signal(2)
+            proc.wait(timeout=15)
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
