@@ -43,6 +43,13 @@ def test_pipeline_end_to_end_and_mcap_readback(demo):
     assert seen == counts
 
 
+def _spin_until(executor, done, timeout):
+    """Spin until done() is true or timeout seconds pass."""
+    deadline = time.time() + timeout
+    while not done() and time.time() < deadline:
+        executor.spin_once(timeout_sec=0.1)
+
+
 def _publisher_node():
     import rclpy
     context = rclpy.Context()
@@ -76,9 +83,7 @@ def test_ingestion_survives_bad_keypoint_messages(tmp_path):
         pub = node.create_publisher(PolygonStamped, 'keypoints', common.STREAM)
         ex = SingleThreadedExecutor(context=context)
         ex.add_node(node)
-        deadline = time.time() + 30
-        while pub.get_subscription_count() < 1 and time.time() < deadline:
-            ex.spin_once(timeout_sec=0.1)
+        _spin_until(ex, lambda: pub.get_subscription_count() >= 1, 30)
         time.sleep(0.5)
         t = 100.0
         for i in range(4):  # good frames first: the node accumulates the mirror's v0
@@ -100,9 +105,7 @@ def test_ingestion_survives_bad_keypoint_messages(tmp_path):
         pub.publish(convert.people_to_polygon(
             [np.zeros((25, 3)), scene.mirror_kp2d[8], scene.kp2d[8]],
             convert.sec_to_stamp(t + 1)))  # three people (one empty), reflection first
-        deadline = time.time() + 15
-        while time.time() < deadline and (len(got) < 5 or len(warnings) < 4):
-            ex.spin_once(timeout_sec=0.1)
+        _spin_until(ex, lambda: len(got) >= 5 and len(warnings) >= 4, 15)
         assert proc.poll() is None, 'the node must keep running'
         # Four good frames and the three-person one pass, in the right roles.
         assert len(got) == 5
@@ -139,13 +142,9 @@ def test_fitting_ignores_zero_focal_camera_info():
         pub = node.create_publisher(CameraInfo, 'camera_info', common.LATCHED)
         ex = SingleThreadedExecutor(context=context)
         ex.add_node(node)
-        deadline = time.time() + 40
-        while pub.get_subscription_count() < 1 and time.time() < deadline:
-            ex.spin_once(timeout_sec=0.1)
+        _spin_until(ex, lambda: pub.get_subscription_count() >= 1, 40)
         pub.publish(CameraInfo(width=1920, height=1080, k=[0.0] * 9))
-        deadline = time.time() + 10
-        while time.time() < deadline and not warnings:
-            ex.spin_once(timeout_sec=0.1)
+        _spin_until(ex, lambda: bool(warnings), 10)
         assert any('camera_info ignored' in w for w in warnings)
         assert proc.poll() is None
     finally:
@@ -241,10 +240,8 @@ def test_fitting_node_restarted_mid_stream_resumes_from_latched_calibration():
         ex = SingleThreadedExecutor(context=context)
         ex.add_node(node)
 
-        def wait_for_subscribers(count, timeout=40):
-            deadline = time.time() + timeout
-            while pub.get_subscription_count() < count and time.time() < deadline:
-                ex.spin_once(timeout_sec=0.1)
+        def wait_for_subscribers(count):
+            _spin_until(ex, lambda: pub.get_subscription_count() >= count, 40)
 
         def stream(frames):
             for t in frames:
@@ -254,10 +251,8 @@ def test_fitting_node_restarted_mid_stream_resumes_from_latched_calibration():
                 while time.time() < end:
                     ex.spin_once(timeout_sec=0.02)
 
-        def settle(expected, timeout=30):
-            deadline = time.time() + timeout
-            while len(outputs) < expected and time.time() < deadline:
-                ex.spin_once(timeout_sec=0.1)
+        def settle(expected):
+            _spin_until(ex, lambda: len(outputs) >= expected, 30)
 
         wait_for_subscribers(2)  # calibration and fitting
         time.sleep(1.0)
