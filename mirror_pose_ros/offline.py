@@ -174,8 +174,7 @@ def fit_folder(input_dir, out_dir, model, opts, progress=True):
                                   'reproj_px_mirror': res.reproj_px_mirror,
                                   'quality': quality_score(res, real, mirror),
                                   'ms': res.time_ms,
-                                  'image': next((f.image for f in kept if f.name == fr.name),
-                                                None)})
+                                  'image': fr.image})
                 fitted_now += 1
             if opts.independent:
                 fitter.reset()
