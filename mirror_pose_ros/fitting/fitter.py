@@ -155,6 +155,7 @@ class MirrorFitter:
         self.rest_kp = rest.keypoints[0].numpy().astype(np.float64)
         self.rest_root = rest.rest_root[0].numpy().astype(np.float64)
         self._stature_ids = self._stature_vertices()
+        self.fixed_betas = None
         self.reset()
 
     def set_camera(self, camera):
@@ -166,12 +167,26 @@ class MirrorFitter:
     # ----------------------------------------------------------------- sequence state
     def reset(self):
         """Forget the stream: running beta / plane means and the previous frame."""
-        self.seq_betas = None
+        self.seq_betas = None if self.fixed_betas is None else self.fixed_betas.clone()
         self.seq_plane = None
         self.seq_count = 0
         self.previous_state = None
         self._recent_costs = collections.deque(maxlen=30)
         self._last_reinit_check = -10 ** 9
+        window = self._window_config()
+        self._shape_buf = collections.deque(maxlen=window['span'] if window else 1)
+        self._shape_windows = 0
+        self._last_window = 0
+
+    def set_shape(self, betas):
+        """Fix the body shape, (S,) or (1, S), for this and later streams (None: free).
+
+        For a shape known in advance: from a first pass over the sequence
+        (:meth:`fit_sequence`'s ``shape_first``) or the user's own calibration.
+        """
+        self.fixed_betas = None if betas is None else \
+            torch.as_tensor(betas, dtype=torch.float32).reshape(1, -1).clone()
+        self.seq_betas = None if betas is None else self.fixed_betas.clone()
 
     def stream_state(self):
         """Everything a warm-started stream carries from frame to frame (for --resume)."""
@@ -181,7 +196,9 @@ class MirrorFitter:
         return {'previous_state': copy_(self.previous_state), 'seq_betas': copy_(self.seq_betas),
                 'seq_plane': copy_(self.seq_plane), 'seq_count': self.seq_count,
                 'recent_costs': list(self._recent_costs),
-                'last_reinit_check': self._last_reinit_check}
+                'last_reinit_check': self._last_reinit_check,
+                'shape_buf': [(copy.copy(d), copy_(st)) for d, st in self._shape_buf],
+                'shape_windows': self._shape_windows, 'last_window': self._last_window}
 
     def restore_stream_state(self, saved):
         """Continue a stream from :meth:`stream_state`."""
@@ -190,6 +207,9 @@ class MirrorFitter:
         self.seq_count = int(saved['seq_count'])
         self._recent_costs = collections.deque(saved['recent_costs'], maxlen=30)
         self._last_reinit_check = saved['last_reinit_check']
+        self._shape_buf.extend(saved.get('shape_buf', []))
+        self._shape_windows = int(saved.get('shape_windows', 0))
+        self._last_window = int(saved.get('last_window', 0))
 
     def _stature_vertices(self):
         v = self.model.v_template.detach().numpy()
@@ -229,13 +249,143 @@ class MirrorFitter:
                                                                   cost)
             iterations += extra
         self._recent_costs.append(cost)
-        self.previous_state = {k: v.detach().clone() for k, v in state.items()}
         self._update_sequence(state)
+        window = False
+        if self._window_config() is not None:
+            window = self._shape_window(state, data)
+        self.previous_state = {k: v.detach().clone() for k, v in state.items()}
         result = self._result(state, obs, iterations, (time.perf_counter() - t0) * 1000.0)
         result.extras['reinitialized'] = reinit
         result.extras['swaps_corrected'] = swaps
         result.extras['cost'] = cost
+        result.extras['shape_window'] = window
         return result
+
+    # ------------------------------------------------------- windowed shape estimation
+    def _window_config(self):
+        """The sequence shape-window settings (reflect only), or None when off."""
+        cfg = self.config.get('shape_window')
+        if self.method != 'reflect' or not cfg or not cfg.get('frames') or \
+                getattr(self, 'fixed_betas', None) is not None:
+            return None
+        return {'frames': int(cfg['frames']), 'every': int(cfg.get('every', 10)),
+                'span': int(cfg.get('span', 30)), 'iters': int(cfg.get('iters', 5)),
+                'first': int(cfg.get('first', cfg['frames']))}
+
+    def _shape_window(self, state, data):
+        """Re-estimate the stream's beta and plane jointly over several past frames.
+
+        The body's proportions are seen in every frame, its scale in none: one frame's
+        keypoints pin beta weakly, and a per-frame estimate pulled towards the running
+        mean stays near the prior mean. Here one beta and one plane are fitted to W frames
+        spread over the last ``span`` (their body poses fixed; each frame's root rotation
+        and translation free, so the body may grow or shrink with the mirror's distance),
+        with the shape prior counted once. The stream's beta is the mean of the windows'
+        estimates; the current frame's state takes the window's root and plane.
+        Returns whether a window was solved.
+        """
+        cfg = self._window_config()
+        self._shape_buf.append((data, {k: v.detach().double().clone()
+                                       for k, v in state.items()}))
+        count = len(self._shape_buf)
+        due = self.seq_count - self._last_window >= cfg['every'] or \
+            (self._shape_windows == 0 and count >= cfg['first'])
+        if count < cfg['first'] or not due:
+            return False
+        self._last_window = self.seq_count
+        pick = np.unique(np.linspace(0, count - 1, min(cfg['frames'], count)).round().astype(int))
+        frames = [self._shape_buf[i] for i in pick]
+        nb = self.model.num_betas
+        x0, residual_fn, jacobian_fn = self._window_problem(frames, state)
+        x, cost, _ = levenberg_marquardt(residual_fn, x0, cfg['iters'],
+                                         jacobian_fn=jacobian_fn)
+        if not math.isfinite(cost):
+            LOG.warning('shape window: non-finite cost, beta kept')
+            return False
+        betas = x[:nb][None]
+        self._shape_windows += 1
+        a = 1.0 / self._shape_windows
+        self.seq_betas = betas.float() if self._shape_windows == 1 else \
+            ((1 - a) * self.seq_betas.double() + a * betas).float()
+        plane = x[nb:nb + 4].clone()
+        plane[:3] = _unit(plane[:3])
+        self.seq_plane = plane.float()
+        # The current frame (the window's last) continues from the window's solution.
+        state['betas'] = betas.to(state['betas'].dtype)
+        state['plane'] = plane[None].to(state['plane'].dtype)
+        state['global_orient'] = x[-6:-3][None].to(state['global_orient'].dtype)
+        state['transl'] = x[-3:][None].to(state['transl'].dtype)
+        return True
+
+    def _window_problem(self, frames, state):
+        """The shape window's least-squares problem over ``frames`` [(data, state)].
+
+        Parameters x: beta (S), plane (4), then per frame root rotation (3) and
+        translation (3). Returns x0 (P,), residual_fn ((B, P) -> (B, M)) and jacobian_fn
+        ((P,), (M,) -> (M, P)), the latter with S + 10 evaluations instead of P + 1.
+        """
+        w_n = len(frames)
+        per_frame = 2 * 2 * 25  # reprojection residuals of one frame (both views)
+        real = torch.cat([f[0].real for f in frames])              # (W, 25, 3)
+        mirror = torch.cat([f[0].mirror for f in frames])
+        sc_r = torch.cat([f[0].scale_real for f in frames])        # (W,)
+        sc_m = torch.cat([f[0].scale_mirror for f in frames])
+        pose = torch.cat([f[1]['body_pose'] for f in frames])      # (W, 69)
+        nb = self.model.num_betas
+        x0 = torch.cat([state['betas'].detach().double()[0], state['plane'].detach().double()[0],
+                        torch.cat([torch.cat([f[1]['global_orient'], f[1]['transl']], 1)
+                                   for f in frames]).reshape(-1)])
+        w = self.w
+        K = self.K64
+
+        shared = nb + 4  # beta and plane; then per frame: orient (3), transl (3)
+
+        def residual_fn(x):
+            r = x.shape[0]
+            betas, plane = x[:, :nb], x[:, nb:shared]
+            per = x[:, shared:].reshape(r * w_n, 6)
+            kp = self.model64(betas=betas.repeat_interleave(w_n, 0),
+                              body_pose=pose.repeat(r, 1), global_orient=per[:, :3],
+                              transl=per[:, 3:]).keypoints                # (R*W, 25, 3)
+            n = _unit(plane[:, :3]).repeat_interleave(w_n, 0)
+            d = plane[:, 3].repeat_interleave(w_n, 0)
+            kp_m = reflect_points(kp, n, d)[:, FLIP25]
+            res = [_reprojection(project(kp, K), real.repeat(r, 1, 1), sc_r.repeat(r),
+                                 w['data_sigma']).reshape(r, w_n, -1),
+                   _reprojection(project(kp_m, K), mirror.repeat(r, 1, 1), sc_m.repeat(r),
+                                 w['data_sigma']).reshape(r, w_n, -1)]
+            res = [torch.cat(res, dim=2).reshape(r, -1),  # frame-major: (R, W * 100)
+                   100.0 * (plane[:, :3].norm(dim=-1, keepdim=True) - 1.0),
+                   math.sqrt(w['betas']) * betas]
+            if self.normal_prior is not None:
+                np_t = torch.as_tensor(self.normal_prior).expand(r, 3)
+                res.append(math.sqrt(w['normal_prior'] * w_n) *
+                           torch.cross(_unit(plane[:, :3]), np_t, dim=-1))
+            if self.height is not None:
+                res.append(math.sqrt(w['height'] * w_n) *
+                           (self.stature(betas) - self.height)[:, None])
+            return torch.cat(res, dim=1)
+
+        def jacobian_fn(x, r0):
+            # Frame i's residuals depend on the shared parameters and on frame i's own
+            # six: one difference per shared parameter, and one per per-frame slot moving
+            # that slot in every frame at once (the frames' blocks do not interact).
+            h = 1e-6 * (1.0 + x.abs())
+            steps = torch.zeros(shared + 6, x.numel(), dtype=x.dtype)
+            steps[torch.arange(shared), torch.arange(shared)] = h[:shared]
+            for k in range(6):
+                idx = shared + k + 6 * torch.arange(w_n)
+                steps[shared + k, idx] = h[idx]
+            diff = residual_fn(x[None] + steps) - r0[None]                  # (S+6, M)
+            jac = torch.zeros(r0.numel(), x.numel(), dtype=x.dtype)
+            jac[:, :shared] = (diff[:shared] / h[:shared, None]).T
+            for i in range(w_n):
+                rows = slice(i * per_frame, (i + 1) * per_frame)
+                cols = shared + 6 * i + torch.arange(6)
+                jac[rows, cols] = (diff[shared:, rows] / h[cols, None]).T
+            return jac
+
+        return x0, residual_fn, jacobian_fn
 
     def _correct_swaps(self, obs, previous):
         """Undo a detector's left/right swaps before fitting. Returns (observation, count).
@@ -349,7 +499,8 @@ class MirrorFitter:
             stages = self.config['stages'][self._family()]
         else:
             state = {k: v.detach().clone() for k, v in previous.items()}
-            shape_frame = self.seq_count % int(self.config.get('shape_every', 1)) == 0
+            shape_frame = self.seq_count % int(self.config.get('shape_every', 1)) == 0 and \
+                self._window_config() is None
             stages = self.config['stages'][self._family() + ('_warm_shape' if shape_frame
                                                              else '_warm')]
         prev = None if previous is None else {k: v.detach() for k, v in previous.items()}
@@ -384,11 +535,27 @@ class MirrorFitter:
         scale = float((X * fit).sum() / max((X * X).sum(), 1e-12))
         return int((np.linalg.norm(scale * X - fit, axis=1) > far_m).sum())
 
-    def fit_sequence(self, observations, independent=False, progress=None):
+    def fit_sequence(self, observations, independent=False, progress=None, shape_first=None):
         """Fit frames in order; warm-started unless ``independent``. Returns FitResults.
 
         A frame that cannot be fitted (ValueError) gives None and resets the warm start.
+        ``shape_first`` (default: config ``shape_first``; reflect sequences only): a first
+        warm-started pass over that many frames estimates beta (the shape windows), then
+        the whole sequence is fitted with that one beta fixed. Live streams cannot look
+        ahead and refine beta as they go; each change of beta rescales the scene, so a
+        sequence fitted offline is more consistent with one shape throughout.
         """
+        if shape_first is None:
+            shape_first = int(self.config.get('shape_first', 0))
+        if shape_first and not independent and self._window_config() is not None and \
+                len(observations) > 1:
+            self.fit_sequence(observations[:shape_first], shape_first=0)
+            betas = self.seq_betas
+            try:
+                self.set_shape(betas)
+                return self.fit_sequence(observations, progress=progress, shape_first=0)
+            finally:
+                self.set_shape(None)
         self.reset()
         results = []
         for obs in observations:
@@ -603,7 +770,10 @@ class MirrorFitter:
         With ``per_row`` the batch rows of ``state`` are independent problems (hypotheses)
         and are solved one after the other.
         """
-        names = [p for p in stage['params'] if p in state]
+        names = [p for p in stage['params'] if p in state and not (
+            p == 'betas' and self.fixed_betas is not None)]
+        if not names:
+            return 0
         rows = state[names[0]].shape[0]
         evaluations = 0
         for row in range(rows if per_row else 1):
@@ -726,8 +896,11 @@ class MirrorFitter:
         self.seq_count += 1
         a = 1.0 / self.seq_count
         betas = state['betas'].detach()
-        self.seq_betas = betas.clone() if self.seq_betas is None else \
-            (1 - a) * self.seq_betas + a * betas
+        if self.seq_betas is None:
+            self.seq_betas = betas.clone()
+        elif not self._shape_windows and self.fixed_betas is None:
+            # (once windows run, they alone set beta)
+            self.seq_betas = (1 - a) * self.seq_betas + a * betas
         if 'plane' in state:
             plane = state['plane'].detach()[0].clone()
             plane[:3] = _unit(plane[:3])

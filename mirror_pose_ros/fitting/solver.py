@@ -8,12 +8,15 @@ import math
 import torch
 
 
-def levenberg_marquardt(residual_fn, x0, iters, lam=1e-3, rel_tol=1e-7, max_lam=1e8):
+def levenberg_marquardt(residual_fn, x0, iters, lam=1e-3, rel_tol=1e-7, max_lam=1e8,
+                        jacobian_fn=None):
     """Minimize ||r(x)||^2.
 
     Args:
         residual_fn: (B, P) float64 -> (B, M) residuals, one row per point.
         x0: (P,) start; iters: maximum accepted-or-rejected steps.
+        jacobian_fn: optional (x (P,), r (M,)) -> (M, P) Jacobian, for problems whose
+            structure allows a cheaper one (default: P forward differences in one batch).
     Returns:
         x (P,), final cost, evaluations (rows of residual_fn computed / (P + 1) counts 1).
     """
@@ -25,9 +28,12 @@ def levenberg_marquardt(residual_fn, x0, iters, lam=1e-3, rel_tol=1e-7, max_lam=
     if not math.isfinite(cost):
         return x, cost, evaluations
     for _ in range(iters):
-        h = 1e-6 * (1.0 + x.abs())
-        batch = x[None].repeat(p, 1) + torch.diag(h)
-        jac = ((residual_fn(batch) - r[None]) / h[:, None]).T  # (M, P)
+        if jacobian_fn is None:
+            h = 1e-6 * (1.0 + x.abs())
+            batch = x[None].repeat(p, 1) + torch.diag(h)
+            jac = ((residual_fn(batch) - r[None]) / h[:, None]).T  # (M, P)
+        else:
+            jac = jacobian_fn(x, r)
         evaluations += 1
         a = jac.T @ jac
         g = jac.T @ r

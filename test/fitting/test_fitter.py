@@ -88,3 +88,50 @@ def test_quick_bench_ordering(body_model):
     assert rows['reflect-seq']['normal_err_deg'] < 2.0
     assert rows['reflect-seq-height']['mrpe_mm'] < rows['reflect-seq']['mrpe_mm']
     assert all(r['frames'] == 16 and r['frames_skipped'] == 0 for r in rows.values())
+
+
+def _window_inputs(body_model, scene):
+    fitter = MirrorFitter(body_model, Camera(scene.K), 'reflect',
+                          normal_prior=scene.plane_normal)
+    fitter.fit_sequence(observations_from_scene(scene), shape_first=0)
+    return fitter, list(fitter._shape_buf), fitter.previous_state
+
+
+def test_shape_window_structured_jacobian_equals_dense(body_model, clean_scene):
+    import torch
+    fitter, frames, state = _window_inputs(body_model, clean_scene)
+    assert len(frames) == 4
+    x0, residual_fn, jacobian_fn = fitter._window_problem(frames, state)
+    x0 = x0 + 0.01 * torch.randn(x0.shape, generator=torch.Generator().manual_seed(0),
+                                 dtype=x0.dtype)
+    r0 = residual_fn(x0[None])[0]
+    h = 1e-6 * (1.0 + x0.abs())
+    dense = ((residual_fn(x0[None].repeat(len(x0), 1) + torch.diag(h)) - r0[None])
+             / h[:, None]).T
+    # 10 betas + 4 plane + 6 per frame; 2 views x 25 keypoints x 2 per frame + priors.
+    assert dense.shape == (4 * 100 + 1 + 10 + 3, 10 + 4 + 6 * 4)
+    assert float((jacobian_fn(x0, r0) - dense).abs().max()) < 1e-6 * float(dense.abs().max())
+
+
+def test_shape_windows_run_on_schedule_and_hand_over_a_consistent_state(body_model):
+    s = make_scene(body_model, np.random.default_rng(5), frames=13, motion='arm_raises',
+                   noise=EXACT)
+    fitter = MirrorFitter(body_model, Camera(s.K), 'reflect', normal_prior=s.plane_normal)
+    results = fitter.fit_sequence(observations_from_scene(s), shape_first=0)
+    # config: first window once 3 frames are in, then every 10 frames.
+    assert [t for t, r in enumerate(results) if r.extras['shape_window']] == [2, 12]
+    # Between windows beta is fixed; the window's beta, root and plane fit the frame.
+    betas = np.stack([r.real.betas for r in results])
+    assert np.abs(betas[3:12] - betas[3]).max() == 0.0
+    assert np.abs(betas[2] - betas[1]).max() > 0.0
+    assert max(r.reproj_px_real for r in results) < 1.5
+    assert max(r.reproj_px_mirror for r in results) < 1.5
+
+
+def test_shape_first_fits_the_whole_sequence_with_one_beta(body_model, clean_scene):
+    s = clean_scene
+    fitter = MirrorFitter(body_model, Camera(s.K), 'reflect', normal_prior=s.plane_normal)
+    results = fitter.fit_sequence(observations_from_scene(s), shape_first=3)
+    betas = np.stack([r.real.betas for r in results])
+    assert np.abs(betas - betas[0]).max() == 0.0 and np.abs(betas[0]).max() > 0.0
+    assert fitter.fixed_betas is None  # the fixed shape does not outlive the call
