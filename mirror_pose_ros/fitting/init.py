@@ -47,7 +47,7 @@ def triangulate_with_mirror(real_xy, mirror_xy, K, normal, weights=None):
         a[rows, i] = w[i] * (h @ r[i])
         a[rows, n_pts + i] = -w[i] * rm[i]
         a[rows, -1] = w[i] * 2.0 * normal
-    _, sv, vt = np.linalg.svd(a)
+    _, sv, vt = np.linalg.svd(a, full_matrices=False)
     sol = vt[-1]
     lam = sol[:n_pts]
     if np.median(lam) < 0:
