@@ -29,9 +29,10 @@ reinit_every: 5           # the track check (and a re-initialization) at most ev
 spike_factor: 10.0
 # reflect sequences: one beta and plane fitted jointly to `frames` frames spread over the
 # last `span` (their poses fixed), every `every` frames and first once `first` frames are
-# in; the shape prior counted once; between windows beta is fixed. `frames: 0` turns it
-# off (then `shape_every` applies).
-shape_window: {frames: 6, first: 3, every: 10, span: 30, iters: 6}
+# in; the shape prior counted once; between windows beta is fixed. The solve (at most
+# `iters` steps) runs `steps` steps a frame, so no frame pays for all of it. `frames: 0`
+# turns it off (then `shape_every` applies).
+shape_window: {frames: 6, first: 3, every: 10, span: 30, iters: 6, steps: 2}
 # fit_sequence (offline sequences, the bench's reflect-seq): a first pass over this many
 # frames estimates beta; then every frame is fitted with that beta (0: off, beta evolves
 # as in a live stream).
@@ -58,7 +59,7 @@ stages:
   # Sequences refine beta (one per stream, through its running mean) every
   # `shape_every` frames; the frames between keep it fixed.
   reflect_warm:
-    - {name: warm, params: [global_orient, transl, body_pose, plane], iters: 4}
+    - {name: warm, params: [global_orient, transl, body_pose, plane], iters: 4, rel_tol: 1.0e-3}
   reflect_warm_shape:
     - {name: warm-shape, params: [global_orient, transl, body_pose, plane, betas], iters: 4}
   paper_warm:

@@ -30,7 +30,7 @@ from mirror_pose_ros.body import keypoints as kpfmt
 from mirror_pose_ros.body.limits import body_pose_limits, neutral_body_pose
 from mirror_pose_ros.body.model import flip_pose
 from mirror_pose_ros.fitting import init as finit
-from mirror_pose_ros.fitting.solver import levenberg_marquardt
+from mirror_pose_ros.fitting.solver import LevenbergMarquardt, levenberg_marquardt
 from mirror_pose_ros.geometry.intrinsics import normal_from_vp
 from mirror_pose_ros.geometry.vanishing import correspondence_lines, epipolar_distance, \
     vanishing_point
@@ -177,6 +177,7 @@ class MirrorFitter:
         self._shape_buf = collections.deque(maxlen=window['span'] if window else 1)
         self._shape_windows = 0
         self._last_window = 0
+        self._window_job = None
 
     def set_shape(self, betas):
         """Fix the body shape, (S,) or (1, S), for this and later streams (None: free).
@@ -198,7 +199,11 @@ class MirrorFitter:
                 'recent_costs': list(self._recent_costs),
                 'last_reinit_check': self._last_reinit_check,
                 'shape_buf': [(copy.copy(d), copy_(st)) for d, st in self._shape_buf],
-                'shape_windows': self._shape_windows, 'last_window': self._last_window}
+                'shape_windows': self._shape_windows, 'last_window': self._last_window,
+                'window_job': None if self._window_job is None else {
+                    'inputs': self._window_job.inputs, **{
+                        k: getattr(self._window_job, k)
+                        for k in ('x', 'r', 'cost', 'lam', 'evaluations', 'steps', 'done')}}}
 
     def restore_stream_state(self, saved):
         """Continue a stream from :meth:`stream_state`."""
@@ -210,6 +215,10 @@ class MirrorFitter:
         self._shape_buf.extend(saved.get('shape_buf', []))
         self._shape_windows = int(saved.get('shape_windows', 0))
         self._last_window = int(saved.get('last_window', 0))
+        job = saved.get('window_job')
+        self._window_job = None
+        if job is not None:
+            self._window_job = self._new_window_job(*job['inputs'], saved=job)
 
     def _stature_vertices(self):
         v = self.model.v_template.detach().numpy()
@@ -240,6 +249,9 @@ class MirrorFitter:
             raise ValueError(f'{self.method} needs the reflection (at least 4 keypoints)')
         if (obs.real[:, 2] > 0).sum() < 4:
             raise ValueError('fewer than 4 visible keypoints of the real person')
+        applied = False
+        if self._window_job is not None:
+            previous, applied = self._apply_window(previous)
         obs, swaps = self._correct_swaps(obs, previous)
         data = self._data(obs)
         state, iterations, cost = self._solve(obs, data, previous)
@@ -258,7 +270,8 @@ class MirrorFitter:
         result.extras['reinitialized'] = reinit
         result.extras['swaps_corrected'] = swaps
         result.extras['cost'] = cost
-        result.extras['shape_window'] = window
+        result.extras['shape_window'] = window      # a window started on this frame
+        result.extras['shape_applied'] = applied    # this frame started from a new beta
         return result
 
     # ------------------------------------------------------- windowed shape estimation
@@ -270,7 +283,8 @@ class MirrorFitter:
             return None
         return {'frames': int(cfg['frames']), 'every': int(cfg.get('every', 10)),
                 'span': int(cfg.get('span', 30)), 'iters': int(cfg.get('iters', 5)),
-                'first': int(cfg.get('first', cfg['frames']))}
+                'first': int(cfg.get('first', cfg['frames'])),
+                'steps': int(cfg.get('steps', 10 ** 6))}
 
     def _shape_window(self, state, data):
         """Re-estimate the stream's beta and plane jointly over several past frames.
@@ -280,13 +294,21 @@ class MirrorFitter:
         mean stays near the prior mean. Here one beta and one plane are fitted to W frames
         spread over the last ``span`` (their body poses fixed; each frame's root rotation
         and translation free, so the body may grow or shrink with the mirror's distance),
-        with the shape prior counted once. The stream's beta is the mean of the windows'
-        estimates; the current frame's state takes the window's root and plane.
-        Returns whether a window was solved.
+        with the shape prior counted once. The solve is spread over the following frames
+        (``steps`` Levenberg-Marquardt steps a frame, so no frame pays for all of it); the
+        next frame after it finishes starts from it (:meth:`_apply_window`). The stream's
+        beta is the mean of the windows' estimates. Returns whether a window started.
         """
         cfg = self._window_config()
         self._shape_buf.append((data, {k: v.detach().double().clone()
                                        for k, v in state.items()}))
+        if self._window_job is not None:
+            lm = self._window_job
+            for _ in range(cfg['steps']):
+                if lm.step() or lm.steps >= cfg['iters']:
+                    lm.done = True
+                    break
+            return False
         count = len(self._shape_buf)
         due = self.seq_count - self._last_window >= cfg['every'] or \
             (self._shape_windows == 0 and count >= cfg['first'])
@@ -295,27 +317,58 @@ class MirrorFitter:
         self._last_window = self.seq_count
         pick = np.unique(np.linspace(0, count - 1, min(cfg['frames'], count)).round().astype(int))
         frames = [self._shape_buf[i] for i in pick]
-        nb = self.model.num_betas
+        self._window_job = self._new_window_job(frames, state)
+        return True
+
+    def _new_window_job(self, frames, state, saved=None):
+        state = {k: v.detach().clone() for k, v in state.items()}
         x0, residual_fn, jacobian_fn = self._window_problem(frames, state)
-        x, cost, _ = levenberg_marquardt(residual_fn, x0, cfg['iters'],
-                                         jacobian_fn=jacobian_fn)
-        if not math.isfinite(cost):
+        lm = LevenbergMarquardt(residual_fn, x0, jacobian_fn=jacobian_fn)
+        lm.inputs = (frames, state)  # to save and rebuild the job (stream_state)
+        if saved is not None:
+            for key in ('x', 'r', 'cost', 'lam', 'evaluations', 'steps', 'done'):
+                setattr(lm, key, saved[key])
+        return lm
+
+    def _apply_window(self, previous):
+        """Take a finished window's beta and plane; rescale ``previous`` to match.
+
+        A new stature rescales the scene: scaling the body, its distance and the mirror's
+        by the same factor about the camera centre leaves every image point in place, so
+        the previous frame's root and plane offset are scaled by the stature ratio and the
+        warm start stays consistent. Returns (previous, applied).
+        """
+        lm = self._window_job
+        if lm is None or not lm.done:
+            return previous, False
+        self._window_job = None
+        if not math.isfinite(lm.cost):
             LOG.warning('shape window: non-finite cost, beta kept')
-            return False
-        betas = x[:nb][None]
+            return previous, False
+        nb = self.model.num_betas
+        old = self.seq_betas.double()
         self._shape_windows += 1
         a = 1.0 / self._shape_windows
-        self.seq_betas = betas.float() if self._shape_windows == 1 else \
-            ((1 - a) * self.seq_betas.double() + a * betas).float()
-        plane = x[nb:nb + 4].clone()
+        new = lm.x[:nb][None] if self._shape_windows == 1 else (1 - a) * old + a * lm.x[:nb]
+        self.seq_betas = new.float()
+        plane = lm.x[nb:nb + 4].clone()
         plane[:3] = _unit(plane[:3])
+        if previous is None:
+            self.seq_plane = plane.float()
+            return previous, True
+        ratio = self.stature(new) / self.stature(old)                     # (1,)
+        prev = {k: v.detach().clone() for k, v in previous.items()}
+        with torch.no_grad():
+            j_old = self.model64.shaped_joints(old)[:, 0]                  # (1, 3) root
+            j_new = self.model64.shaped_joints(new)[:, 0]
+        root = prev['transl'].double() + j_old
+        prev['transl'] = (ratio[:, None] * root - j_new).to(prev['transl'].dtype)
+        prev['betas'] = self.seq_betas.clone()
+        if 'plane' in prev:
+            plane[3] = prev['plane'][0, 3].double() * ratio[0]
+            prev['plane'] = plane[None].to(prev['plane'].dtype)
         self.seq_plane = plane.float()
-        # The current frame (the window's last) continues from the window's solution.
-        state['betas'] = betas.to(state['betas'].dtype)
-        state['plane'] = plane[None].to(state['plane'].dtype)
-        state['global_orient'] = x[-6:-3][None].to(state['global_orient'].dtype)
-        state['transl'] = x[-3:][None].to(state['transl'].dtype)
-        return True
+        return prev, True
 
     def _window_problem(self, frames, state):
         """The shape window's least-squares problem over ``frames`` [(data, state)].
@@ -789,7 +842,8 @@ class MirrorFitter:
                 return torch.cat(list(terms.values()), dim=1)
 
             x0 = torch.cat([fixed[k] for k in names], dim=1)[0]
-            x, cost, n = levenberg_marquardt(residual_fn, x0, int(stage['iters']))
+            x, cost, n = levenberg_marquardt(residual_fn, x0, int(stage['iters']),
+                                             rel_tol=float(stage.get('rel_tol', 1e-7)))
             evaluations += n
             if not math.isfinite(cost):
                 LOG.warning('stage %s: non-finite cost, parameters kept', stage.get('name'))

@@ -8,54 +8,75 @@ import math
 import torch
 
 
-def levenberg_marquardt(residual_fn, x0, iters, lam=1e-3, rel_tol=1e-7, max_lam=1e8,
-                        jacobian_fn=None):
-    """Minimize ||r(x)||^2.
+class LevenbergMarquardt:
+    """Minimize ||r(x)||^2 one step at a time (a long solve can be spread over frames).
 
     Args:
         residual_fn: (B, P) float64 -> (B, M) residuals, one row per point.
-        x0: (P,) start; iters: maximum accepted-or-rejected steps.
+        x0: (P,) start.
         jacobian_fn: optional (x (P,), r (M,)) -> (M, P) Jacobian, for problems whose
             structure allows a cheaper one (default: P forward differences in one batch).
-    Returns:
-        x (P,), final cost, evaluations (rows of residual_fn computed / (P + 1) counts 1).
+    Attributes: x (P,), cost, evaluations (rows of residual_fn computed / (P + 1) count
+    1), steps taken, done (converged, stuck, or non-finite).
     """
-    x = x0.clone()
-    p = x.numel()
-    r = residual_fn(x[None])[0]
-    cost = float(r @ r)
-    evaluations = 1
-    if not math.isfinite(cost):
-        return x, cost, evaluations
-    for _ in range(iters):
-        if jacobian_fn is None:
+
+    def __init__(self, residual_fn, x0, lam=1e-3, rel_tol=1e-7, max_lam=1e8,
+                 jacobian_fn=None):
+        self.residual_fn, self.jacobian_fn = residual_fn, jacobian_fn
+        self.lam, self.rel_tol, self.max_lam = lam, rel_tol, max_lam
+        self.x = x0.clone()
+        self.r = residual_fn(self.x[None])[0]
+        self.cost = float(self.r @ self.r)
+        self.evaluations = 1
+        self.steps = 0
+        self.done = not math.isfinite(self.cost)
+
+    def step(self):
+        """One accepted step (or give up). Returns ``done``."""
+        if self.done:
+            return True
+        self.steps += 1
+        x, r = self.x, self.r
+        if self.jacobian_fn is None:
             h = 1e-6 * (1.0 + x.abs())
-            batch = x[None].repeat(p, 1) + torch.diag(h)
-            jac = ((residual_fn(batch) - r[None]) / h[:, None]).T  # (M, P)
+            batch = x[None].repeat(x.numel(), 1) + torch.diag(h)
+            jac = ((self.residual_fn(batch) - r[None]) / h[:, None]).T  # (M, P)
         else:
-            jac = jacobian_fn(x, r)
-        evaluations += 1
+            jac = self.jacobian_fn(x, r)
+        self.evaluations += 1
         a = jac.T @ jac
         g = jac.T @ r
-        improved = False
-        while lam < max_lam:
-            damping = lam * (torch.diagonal(a) + 1e-6)
+        while self.lam < self.max_lam:
+            damping = self.lam * (torch.diagonal(a) + 1e-6)
             try:
                 step = torch.linalg.solve(a + torch.diag(damping), -g)
             except RuntimeError:
-                lam *= 10.0
+                self.lam *= 10.0
                 continue
             cand = x + step
-            r_new = residual_fn(cand[None])[0]
-            evaluations += 1
+            r_new = self.residual_fn(cand[None])[0]
+            self.evaluations += 1
             c_new = float(r_new @ r_new)
-            if math.isfinite(c_new) and c_new < cost:
-                rel = (cost - c_new) / max(cost, 1e-12)
-                x, r, cost = cand, r_new, c_new
-                lam = max(lam / 3.0, 1e-9)
-                improved = True
-                break
-            lam *= 4.0
-        if not improved or rel < rel_tol:
+            if math.isfinite(c_new) and c_new < self.cost:
+                rel = (self.cost - c_new) / max(self.cost, 1e-12)
+                self.x, self.r, self.cost = cand, r_new, c_new
+                self.lam = max(self.lam / 3.0, 1e-9)
+                self.done = rel < self.rel_tol
+                return self.done
+            self.lam *= 4.0
+        self.done = True
+        return True
+
+
+def levenberg_marquardt(residual_fn, x0, iters, lam=1e-3, rel_tol=1e-7, max_lam=1e8,
+                        jacobian_fn=None):
+    """Minimize ||r(x)||^2 with at most ``iters`` steps (see :class:`LevenbergMarquardt`).
+
+    Returns:
+        x (P,), final cost, evaluations.
+    """
+    lm = LevenbergMarquardt(residual_fn, x0, lam, rel_tol, max_lam, jacobian_fn)
+    for _ in range(iters):
+        if lm.step():
             break
-    return x, cost, evaluations
+    return lm.x, lm.cost, lm.evaluations

@@ -114,16 +114,20 @@ def test_shape_window_structured_jacobian_equals_dense(body_model, clean_scene):
 
 
 def test_shape_windows_run_on_schedule_and_hand_over_a_consistent_state(body_model):
-    s = make_scene(body_model, np.random.default_rng(5), frames=13, motion='arm_raises',
+    s = make_scene(body_model, np.random.default_rng(5), frames=17, motion='arm_raises',
                    noise=EXACT)
     fitter = MirrorFitter(body_model, Camera(s.K), 'reflect', normal_prior=s.plane_normal)
     results = fitter.fit_sequence(observations_from_scene(s), shape_first=0)
-    # config: first window once 3 frames are in, then every 10 frames.
+    # config: first window once 3 frames are in, then every 10 frames; each solve runs
+    # 2 steps a frame (at most 6), and a later frame starts from its result.
     assert [t for t, r in enumerate(results) if r.extras['shape_window']] == [2, 12]
-    # Between windows beta is fixed; the window's beta, root and plane fit the frame.
+    applied = [t for t, r in enumerate(results) if r.extras['shape_applied']]
+    assert len(applied) == 2 and 3 < applied[0] <= 6 and 13 < applied[1] <= 16
+    # Between applications beta is fixed; the rescaled warm start still fits the frames.
     betas = np.stack([r.real.betas for r in results])
-    assert np.abs(betas[3:12] - betas[3]).max() == 0.0
-    assert np.abs(betas[2] - betas[1]).max() > 0.0
+    assert np.abs(betas[1:applied[0]] - betas[1]).max() == 0.0
+    assert np.abs(betas[applied[0]:applied[1]] - betas[applied[0]]).max() == 0.0
+    assert np.abs(betas[applied[0]] - betas[1]).max() > 0.0
     assert max(r.reproj_px_real for r in results) < 1.5
     assert max(r.reproj_px_mirror for r in results) < 1.5
 
