@@ -26,6 +26,7 @@ pose_fitting:
     mesh_every: 30
     mesh_faces: 4000
     frame_id: camera_optical
+    shape_windows: false     # true: refine beta over multi-frame windows (rescales mid-stream)
     queue_depth: 2
 mcap_recorder:
   ros__parameters:

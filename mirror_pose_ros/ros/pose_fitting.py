@@ -15,7 +15,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from mirror_pose_ros.body import keypoints as kpfmt
 from mirror_pose_ros.body.io import load_body_model
-from mirror_pose_ros.fitting.fitter import MirrorFitter
+from mirror_pose_ros.fitting.fitter import MirrorFitter, load_config
 from mirror_pose_ros.ros import common, convert
 
 
@@ -34,6 +34,10 @@ class PoseFitting(Node):
             'mesh_faces': (4000, 'faces of the published mesh marker (a uniform subset of '
                            'the model\'s; 0: all)', common.non_negative),
             'frame_id': ('camera_optical', 'frame of the outputs', None),
+            'shape_windows': (False, 'refine beta live over multi-frame windows (better '
+                              'stature, but each new beta rescales the scene mid-stream); '
+                              'off: beta refined per frame towards its running mean',
+                              None),
             'queue_depth': (2, 'observations queued while a fit runs; older ones are dropped '
                             'so latency stays bounded when fitting is slower than the '
                             'stream', common.positive),
@@ -93,8 +97,11 @@ class PoseFitting(Node):
         if self.camera is None:
             return
         height = self.p['height'] or None
+        config = load_config()
+        if not self.p['shape_windows']:
+            config['shape_window'] = {'frames': 0}
         self.fitter = MirrorFitter(self.model, self.camera, self.p['method'],
-                                   normal_prior=self.normal, height=height)
+                                   normal_prior=self.normal, height=height, config=config)
         self.get_logger().info(f'fitter ready: focal {self.camera.focal:.0f} px, normal '
                                f'{None if self.normal is None else np.round(self.normal, 3)}')
         waiting, self.waiting = self.waiting, []
