@@ -156,6 +156,7 @@ class MirrorFitter:
         self.rest_root = rest.rest_root[0].numpy().astype(np.float64)
         self._stature_ids = self._stature_vertices()
         self.fixed_betas = None
+        self._window_cfg = self._parse_window_config(self.config, method)  # parsed once
         self.reset()
 
     def set_camera(self, camera):
@@ -276,10 +277,13 @@ class MirrorFitter:
 
     # ------------------------------------------------------- windowed shape estimation
     def _window_config(self):
-        """The sequence shape-window settings (reflect only), or None when off."""
-        cfg = self.config.get('shape_window')
-        if self.method != 'reflect' or not cfg or not cfg.get('frames') or \
-                getattr(self, 'fixed_betas', None) is not None:
+        """The sequence shape-window settings (reflect, shape not fixed), or None."""
+        return None if self.fixed_betas is not None else self._window_cfg
+
+    @staticmethod
+    def _parse_window_config(config, method):
+        cfg = config.get('shape_window')
+        if method != 'reflect' or not cfg or not cfg.get('frames'):
             return None
         return {'frames': int(cfg['frames']), 'every': int(cfg.get('every', 10)),
                 'span': int(cfg.get('span', 30)), 'iters': int(cfg.get('iters', 5)),
