@@ -27,6 +27,7 @@ pose_fitting:
     mesh_faces: 4000
     frame_id: camera_optical
     shape_windows: false     # true: refine beta over multi-frame windows (rescales mid-stream)
+    calibration_delay_s: 0.2 # a calibration stamped t applies from the frame stamped t + this
     queue_depth: 2
 mcap_recorder:
   ros__parameters:

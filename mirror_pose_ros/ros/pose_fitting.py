@@ -38,6 +38,9 @@ class PoseFitting(Node):
                               'stature, but each new beta rescales the scene mid-stream); '
                               'off: beta refined per frame towards its running mean',
                               None),
+            'calibration_delay_s': (0.2, 'a calibration update stamped t applies from the '
+                                    'first observation stamped t + this (deterministic '
+                                    'replays)', common.non_negative),
             'queue_depth': (2, 'observations queued while a fit runs; older ones are dropped '
                             'so latency stays bounded when fitting is slower than the '
                             'stream', common.positive),
@@ -52,6 +55,7 @@ class PoseFitting(Node):
         self.last_stamp = None
         self.period = None  # the stream's frame interval (smallest stamp gap seen)
         self.frames = self.dropped = 0
+        self.pending = []  # calibration updates: (stamp s, apply, args)
         self.waiting = []  # observations that arrived before camera_info (at most 30)
         self.pub = {
             'smpl': self.create_publisher(JointState, 'fit/smpl', common.STREAM),
@@ -74,6 +78,35 @@ class PoseFitting(Node):
         except ValueError as exc:
             self._warn(msg.header.stamp, f'camera_info ignored: {exc}')
             return
+        self._calibration_update(msg.header.stamp, self._apply_camera, camera, size)
+
+    def on_plane(self, msg):
+        normal, _ = convert.msg_to_plane(msg)
+        if np.all(np.isfinite(normal)) and np.linalg.norm(normal) > 0.5:
+            self._calibration_update(msg.header.stamp, self._apply_plane,
+                                     normal / np.linalg.norm(normal))
+
+    def _calibration_update(self, stamp, apply, *args):
+        """Apply a calibration now (no stream yet), or at a stamped frame boundary.
+
+        An update stamped t (the observation that produced it) is applied before the first
+        observation stamped t + calibration_delay_s or later, not when it happens to
+        arrive: the fitted outputs then do not depend on delivery timing, and a replay of
+        the recorded inputs reproduces them.
+        """
+        if self.fitter is None:
+            apply(*args)
+        else:
+            self.pending.append((convert.stamp_to_sec(stamp), apply, args))
+
+    def _apply_pending(self, stamp):
+        due = [u for u in self.pending if u[0] + self.p['calibration_delay_s'] <= stamp]
+        if due:
+            self.pending = [u for u in self.pending if u not in due]
+            for _, apply, args in sorted(due, key=lambda u: u[0]):
+                apply(*args)
+
+    def _apply_camera(self, camera, size):
         if self.camera is None or self.size != size:
             self.camera, self.size = camera, size
             self._new_fitter()
@@ -86,12 +119,10 @@ class PoseFitting(Node):
             else:
                 self.fitter.set_camera(camera)
 
-    def on_plane(self, msg):
-        normal, _ = convert.msg_to_plane(msg)
-        if np.all(np.isfinite(normal)) and np.linalg.norm(normal) > 0.5:
-            self.normal = normal / np.linalg.norm(normal)
-            if self.fitter is not None:  # a new prior; the warm start stays
-                self.fitter.normal_prior = self.normal
+    def _apply_plane(self, normal):
+        self.normal = normal
+        if self.fitter is not None:  # a new prior; the warm start stays
+            self.fitter.normal_prior = self.normal
 
     def _new_fitter(self):
         if self.camera is None:
@@ -132,6 +163,7 @@ class PoseFitting(Node):
             gap = stamp - self.last_stamp
             self.period = gap if self.period is None else min(self.period, gap)
         self.last_stamp = stamp
+        self._apply_pending(stamp)
         try:
             res = self.fitter.fit_frame(obs, self.fitter.previous_state)
         except ValueError as exc:

@@ -202,12 +202,10 @@ def test_replaying_recorded_inputs_reproduces_the_outputs(demo, tmp_path):
     common = sorted(set(original) & set(replayed))
     assert len(common) == len(original) == 30
     diff = np.array([np.abs(original[t] - replayed[t]).max() for t in common])
-    # Same inputs, same order, same warm-start path: equal to float32 round-off until the
-    # first calibration update (mirror_calibration refines v0 every 10 frames). When that
-    # update reaches the fitting node relative to the next frames is a race in the live
-    # run itself, so later frames agree within a stated 0.1 m (measured: ~0.04 m).
+    # Same inputs, same order, same warm-start path, and calibration updates applied at
+    # stamped frame boundaries (not on arrival): equal to float32 round-off throughout.
     assert diff[:8].max() < 1e-3, diff
-    assert diff.max() < 0.1, diff
+    assert diff.max() < 1e-3, diff
 
 
 def test_fitting_node_restarted_mid_stream_resumes_from_latched_calibration():
