@@ -65,6 +65,20 @@ def kinematic_levels(parents):
     return [[i for i in range(len(parents)) if depth[i] == k] for k in range(max(depth) + 1)]
 
 
+_PLANS = {}
+
+
+def _level_plan(parents, levels):
+    """Per level, (joint indices, their parents' indices) as index tensors (cached)."""
+    plan = _PLANS.get((parents, levels))
+    if plan is None:
+        plan = [(torch.tensor(lvl, dtype=torch.long),
+                 torch.tensor([max(parents[i], 0) for i in lvl], dtype=torch.long))
+                for lvl in levels]
+        _PLANS[(parents, levels)] = plan
+    return plan
+
+
 def batch_rigid_transform(rot_mats, joints, parents, levels=None):
     """Forward kinematics of a kinematic tree.
 
@@ -84,24 +98,22 @@ def batch_rigid_transform(rot_mats, joints, parents, levels=None):
     parents = list(parents)
     rel_joints = joints.clone()
     rel_joints[:, 1:] = joints[:, 1:] - joints[:, parents[1:]]
-    top = torch.cat([rot_mats, rel_joints[..., None]], dim=-1)  # (B, J, 3, 4)
-    bottom = top.new_tensor([0.0, 0.0, 0.0, 1.0]).expand(b, j, 1, 4)
-    local = torch.cat([top, bottom], dim=-2)  # (B, J, 4, 4)
-    order = [i for lvl in levels for i in lvl]
-    position = {joint: k for k, joint in enumerate(order)}
-    world = [local[:, levels[0]]]
-    done = local[:, levels[0]]
-    for lvl in levels[1:]:
-        idx = [position[parents[i]] for i in lvl]
-        level_world = done[:, idx] @ local[:, lvl]
-        world.append(level_world)
-        done = torch.cat([done, level_world], dim=1)
-    world = done[:, [position[i] for i in range(j)]]  # (B, J, 4, 4) back in joint order
-    posed_joints = world[:, :, :3, 3]
+    # World rotation and translation of each joint, one tree level at a time:
+    # [R_j | t_j] = R_parent [R_local | J_j - J_parent] + [0 | t_parent].
+    local = torch.cat([rot_mats, rel_joints[..., None]], dim=-1)  # (B, J, 3, 4)
+    world = local.new_empty(b, j, 3, 4)
+    plan = _level_plan(tuple(parents), tuple(tuple(lvl) for lvl in levels))
+    world.index_copy_(1, plan[0][0], local.index_select(1, plan[0][0]))
+    for lvl, par in plan[1:]:
+        parent = world.index_select(1, par)                         # (B, n, 3, 4)
+        child = parent[..., :3] @ local.index_select(1, lvl)
+        child[..., 3] += parent[..., 3]
+        world.index_copy_(1, lvl, child)
+    rot, pos = world[..., :3], world[..., 3]
     # Remove the rest joint location so the transform applies to rest-frame points.
-    offset = torch.einsum('bjrc,bjc->bjr', world[:, :, :3, :3], joints)
-    rel = torch.cat([world[:, :, :3, :3], (posed_joints - offset)[..., None]], dim=-1)
-    return posed_joints, rel
+    offset = (rot @ joints[..., None])[..., 0]
+    rel = torch.cat([rot, (pos - offset)[..., None]], dim=-1)
+    return pos, rel
 
 
 def skin_points(points, weights, transforms):

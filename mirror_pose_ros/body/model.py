@@ -118,7 +118,51 @@ class BodyModel(nn.Module):
         if self.posedirs is not None:
             rows = (ids[:, None] * 3 + torch.arange(3)).reshape(-1)
             self.register_buffer(f'kp_{fmt}_posedirs', self.posedirs[rows])
+        self._add_keypoint_pairs(fmt, ids, dtype)
         self.keypoint_formats[fmt] = len(kpfmt.FORMATS[fmt])
+
+    def _add_keypoint_pairs(self, fmt, ids, dtype):
+        """Keypoints without skinning their vertices (:meth:`_fast_keypoints`).
+
+        A keypoint is sum_m vw[k, m] sum_j W[m, j] (R_j v_m + t_j), and v_m is linear in
+        betas (and the pose feature), so the sums over the M regressor vertices are taken
+        once here: per (keypoint k, joint j) pair with any weight, a rest point
+        q_kj = q0 + Qs betas (+ Qp feature) and a weight c_kj, and
+        keypoint_k = sum_j R_j q_kj + c_kj t_j (+ the joint terms). The same numbers as
+        skinning the M vertices, for a fraction of the work (25 x few pairs, not M x 24).
+        """
+        f64 = torch.float64
+        vw = getattr(self, f'kp_{fmt}_vw').to(f64)                      # (K, M)
+        w = self.lbs_weights[ids].to(f64)                               # (M, J)
+        used = (vw.abs() @ w.abs()) > 0                                 # (K, J)
+        k_idx, j_idx = used.nonzero(as_tuple=True)                      # (P,)
+        a = vw[k_idx] * w[:, j_idx].T                                   # (P, M)
+        q0 = a @ self.v_template[ids].to(f64)                           # (P, 3)
+        qs = torch.einsum('pm,mcs->pcs', a, self.shapedirs[ids].to(f64))  # (P, 3, S)
+        gather = torch.zeros(len(vw), len(k_idx), dtype=f64)
+        gather[k_idx, torch.arange(len(k_idx))] = 1.0
+        self.register_buffer(f'kp_{fmt}_pair_joint', j_idx.clone())
+        self.register_buffer(f'kp_{fmt}_pair_q0', q0.to(dtype))
+        self.register_buffer(f'kp_{fmt}_pair_qs', qs.to(dtype))
+        self.register_buffer(f'kp_{fmt}_pair_c', a.sum(1).to(dtype))
+        self.register_buffer(f'kp_{fmt}_pair_gather', gather.to(dtype))  # (K, P)
+        self.register_buffer(f'kp_{fmt}_vw_sum', vw.sum(1).to(dtype))   # (K,)
+        if self.posedirs is not None:
+            pd = getattr(self, f'kp_{fmt}_posedirs').to(f64).reshape(len(ids), 3, -1)
+            qp = torch.einsum('pm,mcf->pcf', a, pd)                     # (P, 3, 207)
+            self.register_buffer(f'kp_{fmt}_pair_qp', qp.reshape(-1, qp.shape[-1]).to(dtype))
+
+    def _fast_keypoints(self, fmt, betas, feature, transforms, joints, transl):
+        """Keypoints (B, K, 3) from the precomputed pairs (:meth:`_add_keypoint_pairs`)."""
+        g = lambda name: getattr(self, f'kp_{fmt}_{name}')  # noqa: E731
+        b = betas.shape[0]
+        q = g('pair_q0') + torch.einsum('pcs,bs->bpc', g('pair_qs'), betas)  # (B, P, 3)
+        if feature is not None:
+            q = q + (feature @ g('pair_qp').T).view(b, -1, 3)
+        tr = transforms[:, g('pair_joint')]                               # (B, P, 3, 4)
+        posed = (tr[..., :3] @ q[..., None])[..., 0] + g('pair_c')[:, None] * tr[..., 3]
+        return (g('pair_gather') @ posed + g('vw_sum')[:, None] * transl[:, None]
+                + torch.einsum('kj,bjc->bkc', g('jw'), joints))
 
     def double_precision(self):
         """A float64 copy of this model (cached), for fitting with finite differences."""
@@ -181,16 +225,14 @@ class BodyModel(nn.Module):
         else:
             ids = getattr(self, f'kp_{keypoint_format}_ids')
             if vertices is not None:
-                kv = vertices[:, ids]
+                keypoints = (torch.einsum('km,bmc->bkc',
+                                          getattr(self, f'kp_{keypoint_format}_vw'),
+                                          vertices[:, ids])
+                             + torch.einsum('kj,bjc->bkc',
+                                            getattr(self, f'kp_{keypoint_format}_jw'), joints))
             else:
-                v = self.v_template[ids] + blend_shapes(betas, self.shapedirs[ids])  # (B, M, 3)
-                if feature is not None:
-                    pd = getattr(self, f'kp_{keypoint_format}_posedirs')
-                    v = v + (feature @ pd.T).view(batch, -1, 3)
-                kv = skin_points(v, self.lbs_weights[ids], transforms) + transl[:, None]
-            keypoints = (torch.einsum('km,bmc->bkc', getattr(self, f'kp_{keypoint_format}_vw'), kv)
-                         + torch.einsum('kj,bjc->bkc', getattr(self, f'kp_{keypoint_format}_jw'),
-                                        joints))
+                keypoints = self._fast_keypoints(keypoint_format, betas, feature, transforms,
+                                                 joints, transl)
         return BodyOutput(joints=joints, keypoints=keypoints, vertices=vertices,
                           rest_root=rest_joints[:, 0])
 
