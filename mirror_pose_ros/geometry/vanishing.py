@@ -42,6 +42,24 @@ def segment_errors(a, b, v):
     return np.where(norm > 1e-12, dist, np.inf)
 
 
+def _segment_errors_many(a, b, vs):
+    """:func:`segment_errors` for several vanishing points at once. vs: (H, 3) -> (H, N).
+
+    The endpoint-line distance is linear in v over a v-linear norm: |C v| / |(M1 v, M2 v)|
+    with per-segment rows C, M1, M2, so all hypotheses cost one matrix product each.
+    """
+    mid = 0.5 * (a + b)
+    c = np.stack([a[:, 1] - mid[:, 1], mid[:, 0] - a[:, 0],
+                  a[:, 0] * mid[:, 1] - a[:, 1] * mid[:, 0]], axis=1)   # (N, 3)
+    zeros, ones = np.zeros(len(a)), np.ones(len(a))
+    m1 = np.stack([zeros, -ones, mid[:, 1]], axis=1)
+    m2 = np.stack([ones, zeros, -mid[:, 0]], axis=1)
+    num = np.abs(vs @ c.T)
+    norm = np.hypot(vs @ m1.T, vs @ m2.T)
+    with np.errstate(divide='ignore', invalid='ignore'):
+        return np.where(norm > 1e-12, num / np.maximum(norm, 1e-12), np.inf)
+
+
 def _weighted_vp(a, b, w):
     """Least-squares point nearest (algebraically) to all segment lines; homogeneous."""
     return vanishing_point(correspondence_lines(a, b), w)
@@ -71,7 +89,7 @@ def vanishing_point(lines, weights=None):
     # Precondition: points are ~1000 px, so scale the third coordinate for conditioning.
     s = 1000.0
     a = lines * np.array([1.0, 1.0, 1.0 / s])[None] * np.sqrt(w)[:, None]
-    v = np.linalg.svd(a)[2][-1]
+    v = np.linalg.svd(a, full_matrices=False)[2][-1]  # (no N x N U)
     v = v * np.array([1.0, 1.0, 1.0 / s])
     return v / np.linalg.norm(v)
 
@@ -138,22 +156,21 @@ def estimate_vanishing_point(a, b, weights=None, threshold_px=6.0, iterations=50
     au, bu, wu = a[idx], b[idx], w[idx]
     lines = np.cross(_h(au), _h(bu))
     rng = np.random.default_rng(seed)
-    best_score, best_v = -1.0, None
     n = len(idx)
     pairs = [(i, j) for i in range(n) for j in range(i + 1, n)] if n * (n - 1) / 2 <= \
         iterations else [tuple(rng.choice(n, 2, replace=False)) for _ in range(iterations)]
-    for i, j in pairs:
-        v = np.cross(lines[i], lines[j])
-        nv = np.linalg.norm(v)
-        if nv < 1e-12:
-            continue
-        v = v / nv
-        err = segment_errors(au, bu, v)
-        score = (wu * (err < threshold_px)).sum()
-        if score > best_score:
-            best_score, best_v = score, v
-    if best_v is None:
+    if not pairs:
         raise ValueError('all segments lie on one line: no vanishing point')
+    pi, pj = np.array(pairs).T
+    hyp = np.cross(lines[pi], lines[pj])                                  # (H, 3)
+    nv = np.linalg.norm(hyp, axis=1)
+    ok = nv >= 1e-12
+    if not ok.any():
+        raise ValueError('all segments lie on one line: no vanishing point')
+    hyp = hyp[ok] / nv[ok, None]
+    scores = np.concatenate([(wu[None] * (_segment_errors_many(au, bu, part) < threshold_px))
+                             .sum(1) for part in np.array_split(hyp, -(-len(hyp) // 64))])
+    best_v = hyp[int(np.argmax(scores))]  # the first best, as the scan in order would
     inl = segment_errors(au, bu, best_v) < threshold_px
     if inl.sum() >= 2:
         v = _weighted_vp(au[inl], bu[inl], wu[inl])

@@ -60,20 +60,30 @@ class KeypointIngestion(Node):
         return kp
 
     def publish_next(self):
+        """Publish every frame whose scheduled time (t0 + index / rate) has come.
+
+        Like a camera, the source keeps its schedule: a late timer call (a busy CPU)
+        publishes the frames that fell due meanwhile at once, with their scheduled stamps,
+        instead of letting every later stamp drift behind the clock.
+        """
+        now = self.get_clock().now().nanoseconds * 1e-9
         if self.t0 is None:
             if self.pub.get_subscription_count() < self.p['wait_for_subscribers']:
                 return
-            self.t0 = self.get_clock().now().nanoseconds * 1e-9
+            self.t0 = now
+        # (a timer tick may come a little early: 2 ms of tolerance, or the frame due at
+        # this tick would wait a whole period for the next one)
+        due = min(len(self.pairs), int((now - self.t0 + 0.002) * self.p['rate']) + 1)
+        while self.index < due:
+            name, real, mirror = self.pairs[self.index]
+            stamp = convert.sec_to_stamp(self.t0 + self.index / self.p['rate'])
+            self.index += 1
+            self.pub.publish(convert.people_to_polygon(
+                [self._clean(real), self._clean(mirror)], stamp, self.p['frame_id']))
+            self.published += 1
         if self.index >= len(self.pairs):
             self.timer.cancel()
             self.get_logger().info(f'finished: {self.published} observations published')
-            return
-        name, real, mirror = self.pairs[self.index]
-        stamp = convert.sec_to_stamp(self.t0 + self.index / self.p['rate'])
-        self.index += 1
-        self.pub.publish(convert.people_to_polygon([self._clean(real), self._clean(mirror)],
-                                                   stamp, self.p['frame_id']))
-        self.published += 1
 
     def on_keypoints(self, msg):
         stamp = convert.stamp_to_sec(msg.header.stamp)

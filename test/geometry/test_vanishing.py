@@ -1,7 +1,8 @@
 import numpy as np
 import pytest
 
-from mirror_pose_ros.geometry.vanishing import estimate_vanishing_point, segment_errors
+from mirror_pose_ros.geometry.vanishing import _segment_errors_many, estimate_vanishing_point, \
+    segment_errors
 
 
 def _segments_through(v_xy, count, rng, length=(40, 200)):
@@ -72,3 +73,20 @@ def test_incremental_estimate_converges_and_reports_material_changes():
     assert np.linalg.norm(v - [3000.0, 600.0]) < 30.0
     assert changes[0] and not any(changes[-10:])  # settled: no more republishing
     assert sum(changes) < 8
+
+
+def test_batched_segment_errors_equal_the_single_ones():
+    # RANSAC scores all hypotheses at once: the same distances as one at a time,
+    # including a vanishing point at infinity and a point on a segment's midpoint (inf).
+    g = np.random.default_rng(3)
+    a, b = g.uniform(0, 1000, (40, 2)), g.uniform(0, 1000, (40, 2))
+    vs = np.concatenate([g.normal(size=(5, 3)), [[1.0, 0.5, 0.0]],
+                         [[*(0.5 * (a[0] + b[0])), 1.0]]])
+    many = _segment_errors_many(a, b, vs)
+    assert many.shape == (7, 40)
+    for h, v in enumerate(vs):
+        one = segment_errors(a, b, v)
+        assert np.array_equal(np.isinf(one), np.isinf(many[h]))
+        fin = np.isfinite(one)
+        assert np.allclose(many[h][fin], one[fin], rtol=1e-9, atol=1e-9)
+    assert np.isinf(many[6, 0])

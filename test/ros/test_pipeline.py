@@ -274,3 +274,43 @@ def test_fitting_node_restarted_mid_stream_resumes_from_latched_calibration():
             proc.wait(timeout=15)
         node.destroy_node()
         rclpy.try_shutdown(context=context)
+
+
+def test_folder_source_keeps_its_schedule_when_the_timer_is_late(tmp_path):
+    """A late timer tick publishes every frame that fell due, with scheduled stamps
+    t0 + i / rate, instead of letting all later stamps drift behind the clock."""
+    import rclpy
+    from rclpy.parameter import Parameter
+
+    from mirror_pose_ros.body.io import load_body_model
+    from mirror_pose_ros.ros import convert
+    from mirror_pose_ros.ros.keypoint_ingestion import KeypointIngestion
+    from mirror_pose_ros.synth.scene import make_scene
+    from mirror_pose_ros.synth.write import write_scene
+
+    folder = write_scene(make_scene(load_body_model(), np.random.default_rng(2), frames=8),
+                         tmp_path / 'clip')
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = KeypointIngestion(context=context, parameter_overrides=[
+        Parameter('source', value='folder'), Parameter('folder', value=str(folder)),
+        Parameter('rate', value=30.0), Parameter('wait_for_subscribers', value=0)])
+    try:
+        stamps = []
+        real_publish = node.pub.publish
+        node.pub.publish = lambda msg: (stamps.append(convert.stamp_to_sec(msg.header.stamp)),
+                                        real_publish(msg))
+        node.publish_next()              # the first tick starts the clock: frame 0
+        assert node.published == 1
+        node.t0 -= 0.1                   # 100 ms later: frames 1, 2, 3 are due too
+        node.publish_next()
+        assert node.published == 4
+        node.publish_next()              # nothing new is due yet
+        assert node.published == 4
+        assert np.allclose(np.diff(stamps[1:]), 1 / 30.0, atol=1e-6)  # (t0 was moved)
+        node.t0 -= 1.0                   # long overdue: the rest, then the timer stops
+        node.publish_next()
+        assert node.published == 8 and node.timer.is_canceled()
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
