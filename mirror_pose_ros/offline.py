@@ -68,6 +68,8 @@ def _camera(frames, size, pairs, opts, model, calib_frames):
         from mirror_pose_ros.fitting.focal import focal_by_fit
 
         obs = [Observation(real=r, mirror=m, image_size=size, frame=n) for n, r, m in p]
+        if opts.independent:  # unrelated images: cold fits of a few of them
+            return focal_by_fit(model, obs, v0, frames=8, sequence=False)[0]
         return focal_by_fit(model, obs, v0)[0]
 
     cal = calibrate(calib_frames, size, edges=opts.edges,

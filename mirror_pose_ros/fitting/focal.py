@@ -4,8 +4,12 @@ A mirror pair's epipolar geometry is only its epipole v0 (the fundamental matrix
 [v0]x), so point correspondences alone do not fix f: a wrong f reconstructs a
 projectively distorted person. An articulated body of rigid bones cannot follow that
 distortion in both views at once, so the reprojection cost of ``reflect`` fits, as a
-function of f, has its minimum near the true focal. We search f on a log grid with
-cold per-frame fits on a few frames, then refine with a parabola in log f.
+function of f, has its minimum near the true focal. We search f on a log grid and refine
+with a parabola in log f. For a clip (the default) each grid point is one warm-started
+sequence fit of up to ``frames`` consecutive frames, with one beta and temporal
+smoothness: the cost curve is then far less noisy than with cold fits of single frames
+(which may land in different local minima at neighbouring focals), and cheaper. For
+unrelated images (``sequence=False``) each frame is fitted cold on its own.
 """
 
 import logging
@@ -20,38 +24,43 @@ LOG = logging.getLogger(__name__)
 GRID = (0.5, 0.62, 0.77, 0.95, 1.18, 1.46, 1.8)  # x image width
 
 
-def reprojection_cost(model, observations, focal, v0):
-    """Median data cost (both views) of cold reflect fits with this focal."""
+def reprojection_cost(model, observations, focal, v0, sequence=True):
+    """Mean data cost (both views, no temporal terms) of reflect fits with this focal:
+    one warm-started sequence fit, or (``sequence=False``) cold fits of each frame."""
     cam = Camera.from_focal(focal, observations[0].image_size, source='auto')
     fitter = MirrorFitter(model, cam, 'reflect', normal_prior=normal_from_vp(v0, cam.K))
-    costs = []
-    for obs in observations:
-        fitter.reset()
-        try:
-            res = fitter.fit_frame(obs)
-        except ValueError:
-            continue
-        costs.append(res.extras['cost'])
-    return float(np.median(costs)) if costs else float('inf')
+    if sequence:
+        results = fitter.fit_sequence(observations, shape_first=0)
+    else:
+        results = fitter.fit_sequence(observations, independent=True)
+    costs = [r.extras['cost'] for r in results if r is not None]
+    return float(np.mean(costs)) if costs else float('inf')
 
 
-def focal_by_fit(model, observations, v0, frames=8, grid=GRID, progress=None):
+def focal_by_fit(model, observations, v0, frames=30, grid=GRID, progress=None,
+                 sequence=True):
     """Estimate the focal length (px) from keypoints alone.
 
     Args:
-        observations: :class:`~mirror_pose_ros.types.Observation` list (a clip).
+        observations: :class:`~mirror_pose_ros.types.Observation` list.
         v0: (3,) vanishing point of the mirror normal.
+        frames: frames used: the first ``frames`` of a clip (``sequence``), or that many
+            spread over unrelated images (cold fits, ~8 are enough there).
+        sequence: the observations are consecutive frames of one clip.
     Returns:
         (focal, {'grid': [[f, cost], ...], 'frames': n}).
     """
     if not observations:
         raise ValueError('no observations to estimate the focal length from')
-    idx = np.linspace(0, len(observations) - 1, min(frames, len(observations))).astype(int)
-    sample = [observations[i] for i in sorted(set(idx))]
+    if sequence:
+        sample = list(observations[:frames])
+    else:
+        idx = np.linspace(0, len(observations) - 1, min(frames, len(observations)))
+        sample = [observations[i] for i in sorted(set(idx.astype(int)))]
     width = observations[0].image_size[0]
     table = []
     for g in grid:
-        table.append((g * width, reprojection_cost(model, sample, g * width, v0)))
+        table.append((g * width, reprojection_cost(model, sample, g * width, v0, sequence)))
         if progress:
             progress(len(table), len(grid))
     fs = np.array([t[0] for t in table])
@@ -64,4 +73,4 @@ def focal_by_fit(model, observations, v0, frames=8, grid=GRID, progress=None):
         if a > 0:
             focal = float(np.exp(np.clip(-b / (2 * a), x[0], x[2])))
     return float(focal), {'grid': [[float(f), float(c)] for f, c in table],
-                          'frames': len(sample)}
+                          'frames': len(sample), 'sequence': sequence}
