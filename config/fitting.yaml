@@ -26,7 +26,7 @@ weights:
 paper_init: triangulation
 shape_every: 5            # frames between beta refinements in sequences
 reinit_every: 5           # the track check (and a re-initialization) at most every N frames
-spike_factor: 10.0
+spike_factor: 10.0       # a frame costing this many times the recent median is refitted cold
 # reflect sequences: one beta and plane fitted jointly to `frames` frames spread over the
 # last `span` (their poses fixed), every `every` frames and first once `first` frames are
 # in; the shape prior counted once; between windows beta is fixed. The solve (at most
@@ -36,7 +36,10 @@ shape_window: {frames: 6, first: 3, every: 10, span: 30, iters: 6, steps: 2}
 # fit_sequence (offline sequences, the bench's reflect-seq): a first pass over this many
 # frames estimates beta; then every frame is fitted with that beta (0: off, beta evolves
 # as in a live stream).
-shape_first: 15        # a frame costing this many times the recent median is refitted cold
+shape_first: 15
+# fit_sequence: also fit the frames in reverse order and keep, per frame, the fit of lower
+# cost (a wrong cold start early in a clip no longer carries forward). Doubles the time.
+sequence_backward: true
 
 stages:
   # Cold start: a frame with no previous solution.

@@ -592,7 +592,8 @@ class MirrorFitter:
         scale = float((X * fit).sum() / max((X * X).sum(), 1e-12))
         return int((np.linalg.norm(scale * X - fit, axis=1) > far_m).sum())
 
-    def fit_sequence(self, observations, independent=False, progress=None, shape_first=None):
+    def fit_sequence(self, observations, independent=False, progress=None, shape_first=None,
+                     backward=None):
         """Fit frames in order; warm-started unless ``independent``. Returns FitResults.
 
         A frame that cannot be fitted (ValueError) gives None and resets the warm start.
@@ -601,18 +602,40 @@ class MirrorFitter:
         the whole sequence is fitted with that one beta fixed. Live streams cannot look
         ahead and refine beta as they go; each change of beta rescales the scene, so a
         sequence fitted offline is more consistent with one shape throughout.
+        ``backward`` (default: config ``sequence_backward``; warm-started sequences): also
+        fit the frames in reverse order, warm-started from the end, and keep for each
+        frame the fit of lower cost (data and priors, no temporal terms). A warm start
+        carries a wrong early solution forward for many frames (a cold fit of an
+        ambiguous first frame); the reverse pass starts from frames where the track has
+        settled. Doubles the fitting time; ``extras['pass']`` says which pass a frame took.
         """
         if shape_first is None:
             shape_first = int(self.config.get('shape_first', 0))
+        if backward is None:
+            backward = bool(self.config.get('sequence_backward', False))
         if shape_first and not independent and self._window_config() is not None and \
                 len(observations) > 1:
-            self.fit_sequence(observations[:shape_first], shape_first=0)
+            self.fit_sequence(observations[:shape_first], shape_first=0, backward=False)
             betas = self.seq_betas
             try:
                 self.set_shape(betas)
-                return self.fit_sequence(observations, progress=progress, shape_first=0)
+                return self.fit_sequence(observations, progress=progress, shape_first=0,
+                                         backward=backward)
             finally:
                 self.set_shape(None)
+        results = self._fit_pass(observations, independent, progress)
+        if backward and not independent and len(observations) > 2:
+            reverse = self._fit_pass(observations[::-1], False, None)[::-1]
+            for t, (fw, bw) in enumerate(zip(results, reverse)):
+                if fw is not None:
+                    fw.extras['pass'] = 'forward'
+                if bw is not None and (fw is None or bw.extras['cost'] < fw.extras['cost']):
+                    bw.extras['pass'] = 'backward'
+                    results[t] = bw
+        return results
+
+    def _fit_pass(self, observations, independent, progress):
+        """One pass over the frames in the given order (from a fresh stream state)."""
         self.reset()
         results = []
         for obs in observations:

@@ -30,7 +30,7 @@ def reprojection_cost(model, observations, focal, v0, sequence=True):
     cam = Camera.from_focal(focal, observations[0].image_size, source='auto')
     fitter = MirrorFitter(model, cam, 'reflect', normal_prior=normal_from_vp(v0, cam.K))
     if sequence:
-        results = fitter.fit_sequence(observations, shape_first=0)
+        results = fitter.fit_sequence(observations, shape_first=0, backward=False)
     else:
         results = fitter.fit_sequence(observations, independent=True)
     costs = [r.extras['cost'] for r in results if r is not None]

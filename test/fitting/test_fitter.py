@@ -41,7 +41,7 @@ def test_reflect_recovers_exact_data(body_model, clean_scene):
 def test_warm_start_is_cheaper_than_cold(body_model, clean_scene):
     s = clean_scene
     fitter = MirrorFitter(body_model, Camera(s.K), 'reflect', normal_prior=s.plane_normal)
-    results = fitter.fit_sequence(observations_from_scene(s))
+    results = fitter.fit_sequence(observations_from_scene(s), backward=False)
     assert all(r is not None for r in results)
     assert max(r.iterations for r in results[1:]) < results[0].iterations
 
@@ -117,7 +117,8 @@ def test_shape_windows_run_on_schedule_and_hand_over_a_consistent_state(body_mod
     s = make_scene(body_model, np.random.default_rng(5), frames=17, motion='arm_raises',
                    noise=EXACT)
     fitter = MirrorFitter(body_model, Camera(s.K), 'reflect', normal_prior=s.plane_normal)
-    results = fitter.fit_sequence(observations_from_scene(s), shape_first=0)
+    results = fitter.fit_sequence(observations_from_scene(s), shape_first=0,
+                                  backward=False)
     # config: first window once 3 frames are in, then every 10 frames; each solve runs
     # 2 steps a frame (at most 6), and a later frame starts from its result.
     assert [t for t, r in enumerate(results) if r.extras['shape_window']] == [2, 12]
@@ -139,3 +140,18 @@ def test_shape_first_fits_the_whole_sequence_with_one_beta(body_model, clean_sce
     betas = np.stack([r.real.betas for r in results])
     assert np.abs(betas - betas[0]).max() == 0.0 and np.abs(betas[0]).max() > 0.0
     assert fitter.fixed_betas is None  # the fixed shape does not outlive the call
+
+
+def test_backward_pass_keeps_the_lower_cost_fit_of_each_frame(body_model):
+    s = make_scene(body_model, np.random.default_rng(8), frames=6, motion='lunge')
+    obs = observations_from_scene(s)
+    fitter = MirrorFitter(body_model, Camera(s.K), 'reflect', normal_prior=s.plane_normal)
+    forward = fitter.fit_sequence(obs, shape_first=0, backward=False)
+    reverse = fitter.fit_sequence(obs[::-1], shape_first=0, backward=False)[::-1]
+    both = fitter.fit_sequence(obs, shape_first=0, backward=True)
+    for f, r, b in zip(forward, reverse, both):
+        assert b.extras['pass'] in ('forward', 'backward')
+        assert b.extras['cost'] == pytest.approx(min(f.extras['cost'], r.extras['cost']))
+        assert b.extras['cost'] == pytest.approx(
+            (f if b.extras['pass'] == 'forward' else r).extras['cost'])
+    assert {b.extras['pass'] for b in both} <= {'forward', 'backward'} and len(both) == 6
