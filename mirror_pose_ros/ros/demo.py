@@ -85,7 +85,7 @@ def run_demo(out_dir=None, annots=None, seed=0, frames=90, rate=30.0, log=print,
     logs = {}
     rclpy.init()
     node = rclpy.create_node('mirror_pose_demo')
-    received, latencies, cams, planes = {}, [], [], []
+    received, latencies, cams, planes, arrival = {}, [], [], [], {}
     t_first_out = t_last_out = None
 
     def on_joints(msg):
@@ -93,8 +93,10 @@ def run_demo(out_dir=None, annots=None, seed=0, frames=90, rate=30.0, log=print,
         now = time.time()
         t_first_out = t_first_out or now
         t_last_out = now
-        received[convert.stamp_to_sec(msg.header.stamp)] = np.array(
-            [(p.position.x, p.position.y, p.position.z) for p in msg.poses])
+        stamp = convert.stamp_to_sec(msg.header.stamp)
+        received[stamp] = np.array([(p.position.x, p.position.y, p.position.z)
+                                    for p in msg.poses])
+        arrival[stamp] = now
         if len(received) % 15 == 0:
             log(f'  frames out: {len(received)}')
 
@@ -103,7 +105,8 @@ def run_demo(out_dir=None, annots=None, seed=0, frames=90, rate=30.0, log=print,
             if st.name == 'pose_fitting':
                 kv = {v.key: v.value for v in st.values}
                 if 'latency_ms' in kv:
-                    latencies.append(float(kv['latency_ms']))
+                    latencies.append((convert.stamp_to_sec(msg.header.stamp),
+                                      float(kv['latency_ms'])))
     node.create_subscription(PoseArray, 'fit/joints3d', on_joints, common.STREAM)
     node.create_subscription(DiagnosticArray, 'diagnostics', on_diag, 50)
     node.create_subscription(CameraInfo, 'camera_info', lambda m: cams.append(m),
@@ -149,13 +152,22 @@ def run_demo(out_dir=None, annots=None, seed=0, frames=90, rate=30.0, log=print,
         rclpy.try_shutdown()
     counts = mcap_counts(mcap_path)
     report = {'frames_in': len(files), 'frames_out': len(received),
-              'output_fps': (len(received) - 1) / (t_last_out - t_first_out)
-              if t_last_out and t_first_out and t_last_out > t_first_out else None,
-              'latency_p50_ms': float(np.percentile(latencies, 50)) if latencies else None,
-              'latency_p99_ms': float(np.percentile(latencies, 99)) if latencies else None,
+              'output_fps': _rate(list(arrival.values())),
+              'latency_p50_ms': _percentile([v for _, v in latencies], 50),
+              'latency_p99_ms': _percentile([v for _, v in latencies], 99),
               'mpjpe_mm': None, 'mrpe_mm': None, 'mrpe_scaled_mm': None,
               'normal_err_deg': None, 'focal_err_pct': None,
               'mcap': str(mcap_path), 'mcap_messages': counts}
+    # Steady state: frames stamped at least 1 s after the first one (the first second holds
+    # the cold start, ~0.2-0.3 s, during which the fitting queue drops frames).
+    if received:
+        start = min(received) + 1.0 - 1e-6
+        steady = [arrival[t] for t in received if t >= start]
+        report.update(frames_out_steady=len(steady), output_fps_steady=_rate(steady),
+                      latency_p50_ms_steady=_percentile(
+                          [v for t, v in latencies if t >= start], 50),
+                      latency_p99_ms_steady=_percentile(
+                          [v for t, v in latencies if t >= start], 99))
     if gt is not None and received:
         # The i-th recorded observation is the i-th annotation file: stamps -> frames.
         frame_of = {round(t, 6): i for i, t in enumerate(observation_stamps(mcap_path))}
@@ -174,6 +186,17 @@ def run_demo(out_dir=None, annots=None, seed=0, frames=90, rate=30.0, log=print,
             f = float(cams[-1].k[0])
             report['focal_err_pct'] = 100.0 * abs(f - gt['K'][0, 0]) / gt['K'][0, 0]
     return report
+
+
+def _rate(times):
+    """Events per second over the span of the given times (None for fewer than 2)."""
+    if len(times) < 2 or max(times) <= min(times):
+        return None
+    return (len(times) - 1) / (max(times) - min(times))
+
+
+def _percentile(values, q):
+    return float(np.percentile(values, q)) if values else None
 
 
 def observation_stamps(path):
@@ -211,6 +234,10 @@ def format_report(r):
         f'frames in/out: {r["frames_in"]}/{r["frames_out"]}   output rate '
         f'{f(r["output_fps"], " fps")}   latency p50 {f(r["latency_p50_ms"], " ms")}, '
         f'p99 {f(r["latency_p99_ms"], " ms")}',
+        f'steady state (frames from 1 s on): {r.get("frames_out_steady", 0)} out, '
+        f'{f(r.get("output_fps_steady"), " fps")}, latency p50 '
+        f'{f(r.get("latency_p50_ms_steady"), " ms")}, p99 '
+        f'{f(r.get("latency_p99_ms_steady"), " ms")}',
         f'accuracy: MPJPE {f(r["mpjpe_mm"], " mm")}, PA-MPJPE '
         f'{f(r.get("pa_mpjpe_mm"), " mm")}, MRPE {f(r["mrpe_mm"], " mm")} (scale-aligned '
         f'{f(r["mrpe_scaled_mm"], " mm")}), normal {f(r["normal_err_deg"], " deg", "{:.2f}")}'

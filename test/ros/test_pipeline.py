@@ -23,6 +23,9 @@ def demo(tmp_path_factory):
 def test_pipeline_end_to_end_and_mcap_readback(demo):
     out, report = demo
     assert report['frames_in'] == 30 and report['frames_out'] == 30
+    # Steady state = frames stamped 1 s or more after the first: 20 of the 30 at 10 fps.
+    assert report['frames_out_steady'] == 20
+    assert 5.0 < report['output_fps_steady'] < 15.0 and report['latency_p99_ms_steady'] > 0
     counts = report['mcap_messages']
     assert counts['/observation'] == 30 and counts['/fit/smpl'] == 30
     assert counts['/fit/joints3d'] == 30 and counts['/camera_info'] >= 1
