@@ -62,7 +62,7 @@ stages:
   # Sequences refine beta (one per stream, through its running mean) every
   # `shape_every` frames; the frames between keep it fixed.
   reflect_warm:
-    - {name: warm, params: [global_orient, transl, body_pose, plane], iters: 4, rel_tol: 1.0e-3}
+    - {name: warm, params: [global_orient, transl, body_pose, plane], iters: 4, rel_tol: 1.0e-3, broyden: true}
   reflect_warm_shape:
     - {name: warm-shape, params: [global_orient, transl, body_pose, plane, betas], iters: 4}
   paper_warm:

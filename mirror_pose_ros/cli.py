@@ -238,7 +238,8 @@ def cmd_fit(args):
                       focal=args.focal, K=_read_K(args.K) if args.K else None,
                       edges=read_edges_file(args.edges) if args.edges else None,
                       height=args.height, auto_focal=not args.no_auto_focal,
-                      image_size=tuple(args.image_size) if args.image_size else None)
+                      image_size=tuple(args.image_size) if args.image_size else None,
+                      forward_only=args.forward_only)
     try:
         summary = fit_folder(args.input, args.out, model, opts, progress=not args.quiet)
     except KeyboardInterrupt:
@@ -403,6 +404,9 @@ def build_parser():
                    help='formulation (default reflect)')
     p.add_argument('--frames-independent', action='store_true',
                    help='fit every frame on its own (unrelated images)')
+    p.add_argument('--forward-only', action='store_true',
+                   help='sequences: skip the reverse pass (half the time; a wrong start of '
+                   'the clip then carries forward for longer)')
     p.add_argument('--resume', action='store_true', help='continue an interrupted run')
     p.add_argument('--focal', type=float, default=None, help='known focal length (px)')
     p.add_argument('--K', metavar='FILE', help='known intrinsics: JSON 3x3 (or {"K": 3x3})')

@@ -40,6 +40,7 @@ class FitOptions:
     height: Optional[float] = None
     auto_focal: bool = True
     image_size: Optional[tuple] = None   # (W, H) when the annotations do not say
+    forward_only: bool = False   # sequences: skip the reverse pass (config sequence_backward)
 
 
 def quality_score(result, kp_real, kp_mirror):
@@ -133,19 +134,45 @@ def fit_folder(input_dir, out_dir, model, opts, progress=True):
     fitter = MirrorFitter(model, camera, MODES[opts.mode], normal_prior=normal_prior,
                           height=opts.height)
     ckpt = out / CHECKPOINT
-    per_frame, done = [], set()
+    # Sequences are fitted as MirrorFitter.fit_sequence fits them (the bench's reflect-seq):
+    # a first pass over `shape_first` frames for beta (reflect), every frame with that beta
+    # fixed, then (config `sequence_backward`) a reverse pass from the last frame that
+    # replaces a frame's fit where its cost is lower. Each phase is checkpointed per frame.
+    sequence = not opts.independent
+    shape_first = int(fitter.config.get('shape_first', 0)) if sequence and \
+        fitter._window_config() is not None else 0
+    backward = sequence and not opts.forward_only and \
+        bool(fitter.config.get('sequence_backward', False))
+    per_frame, done, done_back, phase, betas = {}, set(), set(), 'forward', None
     if opts.resume and ckpt.is_file():
         saved = torch.load(ckpt, weights_only=False)
+        betas, phase = saved.get('betas'), saved.get('phase', 'forward')
+        if betas is not None:
+            fitter.set_shape(betas)
         fitter.restore_stream_state(saved['stream'])
-        per_frame, done = saved['per_frame'], set(saved['done'])
+        per_frame = {p['frame']: p for p in saved['per_frame']}
+        done, done_back = set(saved['done']), set(saved.get('done_back', []))
         skipped = [s for s in skipped if s['frame'] not in done] + [
             s for s in saved['skipped'] if s not in skipped]
     order = [fr for fr in kept if fr.name in by_name]
+
+    def observation(fr):
+        real, mirror = by_name[fr.name]
+        return Observation(real=real, mirror=mirror, image_size=size, frame=fr.name)
+
+    if shape_first and betas is None and len(order) > 1:
+        fitter.fit_sequence([observation(fr) for fr in order[:shape_first]], shape_first=0,
+                            backward=False)
+        betas = fitter.seq_betas.clone()
+        fitter.set_shape(betas)
+        fitter.reset()
     todo = [fr for fr in order if fr.name not in done]
+    todo_back = [fr for fr in order[::-1] if fr.name not in done_back] if backward else []
     bar = None
     if progress:
         from tqdm import tqdm
-        bar = tqdm(total=len(order), initial=len(order) - len(todo), unit='frame',
+        total = len(order) * (2 if backward else 1)
+        bar = tqdm(total=total, initial=total - len(todo) - len(todo_back), unit='frame',
                    desc='fit', dynamic_ncols=True)
     rest_root = {}
 
@@ -157,39 +184,69 @@ def fit_folder(input_dir, out_dir, model, opts, progress=True):
                     betas, dtype=torch.float32)[None]).rest_root[0].numpy().astype(np.float64)
         return rest_root[key]
 
+    def keep(fr, res):
+        real, mirror = by_name[fr.name]
+        write_frame_results(out, fr.name, res, root_for(res.real.betas))
+        per_frame[fr.name] = {'frame': fr.name, 'reproj_px_real': res.reproj_px_real,
+                              'reproj_px_mirror': res.reproj_px_mirror,
+                              'quality': quality_score(res, real, mirror), 'ms': res.time_ms,
+                              'image': fr.image, 'cost': res.extras.get('cost'),
+                              'pass': phase}
+
+    def checkpoint():
+        _atomic_torch_save(ckpt, {'stream': fitter.stream_state(),
+                                  'per_frame': list(per_frame.values()), 'done': sorted(done),
+                                  'done_back': sorted(done_back), 'skipped': skipped,
+                                  'phase': phase, 'betas': betas})
+
     t_fit = time.perf_counter()
-    fitted_now = 0
+    fitted_now = 0  # frames fitted by this run (a frame fitted in both passes counts once)
+    forward_now = set() if phase != 'forward' else {fr.name for fr in todo}
     try:
-        for fr in todo:
-            real, mirror = by_name[fr.name]
-            obs = Observation(real=real, mirror=mirror, image_size=size, frame=fr.name)
-            prev = None if opts.independent else fitter.previous_state
+        if phase == 'forward':
+            for fr in todo:
+                prev = None if opts.independent else fitter.previous_state
+                try:
+                    res = fitter.fit_frame(observation(fr), prev)
+                except ValueError as exc:
+                    skipped.append({'frame': fr.name, 'reason': str(exc)})
+                    LOG.warning('frame %s skipped: %s', fr.name, exc)
+                    fitter.previous_state = None
+                else:
+                    keep(fr, res)
+                    fitted_now += 1
+                if opts.independent:
+                    fitter.reset()
+                done.add(fr.name)
+                checkpoint()
+                if bar:
+                    bar.update(1)
+            if backward:
+                phase = 'backward'
+                fitter.reset()  # (keeps the fixed beta)
+                checkpoint()
+        for fr in todo_back:
             try:
-                res = fitter.fit_frame(obs, prev)
-            except ValueError as exc:
-                skipped.append({'frame': fr.name, 'reason': str(exc)})
-                LOG.warning('frame %s skipped: %s', fr.name, exc)
-                fitter.previous_state = None
+                res = fitter.fit_frame(observation(fr), fitter.previous_state)
+            except ValueError:
+                fitter.previous_state = None  # the forward pass's outcome stands
             else:
-                write_frame_results(out, fr.name, res, root_for(res.real.betas))
-                per_frame.append({'frame': fr.name, 'reproj_px_real': res.reproj_px_real,
-                                  'reproj_px_mirror': res.reproj_px_mirror,
-                                  'quality': quality_score(res, real, mirror),
-                                  'ms': res.time_ms,
-                                  'image': fr.image})
-                fitted_now += 1
-            if opts.independent:
-                fitter.reset()
-            done.add(fr.name)
-            _atomic_torch_save(ckpt, {'stream': fitter.stream_state(), 'per_frame': per_frame,
-                                      'done': sorted(done), 'skipped': skipped})
+                fitted_now += int(fr.name not in forward_now)  # (a resumed reverse pass)
+                old = per_frame.get(fr.name)
+                if old is None or old.get('cost') is None or \
+                        res.extras['cost'] < old['cost']:
+                    keep(fr, res)
+                    skipped = [s for s in skipped if s['frame'] != fr.name]
+            done_back.add(fr.name)
+            checkpoint()
             if bar:
                 bar.update(1)
     finally:
         if bar:
             bar.close()
         elapsed = time.perf_counter() - t_fit
-        summary = _summary(frames, read_errors, per_frame, skipped, camera, fitter, cal,
+        rows = [per_frame[fr.name] for fr in order if fr.name in per_frame]
+        summary = _summary(frames, read_errors, rows, skipped, camera, fitter, cal,
                            fitted_now, elapsed, roles, time.perf_counter() - t_start)
         summary['input'] = str(Path(frames[0].path).parent.resolve()) if frames else None
         atomic_write_json(out / 'summary.json', summary)

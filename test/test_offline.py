@@ -196,3 +196,31 @@ def test_export_dataset_filters_by_quality(body_model, run, tmp_path):
     assert data['keypoints3d'].shape == (kept, 25, 3) and data['K'].shape == (kept, 3, 3)
     assert data['joints3d'].shape == (kept, 24, 3) and (data['quality'] >= threshold).all()
     assert data['keypoints2d'].shape == (kept, 25, 3)
+
+
+def test_resume_inside_the_reverse_pass_gives_the_same_outputs(body_model, clip, run,
+                                                               tmp_path, monkeypatch):
+    from mirror_pose_ros.fitting import fitter as fitter_mod
+    _, annots = clip
+    out_ref, summary_ref = run
+    assert {p['pass'] for p in summary_ref['per_frame']} <= {'forward', 'backward'}
+    real_fit = fitter_mod.MirrorFitter.fit_frame
+    calls = {'n': 0}
+
+    def interrupted(self, obs, previous=None):
+        calls['n'] += 1
+        if calls["n"] == min(15, FRAMES) + FRAMES + 4:  # shape, forward, 3 reverse frames
+            raise KeyboardInterrupt
+        return real_fit(self, obs, previous)
+    monkeypatch.setattr(fitter_mod.MirrorFitter, 'fit_frame', interrupted)
+    out = tmp_path / 'resumed'
+    with pytest.raises(KeyboardInterrupt):
+        fit_folder(annots, out, body_model, FitOptions(), progress=False)
+    saved = torch.load(out / '.checkpoint.pt', weights_only=False)
+    assert saved['phase'] == 'backward' and len(saved['done_back']) == 3
+    monkeypatch.setattr(fitter_mod.MirrorFitter, 'fit_frame', real_fit)
+    summary = fit_folder(annots, out, body_model, FitOptions(resume=True), progress=False)
+    assert summary['frames_fitted'] == FRAMES
+    for sub in ('smpl', 'keypoints3d'):
+        for path in sorted((out_ref / sub).glob('*.json')):
+            assert json.load(open(out / sub / path.name)) == json.load(open(path)), path.name

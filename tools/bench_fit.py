@@ -24,6 +24,7 @@ def main(argv=None):
     parser.add_argument('--seed', type=int, default=0)
     parser.add_argument('--motion', default='jumping_jack')
     parser.add_argument('--threads', type=int, default=1)
+    parser.add_argument('--forward-only', action='store_true', help='skip the reverse pass')
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
     model = load_body_model()
@@ -32,12 +33,14 @@ def main(argv=None):
     with tempfile.TemporaryDirectory() as tmp:
         annots = write_scene(scene, f'{tmp}/clip')
         t0 = time.perf_counter()
-        summary = fit_folder(annots, f'{tmp}/run', model, FitOptions(), progress=False)
+        opts = FitOptions(forward_only=args.forward_only)
+        summary = fit_folder(annots, f'{tmp}/run', model, opts, progress=False)
         total = time.perf_counter() - t0
         import json
         kp = np.stack([np.array(json.load(open(f'{tmp}/run/keypoints3d/{t:06d}.json'))[0]
                                 ['keypoints3d'])[:, :3] for t in range(args.frames)])
-    print(f'{args.frames} frames ({args.motion}), torch threads {args.threads}: '
+    passes = 'forward only' if args.forward_only else 'forward + reverse'
+    print(f'{args.frames} frames ({args.motion}, {passes}), torch threads {args.threads}: '
           f'fit loop {summary["fps"]:.1f} frames/s, whole command {args.frames / total:.1f} '
           f'frames/s; MPJPE {metrics.mpjpe(kp, scene.kp3d).mean():.1f} mm, PA-MPJPE '
           f'{metrics.pa_mpjpe(kp, scene.kp3d).mean():.1f} mm')

@@ -870,7 +870,8 @@ class MirrorFitter:
 
             x0 = torch.cat([fixed[k] for k in names], dim=1)[0]
             x, cost, n = levenberg_marquardt(residual_fn, x0, int(stage['iters']),
-                                             rel_tol=float(stage.get('rel_tol', 1e-7)))
+                                             rel_tol=float(stage.get('rel_tol', 1e-7)),
+                                             broyden=bool(stage.get('broyden', False)))
             evaluations += n
             if not math.isfinite(cost):
                 LOG.warning('stage %s: non-finite cost, parameters kept', stage.get('name'))
