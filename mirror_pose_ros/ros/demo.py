@@ -41,9 +41,10 @@ def _edges_from_annotation(annots, out):
 
 
 def run_demo(out_dir=None, annots=None, seed=0, frames=90, rate=30.0, log=print,
-             queue_depth=2):
+             queue_depth=3):
     """Run the demo; returns the report dict. ``queue_depth``: observations the fitting node
-    queues (2 keeps the latency bounded live; a large value fits every frame)."""
+    queues (3 rides out a slow frame or two and keeps the latency bounded live; a large
+    value fits every frame)."""
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import PoseArray, PoseStamped

@@ -42,7 +42,7 @@ class PoseFitting(Node):
             'calibration_delay_s': (0.2, 'a calibration update stamped t applies from the '
                                     'first observation stamped t + this (deterministic '
                                     'replays)', common.non_negative),
-            'queue_depth': (2, 'observations queued while a fit runs; older ones are dropped '
+            'queue_depth': (3, 'observations queued while a fit runs; older ones are dropped '
                             'so latency stays bounded when fitting is slower than the '
                             'stream', common.positive),
         })
