@@ -246,13 +246,14 @@ def cmd_fit(args):
         print(f'interrupted: the frames done so far are in {args.out}; rerun with --resume',
               file=sys.stderr)
         return 130
-    fps = summary['fps']
-    focal = 'n/a' if summary['focal_px'] is None else f'{summary["focal_px"]:.0f} px'
+
+    def num(x, fmt='{:.1f}', unit=''):
+        return 'n/a' if x is None else fmt.format(x) + unit
     print(f'fitted {summary["frames_fitted"]} of {summary["frames_total"]} frames '
-          f'({summary["frames_skipped"]} skipped), '
-          f'{"n/a" if fps is None else f"{fps:.1f}"} frames/s; median reprojection '
-          f'{summary["reproj_px_median_real"]} px (real), '
-          f'{summary["reproj_px_median_mirror"]} px (mirror); focal {focal} '
+          f'({summary["frames_skipped"]} skipped), {num(summary["fps"])} frames/s; median '
+          f'reprojection {num(summary["reproj_px_median_real"], "{:.2f}", " px")} (real), '
+          f'{num(summary["reproj_px_median_mirror"], "{:.2f}", " px")} (mirror); focal '
+          f'{num(summary["focal_px"], "{:.0f}", " px")} '
           f'({summary["focal_source"]}); wrote {args.out}')
     for s in summary['skipped'][:10]:
         print(f'  skipped {s["frame"]}: {s["reason"]}')
