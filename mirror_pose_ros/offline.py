@@ -161,9 +161,7 @@ def fit_folder(input_dir, out_dir, model, opts, progress=True):
         return Observation(real=real, mirror=mirror, image_size=size, frame=fr.name)
 
     if shape_first and betas is None and len(order) > 1:
-        fitter.fit_sequence([observation(fr) for fr in order[:shape_first]], shape_first=0,
-                            backward=False)
-        betas = fitter.seq_betas.clone()
+        betas = fitter.estimate_shape([observation(fr) for fr in order[:shape_first]])
         fitter.set_shape(betas)
         fitter.reset()
     todo = [fr for fr in order if fr.name not in done]

@@ -179,6 +179,7 @@ class MirrorFitter:
         self._shape_windows = 0
         self._last_window = 0
         self._window_job = None
+        self._last_window_betas = None
 
     def set_shape(self, betas):
         """Fix the body shape, (S,) or (1, S), for this and later streams (None: free).
@@ -324,6 +325,24 @@ class MirrorFitter:
         self._window_job = self._new_window_job(frames, state)
         return True
 
+    def estimate_shape(self, observations):
+        """One beta for a clip: a warm-started pass over ``observations`` with the shape
+        windows, then the last window's beta alone (completed if still being solved). The
+        last window spans the most frames, with poses fitted at the earlier windows' beta,
+        so it supersedes them (the first has 3 frames and the cold start's poses, fitted at
+        the mean shape); a live stream averages its windows instead. Returns (1, S)."""
+        self.fit_sequence(observations, shape_first=0, backward=False)
+        lm = self._window_job
+        if lm is not None:
+            cfg = self._window_config()
+            while not lm.done and lm.steps < cfg['iters']:
+                lm.step()
+            lm.done = True
+            self._apply_window(None)
+        if self._last_window_betas is not None:
+            return self._last_window_betas.float().clone()
+        return self.seq_betas.clone()
+
     def _new_window_job(self, frames, state, saved=None):
         state = {k: v.detach().clone() for k, v in state.items()}
         x0, residual_fn, jacobian_fn = self._window_problem(frames, state)
@@ -353,6 +372,7 @@ class MirrorFitter:
         old = self.seq_betas.double()
         self._shape_windows += 1
         a = 1.0 / self._shape_windows
+        self._last_window_betas = lm.x[:nb][None].clone()
         new = lm.x[:nb][None] if self._shape_windows == 1 else (1 - a) * old + a * lm.x[:nb]
         self.seq_betas = new.float()
         plane = lm.x[nb:nb + 4].clone()
@@ -615,8 +635,7 @@ class MirrorFitter:
             backward = bool(self.config.get('sequence_backward', False))
         if shape_first and not independent and self._window_config() is not None and \
                 len(observations) > 1:
-            self.fit_sequence(observations[:shape_first], shape_first=0, backward=False)
-            betas = self.seq_betas
+            betas = self.estimate_shape(observations[:shape_first])
             try:
                 self.set_shape(betas)
                 return self.fit_sequence(observations, progress=progress, shape_first=0,

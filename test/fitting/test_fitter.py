@@ -155,3 +155,17 @@ def test_backward_pass_keeps_the_lower_cost_fit_of_each_frame(body_model):
         assert b.extras['cost'] == pytest.approx(
             (f if b.extras['pass'] == 'forward' else r).extras['cost'])
     assert {b.extras['pass'] for b in both} <= {'forward', 'backward'} and len(both) == 6
+
+
+def test_shape_pass_takes_the_last_window_alone(body_model):
+    import torch
+    s = make_scene(body_model, np.random.default_rng(5), frames=15, motion='arm_raises',
+                   noise=EXACT)
+    fitter = MirrorFitter(body_model, Camera(s.K), 'reflect', normal_prior=s.plane_normal)
+    betas = fitter.estimate_shape(observations_from_scene(s))
+    # Windows start at frames 2 and 12; the second is still being solved when the pass
+    # ends: it is completed, and its beta alone is the clip's (the stream's running mean
+    # of both windows is not).
+    assert fitter._window_job is None and fitter._shape_windows == 2
+    assert torch.equal(betas, fitter._last_window_betas.float())
+    assert not torch.allclose(betas, fitter.seq_betas, atol=1e-4)
