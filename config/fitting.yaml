@@ -37,9 +37,12 @@ shape_window: {frames: 6, first: 3, every: 10, span: 30, iters: 6, steps: 2}
 # frames estimates beta; then every frame is fitted with that beta (0: off, beta evolves
 # as in a live stream).
 shape_first: 15
-# fit_sequence: also fit the frames in reverse order and keep, per frame, the fit of lower
+# fit_sequence: also fit the frames in reverse order and keep, per frame, the pass of lower
 # cost (a wrong cold start early in a clip no longer carries forward). Doubles the time.
+# The costs are compared summed over the frames within `sequence_backward_window` of each
+# frame: fewer switches between the passes (seeds 0-3, 5: 245 -> 89), so fewer seams.
 sequence_backward: true
+sequence_backward_window: 2
 
 stages:
   # Cold start: a frame with no previous solution.

@@ -144,6 +144,11 @@ def fit_folder(input_dir, out_dir, model, opts, progress=True):
     backward = sequence and not opts.forward_only and \
         bool(fitter.config.get('sequence_backward', False))
     per_frame, done, done_back, phase, betas = {}, set(), set(), 'forward', None
+    # reverse pass: each pass's cost per frame, and the reverse fits still waiting for their
+    # window of costs (config sequence_backward_window: the same rule as fit_sequence)
+    half = int(fitter.config.get('sequence_backward_window', 0))
+    cost = {'forward': {}, 'backward': {}}
+    pending = {}
     if opts.resume and ckpt.is_file():
         saved = torch.load(ckpt, weights_only=False)
         betas, phase = saved.get('betas'), saved.get('phase', 'forward')
@@ -152,6 +157,7 @@ def fit_folder(input_dir, out_dir, model, opts, progress=True):
         fitter.restore_stream_state(saved['stream'])
         per_frame = {p['frame']: p for p in saved['per_frame']}
         done, done_back = set(saved['done']), set(saved.get('done_back', []))
+        cost, pending = saved.get('cost', cost), saved.get('pending', {})
         skipped = [s for s in skipped if s['frame'] not in done] + [
             s for s in saved['skipped'] if s not in skipped]
     order = [fr for fr in kept if fr.name in by_name]
@@ -195,7 +201,25 @@ def fit_folder(input_dir, out_dir, model, opts, progress=True):
         _atomic_torch_save(ckpt, {'stream': fitter.stream_state(),
                                   'per_frame': list(per_frame.values()), 'done': sorted(done),
                                   'done_back': sorted(done_back), 'skipped': skipped,
-                                  'phase': phase, 'betas': betas})
+                                  'phase': phase, 'betas': betas, 'cost': cost,
+                                  'pending': pending})
+
+    index = {fr.name: i for i, fr in enumerate(order)}
+
+    def decide(i):
+        """Keep frame i's reverse fit where the reverse pass's cost, summed over the frames
+        within `half` of it, is lower (or the forward pass has no fit of it)."""
+        fr = order[i]
+        res = pending.pop(fr.name, None)
+        if res is None:
+            return
+        names = [order[j].name for j in range(max(i - half, 0), min(i + half + 1, len(order)))]
+        inf = float('inf')
+        fsum = sum(cost['forward'].get(n, inf) for n in names)
+        bsum = sum(cost['backward'].get(n, inf) for n in names)
+        if fr.name not in cost['forward'] or bsum < fsum:
+            keep(fr, res)
+            skipped[:] = [s for s in skipped if s['frame'] != fr.name]
 
     t_fit = time.perf_counter()
     fitted_now = 0  # frames fitted by this run (a frame fitted in both passes counts once)
@@ -212,6 +236,7 @@ def fit_folder(input_dir, out_dir, model, opts, progress=True):
                     fitter.previous_state = None
                 else:
                     keep(fr, res)
+                    cost['forward'][fr.name] = res.extras['cost']
                     fitted_now += 1
                 if opts.independent:
                     fitter.reset()
@@ -230,11 +255,14 @@ def fit_folder(input_dir, out_dir, model, opts, progress=True):
                 fitter.previous_state = None  # the forward pass's outcome stands
             else:
                 fitted_now += int(fr.name not in forward_now)  # (a resumed reverse pass)
-                old = per_frame.get(fr.name)
-                if old is None or old.get('cost') is None or \
-                        res.extras['cost'] < old['cost']:
-                    keep(fr, res)
-                    skipped = [s for s in skipped if s['frame'] != fr.name]
+                cost['backward'][fr.name] = res.extras['cost']
+                pending[fr.name] = res
+            i = index[fr.name]
+            if i + half < len(order):  # its window's last reverse cost is in
+                decide(i + half)
+            if i == 0:  # the pass is over: the frames whose windows reach below 0
+                for j in range(min(half, len(order))):
+                    decide(j)
             done_back.add(fr.name)
             checkpoint()
             if bar:

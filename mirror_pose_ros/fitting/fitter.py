@@ -624,7 +624,9 @@ class MirrorFitter:
         sequence fitted offline is more consistent with one shape throughout.
         ``backward`` (default: config ``sequence_backward``; warm-started sequences): also
         fit the frames in reverse order, warm-started from the end, and keep for each
-        frame the fit of lower cost (data and priors, no temporal terms). A warm start
+        frame the pass of lower cost (data and priors, no temporal terms) summed over the
+        frames within ``sequence_backward_window`` of it (0: that frame alone; a window
+        switches passes less often, so fewer seams in the trajectory). A warm start
         carries a wrong early solution forward for many frames (a cold fit of an
         ambiguous first frame); the reverse pass starts from frames where the track has
         settled. Doubles the fitting time; ``extras['pass']`` says which pass a frame took.
@@ -645,10 +647,15 @@ class MirrorFitter:
         results = self._fit_pass(observations, independent, progress)
         if backward and not independent and len(observations) > 2:
             reverse = self._fit_pass(observations[::-1], False, None)[::-1]
+            half = int(self.config.get('sequence_backward_window', 0))
+            inf = float('inf')
+            cf = np.array([inf if r is None else r.extras['cost'] for r in results])
+            cb = np.array([inf if r is None else r.extras['cost'] for r in reverse])
             for t, (fw, bw) in enumerate(zip(results, reverse)):
                 if fw is not None:
                     fw.extras['pass'] = 'forward'
-                if bw is not None and (fw is None or bw.extras['cost'] < fw.extras['cost']):
+                lo, hi = max(t - half, 0), t + half + 1
+                if bw is not None and (fw is None or cb[lo:hi].sum() < cf[lo:hi].sum()):
                     bw.extras['pass'] = 'backward'
                     results[t] = bw
         return results

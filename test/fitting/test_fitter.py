@@ -142,19 +142,27 @@ def test_shape_first_fits_the_whole_sequence_with_one_beta(body_model, clean_sce
     assert fitter.fixed_betas is None  # the fixed shape does not outlive the call
 
 
-def test_backward_pass_keeps_the_lower_cost_fit_of_each_frame(body_model):
-    s = make_scene(body_model, np.random.default_rng(8), frames=6, motion='lunge')
+@pytest.mark.parametrize('half', [0, 2])
+def test_backward_pass_keeps_the_pass_of_lower_windowed_cost(body_model, half):
+    s = make_scene(body_model, np.random.default_rng(8), frames=8, motion='lunge')
     obs = observations_from_scene(s)
     fitter = MirrorFitter(body_model, Camera(s.K), 'reflect', normal_prior=s.plane_normal)
+    fitter.config['sequence_backward_window'] = half
     forward = fitter.fit_sequence(obs, shape_first=0, backward=False)
     reverse = fitter.fit_sequence(obs[::-1], shape_first=0, backward=False)[::-1]
     both = fitter.fit_sequence(obs, shape_first=0, backward=True)
-    for f, r, b in zip(forward, reverse, both):
-        assert b.extras['pass'] in ('forward', 'backward')
-        assert b.extras['cost'] == pytest.approx(min(f.extras['cost'], r.extras['cost']))
-        assert b.extras['cost'] == pytest.approx(
-            (f if b.extras['pass'] == 'forward' else r).extras['cost'])
-    assert {b.extras['pass'] for b in both} <= {'forward', 'backward'} and len(both) == 6
+    cf = np.array([f.extras['cost'] for f in forward])
+    cr = np.array([r.extras['cost'] for r in reverse])
+    assert len(both) == 8
+    for t, (f, r, b) in enumerate(zip(forward, reverse, both)):
+        lo, hi = max(t - half, 0), t + half + 1
+        expected = 'backward' if cr[lo:hi].sum() < cf[lo:hi].sum() else 'forward'
+        assert b.extras['pass'] == expected
+        assert b.extras['cost'] == pytest.approx((f if expected == 'forward' else r)
+                                                 .extras['cost'])
+    if half == 0:  # each frame alone: the lower of its two costs
+        assert all(b.extras['cost'] == pytest.approx(min(f, r))
+                   for b, f, r in zip(both, cf, cr))
 
 
 def test_shape_pass_takes_the_last_window_alone(body_model):
