@@ -322,6 +322,12 @@ def _summary(frames, read_errors, per_frame, skipped, camera, fitter, cal, fitte
 
 
 def _atomic_torch_save(path, obj):
+    """torch.save through a temporary file, then rename; an interrupt while writing
+    (Ctrl-C) removes the half-written file and leaves the previous checkpoint whole."""
     tmp = Path(str(path) + '.tmp')
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
+    try:
+        torch.save(obj, tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise

@@ -224,3 +224,20 @@ def test_resume_inside_the_reverse_pass_gives_the_same_outputs(body_model, clip,
     for sub in ('smpl', 'keypoints3d'):
         for path in sorted((out_ref / sub).glob('*.json')):
             assert json.load(open(out / sub / path.name)) == json.load(open(path)), path.name
+
+
+def test_checkpoint_write_interrupted_leaves_the_previous_one_whole(tmp_path, monkeypatch):
+    from mirror_pose_ros import offline
+    path = tmp_path / '.checkpoint.pt'
+    offline._atomic_torch_save(path, {'done': ['000000']})
+    real_save = torch.save
+
+    def interrupted(obj, f):
+        open(f, 'wb').write(b'half')  # a partial write, then Ctrl-C
+        raise KeyboardInterrupt
+    monkeypatch.setattr(offline.torch, 'save', interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        offline._atomic_torch_save(path, {'done': ['000000', '000001']})
+    monkeypatch.setattr(offline.torch, 'save', real_save)
+    assert not list(tmp_path.glob('*.tmp'))
+    assert torch.load(path, weights_only=False) == {'done': ['000000']}
