@@ -152,8 +152,11 @@ def test_interrupt_and_resume_give_the_same_outputs(clip, tmp_path):
         time.sleep(0.05)
     proc.send_signal(signal.SIGINT)
     proc.communicate(timeout=60)
-    done = len(list((out / 'smpl').glob('*.json')))
-    assert 0 < done < FRAMES, 'the run should have been interrupted part-way'
+    # Interrupted part-way (exit 130), in the forward or the reverse pass: the checkpoint
+    # holds fewer than the 2 x FRAMES fits of a whole run.
+    assert proc.returncode == 130, 'the run should have been interrupted part-way'
+    saved = torch.load(out / '.checkpoint.pt', weights_only=False)
+    assert 4 <= len(saved['done']) + len(saved['done_back']) < 2 * FRAMES
     assert not list(out.rglob('*.tmp'))  # no half-written file
     subprocess.run(cmd + ['--resume'], check=True, capture_output=True, timeout=300)
     for sub in ('smpl', 'keypoints3d'):
