@@ -17,7 +17,7 @@ from typing import Optional
 import numpy as np
 import torch
 
-from mirror_pose_ros.fitting.fitter import MirrorFitter
+from mirror_pose_ros.fitting.fitter import MirrorFitter, prefers_reverse
 from mirror_pose_ros.geometry import intrinsics as intr
 from mirror_pose_ros.geometry.calibration import calibrate, pairs_from_frames
 from mirror_pose_ros.io.annotations import atomic_write_json, read_folder
@@ -213,11 +213,10 @@ def fit_folder(input_dir, out_dir, model, opts, progress=True):
         res = pending.pop(fr.name, None)
         if res is None:
             return
-        names = [order[j].name for j in range(max(i - half, 0), min(i + half + 1, len(order)))]
-        inf = float('inf')
-        fsum = sum(cost['forward'].get(n, inf) for n in names)
-        bsum = sum(cost['backward'].get(n, inf) for n in names)
-        if fr.name not in cost['forward'] or bsum < fsum:
+        lo = max(i - half, 0)
+        names = [f.name for f in order[lo:i + half + 1]]  # (only the window: long clips)
+        if prefers_reverse([cost['forward'].get(n) for n in names],
+                           [cost['backward'].get(n) for n in names], i - lo, half):
             keep(fr, res)
             skipped[:] = [s for s in skipped if s['frame'] != fr.name]
 

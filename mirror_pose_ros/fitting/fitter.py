@@ -648,14 +648,12 @@ class MirrorFitter:
         if backward and not independent and len(observations) > 2:
             reverse = self._fit_pass(observations[::-1], False, None)[::-1]
             half = int(self.config.get('sequence_backward_window', 0))
-            inf = float('inf')
-            cf = np.array([inf if r is None else r.extras['cost'] for r in results])
-            cb = np.array([inf if r is None else r.extras['cost'] for r in reverse])
+            cf = [None if r is None else r.extras['cost'] for r in results]
+            cb = [None if r is None else r.extras['cost'] for r in reverse]
             for t, (fw, bw) in enumerate(zip(results, reverse)):
                 if fw is not None:
                     fw.extras['pass'] = 'forward'
-                lo, hi = max(t - half, 0), t + half + 1
-                if bw is not None and (fw is None or cb[lo:hi].sum() < cf[lo:hi].sum()):
+                if prefers_reverse(cf, cb, t, half):
                     bw.extras['pass'] = 'backward'
                     results[t] = bw
         return results
@@ -1062,6 +1060,21 @@ class MirrorFitter:
                          mirror_keypoints=kp_m[0].numpy().astype(np.float64),
                          reproj_px_real=res_real, reproj_px_mirror=res_m,
                          iterations=iterations, time_ms=time_ms, method=self.method)
+
+
+def prefers_reverse(forward, reverse, t, half):
+    """Whether frame t takes the reverse pass's fit: it has one, and the forward pass has
+    none or a higher cost summed over the frames within ``half`` of t. forward, reverse:
+    per-frame costs in frame order, None where a pass has no fit (counted as infinite)."""
+    if reverse[t] is None:
+        return False
+    if forward[t] is None:
+        return True
+    lo, hi = max(t - half, 0), t + half + 1
+
+    def total(costs):
+        return sum(float('inf') if c is None else c for c in costs[lo:hi])
+    return total(reverse) < total(forward)
 
 
 def _robust(r, sigma):
