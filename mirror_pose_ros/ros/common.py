@@ -62,6 +62,19 @@ def diagnostic(node, stamp, level, message, values):
 OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
 
 
+def freeze_startup_heap():
+    """Move every object alive now (modules, torch, the body model: ~180k objects) out of
+    the garbage collector's reach; call once the nodes are built.
+
+    A full collection scans them all, ~35 ms on this machine, and one falls due every few
+    hundred frames of message churn: a 35 ms stall in the fitting thread that showed up
+    as the latency tail. Objects made later are collected as usual.
+    """
+    import gc
+    gc.collect()
+    gc.freeze()
+
+
 def spin_node(node_class, args=None, **kwargs):
     """Entry-point body: init, spin until Ctrl-C / SIGTERM, clean shutdown."""
     import signal
@@ -80,6 +93,7 @@ def spin_node(node_class, args=None, **kwargs):
     signal.signal(signal.SIGTERM, on_term)
     try:
         node = node_class(**kwargs)
+        freeze_startup_heap()
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

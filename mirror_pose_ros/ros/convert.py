@@ -155,3 +155,57 @@ def points_to_pose_array(points, stamp, frame_id='camera_optical'):
     return PoseArray(header=Header(stamp=stamp, frame_id=frame_id),
                      poses=[Pose(position=Point(x=float(x), y=float(y), z=float(z)),
                                  orientation=Quaternion(w=1.0)) for x, y, z in points])
+
+
+class PointsSplicer:
+    """Serialized messages with one long ``geometry_msgs/Point[]`` field, built from a numpy
+    array in one copy instead of one Python Point object per point.
+
+    A mesh marker of 4000 triangles is 12000 Points: ~60 ms to build as objects (and tens
+    of thousands of objects for the garbage collector), < 1 ms as bytes. The layout comes
+    from the middleware's own serializer: the template message, holding one sentinel point
+    in the field, is serialized once; the sentinel's 24 bytes are then replaced by the
+    points and the element count before them updated. A Point is 24 bytes (3 float64), a
+    multiple of every CDR alignment, so the fields after the sequence keep their padding.
+    The constructor checks the splice against the middleware (spliced 2- and 3-point
+    messages must read back as the serializer's own do; bytes are not compared, the
+    serializer leaves padding uninitialized) and raises ValueError where the layout
+    differs, e.g. if a DHEADER precedes the sequence.
+
+    Usage: ``splicer = PointsSplicer(MarkerArray(markers=[m]), m)`` where ``m.points`` is
+    not set yet; ``splicer.serialize(points)`` -> bytes for ``Publisher.publish``.
+    """
+
+    SENTINEL = (1.0e-300, -2.5e-299, 3.75e-298)  # no real coordinate is this small
+
+    def __init__(self, message, holder, field='points'):
+        from rclpy.serialization import deserialize_message, serialize_message
+        self.message, self.holder, self.field = message, holder, field
+        setattr(holder, field, [Point(x=self.SENTINEL[0], y=self.SENTINEL[1],
+                                      z=self.SENTINEL[2])])
+        data = serialize_message(message)
+        if data[:2] not in (b'\x00\x01', b'\x00\x03'):  # CDR / PL_CDR little-endian only
+            raise ValueError(f'unsupported encapsulation {data[:2]!r}')
+        key = np.array(self.SENTINEL, dtype='<f8').tobytes()
+        at = data.find(key)
+        if at < 0 or data.find(key, at + 1) >= 0:
+            raise ValueError('sentinel point not found exactly once')
+        count = next((c for c in (at - 4, at - 8)
+                      if c >= 4 and int.from_bytes(data[c:c + 4], 'little') == 1), None)
+        if count is None:
+            raise ValueError('element count not found before the sequence')
+        self._head, self._pad, self._tail = data[:count], data[count + 4:at], data[at + 24:]
+        for n in (2, 3):  # the splice must read back as the message it stands for
+            pts = np.arange(3 * n, dtype=np.float64).reshape(n, 3) + 0.5
+            setattr(holder, field, [Point(x=a, y=b, z=c) for a, b, c in pts.tolist()])
+            kind = type(message)
+            if deserialize_message(self.serialize(pts), kind) != \
+                    deserialize_message(serialize_message(message), kind):
+                raise ValueError('the splice does not reproduce the serializer')
+        setattr(holder, field, [])
+
+    def serialize(self, points):
+        """points: (N, 3) array-like (N >= 0) -> the serialized message (bytes)."""
+        pts = np.ascontiguousarray(points, dtype='<f8').reshape(-1, 3)
+        return b''.join((self._head, len(pts).to_bytes(4, 'little'), self._pad,
+                         pts.tobytes(), self._tail))

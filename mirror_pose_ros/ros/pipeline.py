@@ -30,6 +30,7 @@ def main(args=None):
     import rclpy
     from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 
+    from mirror_pose_ros.ros import common
     from mirror_pose_ros.ros.env import apply_ros_safety
 
     parser = argparse.ArgumentParser(prog='pipeline', description=__doc__.split('\n')[0])
@@ -48,6 +49,7 @@ def main(args=None):
     try:
         nodes = build_nodes(opts.folder, opts.focal, opts.record, opts.rate,
                             tuple(opts.image_size))
+        common.freeze_startup_heap()
         executor = MultiThreadedExecutor(num_threads=4)
         for n in nodes:
             executor.add_node(n)

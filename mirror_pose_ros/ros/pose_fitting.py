@@ -2,7 +2,6 @@
 solution (one beta and plane per stream); publishes SMPL parameters, 3D keypoints, markers
 and diagnostics."""
 
-import threading
 import time
 
 import numpy as np
@@ -50,7 +49,7 @@ class PoseFitting(Node):
         self.model = load_body_model(self.p['model'] or None)
         faces = self.model.faces.numpy()
         step = max(1, len(faces) // self.p['mesh_faces']) if self.p['mesh_faces'] else 1
-        self.faces = faces[::step]  # a marker of all 27k triangles costs ~0.3 s to build
+        self.faces = faces[::step]  # (F, 3) vertex indices of the published mesh
         self.camera = self.size = self.normal = None
         self.fitter = None
         self.last_stamp = None
@@ -58,7 +57,6 @@ class PoseFitting(Node):
         self.frames = self.dropped = 0
         self.pending = []  # calibration updates: (stamp s, apply, args)
         self.waiting = []  # observations that arrived before camera_info (at most 30)
-        self.mesh_busy = threading.Event()  # a mesh marker is being built (off-thread)
         self.pub = {
             'smpl': self.create_publisher(JointState, 'fit/smpl', common.STREAM),
             'joints': self.create_publisher(PoseArray, 'fit/joints3d', common.STREAM),
@@ -195,11 +193,8 @@ class PoseFitting(Node):
         markers = [self._skeleton(0, res.keypoints, (0.2, 0.8, 0.2), stamp)]
         if res.mirror_keypoints is not None:
             markers.append(self._skeleton(1, res.mirror_keypoints, (1.0, 0.55, 0.1), stamp))
-        if self.p['mesh_every'] and self.frames % self.p['mesh_every'] == 1 and \
-                not self.mesh_busy.is_set():
-            self.mesh_busy.set()
-            threading.Thread(target=self._publish_mesh, args=(res.real, stamp),
-                             daemon=True).start()
+        if self.p['mesh_every'] and (self.frames - 1) % self.p['mesh_every'] == 0:
+            self.pub['markers'].publish(self._mesh(2, res.real, (0.2, 0.8, 0.2), stamp))
         if res.plane_normal is not None:
             markers.append(self._plane(3, res, stamp))
         self.pub['markers'].publish(MarkerArray(markers=markers))
@@ -219,27 +214,18 @@ class PoseFitting(Node):
                     for a, b in kpfmt.edges('body25') for i in (a, b)]
         return m
 
-    def _publish_mesh(self, params, stamp):
-        """The mesh marker, in its own MarkerArray, built off the fitting thread: ~60 ms
-        for 4000 faces (mostly the message conversion), which would otherwise delay the
-        next frames' fits. A mesh due while one is still being built is skipped."""
-        try:
-            self.pub['markers'].publish(MarkerArray(
-                markers=[self._mesh(2, params, (0.2, 0.8, 0.2), stamp)]))
-        except Exception as exc:  # noqa: BLE001 (the node may be shutting down)
-            self.get_logger().debug(f'mesh marker not published: {exc}')
-        finally:
-            self.mesh_busy.clear()
-
     def _mesh(self, mid, params, colour, stamp):
+        """The mesh marker, alone in a MarkerArray, serialized (bytes for publish): the
+        triangles' corners go in as one array (~2 ms in all for 4000 faces, model forward
+        included) instead of 12000 Point objects (~15-60 ms, and garbage that triggers
+        collector pauses in the fitting thread)."""
         t = {k: torch.as_tensor(getattr(params, k), dtype=torch.float32)[None]
              for k in ('betas', 'body_pose', 'global_orient', 'transl')}
         with torch.no_grad():
             v = self.model(**t, return_vertices=True).vertices[0].numpy()
         m = self._marker(mid, Marker.TRIANGLE_LIST, colour, stamp)
-        tri = v[self.faces.reshape(-1)].astype(np.float64).tolist()
-        m.points = [Point(x=x, y=y, z=z) for x, y, z in tri]
-        return m
+        return convert.PointsSplicer(MarkerArray(markers=[m]), m).serialize(
+            v[self.faces.reshape(-1)])
 
     def _plane(self, mid, res, stamp):
         m = self._marker(mid, Marker.CUBE, (0.6, 0.8, 1.0), stamp)

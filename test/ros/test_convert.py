@@ -54,3 +54,34 @@ def test_smpl_joint_state_roundtrip():
     for a, b in ((r, real), (m, mirror)):
         for field in ('betas', 'global_orient', 'body_pose', 'transl'):
             assert np.allclose(getattr(a, field), getattr(b, field))
+
+
+def test_points_splicer_serializes_a_mesh_marker_as_the_middleware_would():
+    """12 corner points spliced into a MarkerArray read back as the same message built
+    from Point objects (header, colour, points, the fields after the points); 0 points
+    too; a holder that is not inside the message is refused."""
+    from geometry_msgs.msg import Point
+    from rclpy.serialization import deserialize_message, serialize_message
+    from std_msgs.msg import ColorRGBA
+    from visualization_msgs.msg import Marker, MarkerArray
+
+    def marker():
+        m = Marker(type=Marker.TRIANGLE_LIST, id=2, ns='mirror_pose', text='after points',
+                   color=ColorRGBA(r=0.2, g=0.8, b=0.2, a=1.0))
+        m.header.stamp, m.header.frame_id = convert.sec_to_stamp(3.5), 'camera_optical'
+        m.colors = [ColorRGBA(r=1.0, a=0.5)]
+        return m
+    pts = np.random.default_rng(1).normal(size=(12, 3))
+    m = marker()
+    data = convert.PointsSplicer(MarkerArray(markers=[m]), m).serialize(pts)
+    back = deserialize_message(data, MarkerArray)
+    ref = marker()
+    ref.points = [Point(x=x, y=y, z=z) for x, y, z in pts.tolist()]
+    assert back == deserialize_message(serialize_message(MarkerArray(markers=[ref])),
+                                       MarkerArray)
+    assert back.markers[0].points[7].y == pts[7, 1] and back.markers[0].text == 'after points'
+    empty = deserialize_message(convert.PointsSplicer(MarkerArray(markers=[m]), m).serialize(
+        np.zeros((0, 3))), MarkerArray)
+    assert empty.markers[0].points == [] and empty.markers[0].colors[0].a == 0.5
+    with pytest.raises(ValueError, match='sentinel'):
+        convert.PointsSplicer(MarkerArray(markers=[marker()]), m)

@@ -57,3 +57,19 @@ def test_rclpy_talks_over_loopback():
         node.destroy_node()
     finally:
         rclpy.try_shutdown(context=context)
+
+
+def test_freeze_startup_heap_moves_live_objects_out_of_collection():
+    import gc
+
+    from mirror_pose_ros.ros.common import freeze_startup_heap
+    alive = [[i] for i in range(1000)]  # tracked containers
+    try:
+        freeze_startup_heap()
+        assert gc.get_freeze_count() >= 1000
+        collectable = {id(o) for o in gc.get_objects()}  # the frozen ones are not listed
+        assert not any(id(x) in collectable for x in alive)
+        fresh = [0]
+        assert id(fresh) in {id(o) for o in gc.get_objects()}
+    finally:
+        gc.unfreeze()

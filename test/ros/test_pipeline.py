@@ -317,3 +317,41 @@ def test_folder_source_keeps_its_schedule_when_the_timer_is_late(tmp_path):
     finally:
         node.destroy_node()
         rclpy.try_shutdown(context=context)
+
+
+def test_fitting_mesh_marker_holds_the_model_triangles(body_model):
+    """The serialized mesh marker: one TRIANGLE_LIST whose corners are the body model's
+    vertices at the published faces (a 4000-face subset), in order."""
+    import rclpy
+    import torch
+    from rclpy.serialization import deserialize_message
+    from visualization_msgs.msg import Marker, MarkerArray
+
+    from mirror_pose_ros.ros import convert
+    from mirror_pose_ros.ros.pose_fitting import PoseFitting
+    from mirror_pose_ros.types import BodyParams
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = PoseFitting(context=context)
+    try:
+        params = BodyParams(betas=np.zeros(10), body_pose=np.full(69, 0.1),
+                            global_orient=np.array([np.pi, 0, 0]),
+                            transl=np.array([0.1, -0.2, 3.0]))
+        data = node._mesh(2, params, (0.2, 0.8, 0.2), convert.sec_to_stamp(4.0))
+        (m,) = deserialize_message(data, MarkerArray).markers
+        with torch.no_grad():
+            v = body_model(betas=torch.zeros(1, 10), body_pose=torch.full((1, 69), 0.1),
+                           global_orient=torch.tensor([[np.pi, 0.0, 0.0]]),
+                           transl=torch.tensor([[0.1, -0.2, 3.0]]),
+                           return_vertices=True).vertices[0].numpy()
+        faces = body_model.faces.numpy()
+        assert m.type == Marker.TRIANGLE_LIST and m.header.stamp.sec == 4
+        assert len(node.faces) == len(faces[::len(faces) // 4000])
+        assert len(m.points) == 3 * len(node.faces)
+        corners = np.array([(p.x, p.y, p.z) for p in m.points[-3:]])
+        assert np.allclose(corners, v[node.faces[-1]], atol=1e-6)
+        assert 2.0 < np.mean([p.z for p in m.points]) < 4.0  # 3 m in front of the camera
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
