@@ -28,7 +28,9 @@ pose_fitting:
     frame_id: camera_optical
     shape_windows: false     # true: refine beta over multi-frame windows (rescales mid-stream)
     calibration_delay_s: 0.2 # a calibration stamped t applies from the frame stamped t + this
-    queue_depth: 3            # observations queued while a fit runs (older ones dropped)
+    queue_depth: 30           # observations queued while a fit runs (older ones dropped)
+    skip_stale: true          # skip frames stale_frames intervals late (catch up)
+    stale_frames: 1.5
 mcap_recorder:
   ros__parameters:
     output: capture.mcap

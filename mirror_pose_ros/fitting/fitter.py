@@ -30,7 +30,8 @@ from mirror_pose_ros.body import keypoints as kpfmt
 from mirror_pose_ros.body.limits import body_pose_limits, neutral_body_pose
 from mirror_pose_ros.body.model import flip_pose
 from mirror_pose_ros.fitting import init as finit
-from mirror_pose_ros.fitting.solver import LevenbergMarquardt, levenberg_marquardt
+from mirror_pose_ros.fitting.solver import LevenbergMarquardt, levenberg_marquardt, \
+    levenberg_marquardt_rows
 from mirror_pose_ros.geometry.intrinsics import normal_from_vp
 from mirror_pose_ros.geometry.vanishing import correspondence_lines, epipolar_distance, \
     vanishing_point
@@ -101,6 +102,13 @@ class _Data:
         """The observation of batch row i (hypotheses share one view)."""
         def pick(t):
             return None if t is None else t[i:i + 1] if t.shape[0] > 1 else t
+        return _Data(pick(self.real), pick(self.mirror), pick(self.scale_real),
+                     pick(self.scale_mirror), pick(self.X3d), pick(self.w3d))
+
+    def take(self, rows):
+        """The observations of batch rows ``rows`` (N,) long, one per row (B = N)."""
+        def pick(t):
+            return None if t is None else t[rows] if t.shape[0] > 1 else t
         return _Data(pick(self.real), pick(self.mirror), pick(self.scale_real),
                      pick(self.scale_mirror), pick(self.X3d), pick(self.w3d))
 
@@ -814,27 +822,26 @@ class MirrorFitter:
         # Root hypotheses: the rest body aligned on the torso, or on the pelvis and legs (a
         # bent-over body aligned on its torso has its legs in the air); an inverse-
         # kinematics stage on the triangulated keypoints from each, keep the best.
-        best, best_cost = None, None
+        hyps = []
         for mask in (TORSO_MASK, LEGS_MASK):
             part = valid & mask
             if part.sum() < 3:
                 continue
             rot, t = finit.robust_kabsch(ref[part], full[part])
             orient = matrix_to_axis_angle(torch.as_tensor(rot[None]))[0].numpy()
-            state = self._new_state(orient, t + rot @ self.rest_root - self.rest_root)
-            if self.seq_plane is not None:
-                state['plane'] = self.seq_plane.clone()[None]
-            else:
-                state['plane'] = torch.tensor([[*normal, d]], dtype=torch.float32)
-            for stage in self.config['stages']['reflect_init']:
-                self._run_stage(state, data, stage, None)
-            with torch.no_grad():
-                cost = float(self._objective(state, data, {'data3d': True}, None)[0][0])
-            if best_cost is None or cost < best_cost:
-                best, best_cost = state, cost
-        if best is None:
+            hyps.append(self._new_state(orient, t + rot @ self.rest_root - self.rest_root))
+        if not hyps:
             raise ValueError('too few triangulated torso or leg keypoints')
-        return best
+        state = {k: torch.cat([h[k] for h in hyps]) for k in hyps[0]}  # (H, ...) rows
+        plane = self.seq_plane.clone()[None] if self.seq_plane is not None else \
+            torch.tensor([[*normal, d]], dtype=torch.float32)
+        state['plane'] = plane.expand(len(hyps), -1).clone()
+        for stage in self.config['stages']['reflect_init']:
+            self._run_stage(state, data, stage, None, per_row=True)
+        with torch.no_grad():
+            cost = self._objective(state, data, {'data3d': True}, None)[0]
+        best = int(torch.argmin(cost))  # the first of equal costs, as before
+        return {k: v[best:best + 1].detach().clone() for k, v in state.items()}
 
     def _single_view_init(self, kp, kp_t, scale):
         """Root hypotheses (four facings) for one view; keep the best after a short fit."""
@@ -871,39 +878,43 @@ class MirrorFitter:
     def _run_stage(self, state, data, stage, prev, per_row=False):
         """One stage: Levenberg-Marquardt over the stage's parameters (float64).
 
-        With ``per_row`` the batch rows of ``state`` are independent problems (hypotheses)
-        and are solved one after the other.
+        With ``per_row`` the batch rows of ``state`` are independent problems (hypotheses),
+        solved in lockstep (:func:`levenberg_marquardt_rows`: the same steps as one after
+        the other, in far fewer model calls).
         """
         names = [p for p in stage['params'] if p in state and not (
             p == 'betas' and self.fixed_betas is not None)]
         if not names:
             return 0
-        rows = state[names[0]].shape[0]
-        evaluations = 0
-        for row in range(rows if per_row else 1):
-            fixed = {k: v[row:row + 1].detach().double() for k, v in state.items()}
-            sizes = [fixed[k].shape[1] for k in names]
-            row_data = data.row(row) if per_row else data
-
-            def residual_fn(x, fixed=fixed, sizes=sizes, row_data=row_data):
+        fixed = {k: v.detach().double() for k, v in state.items()}
+        sizes = [fixed[k].shape[1] for k in names]
+        x0 = torch.cat([fixed[k] for k in names], dim=1)  # (R, P)
+        if per_row:
+            def rows_fn(x, rows):
+                st = {k: v[rows] for k, v in fixed.items()}
+                for k, part in zip(names, torch.split(x, sizes, dim=1)):
+                    st[k] = part
+                return torch.cat(list(self._residuals(st, data.take(rows), stage,
+                                                      prev).values()), dim=1)
+            x, costs, n = levenberg_marquardt_rows(rows_fn, x0, int(stage['iters']),
+                                                   rel_tol=float(stage.get('rel_tol', 1e-7)))
+            keep = torch.isfinite(costs)
+        else:
+            def residual_fn(x):
                 st = {k: v.expand(x.shape[0], -1) for k, v in fixed.items()}
                 for k, part in zip(names, torch.split(x, sizes, dim=1)):
                     st[k] = part
-                terms = self._residuals(st, row_data, stage, prev)
-                return torch.cat(list(terms.values()), dim=1)
-
-            x0 = torch.cat([fixed[k] for k in names], dim=1)[0]
-            x, cost, n = levenberg_marquardt(residual_fn, x0, int(stage['iters']),
+                return torch.cat(list(self._residuals(st, data, stage, prev).values()), dim=1)
+            x, cost, n = levenberg_marquardt(residual_fn, x0[0], int(stage['iters']),
                                              rel_tol=float(stage.get('rel_tol', 1e-7)),
                                              broyden=bool(stage.get('broyden', False)))
-            evaluations += n
-            if not math.isfinite(cost):
-                LOG.warning('stage %s: non-finite cost, parameters kept', stage.get('name'))
-                continue
-            for k, part in zip(names, torch.split(x, sizes)):
-                state[k] = state[k].clone()
-                state[k][row] = part.to(state[k].dtype)
-        return evaluations
+            x, keep = x[None], torch.tensor([math.isfinite(cost)])
+        if not keep.all():
+            LOG.warning('stage %s: non-finite cost, parameters kept', stage.get('name'))
+        for k, part in zip(names, torch.split(x, sizes, dim=1)):
+            state[k] = state[k].clone()
+            state[k][keep] = part[keep].to(state[k].dtype)
+        return n
 
     def _plane(self, state):
         p = state['plane']

@@ -108,3 +108,72 @@ def levenberg_marquardt(residual_fn, x0, iters, lam=1e-3, rel_tol=1e-7, max_lam=
         if lm.step():
             break
     return lm.x, lm.cost, lm.evaluations
+
+
+def levenberg_marquardt_rows(residual_fn, x0, iters, lam=1e-3, rel_tol=1e-7, max_lam=1e8):
+    """R independent problems of one kind (root hypotheses), solved in lockstep: each is
+    the plain :func:`levenberg_marquardt` (own damping, own stopping), but every Jacobian
+    and every trial step of all the problems still running is one call of ``residual_fn``.
+    At these sizes a model forward costs about the same for 76 rows as for 152, so two
+    hypotheses cost little more than one.
+
+    Args:
+        residual_fn: (x (N, P) float64, rows (N,) long: the problem of each row) ->
+            (N, M) residuals.
+        x0: (R, P) starts.
+        iters: at most this many accepted steps per problem.
+    Returns:
+        x (R, P), costs (R,), evaluations (the sum over problems of what
+        :func:`levenberg_marquardt` would count for each).
+    """
+    x = x0.clone()
+    n_rows, p = x.shape
+    all_rows = torch.arange(n_rows)
+    r = residual_fn(x, all_rows)
+    cost = (r * r).sum(1)
+    lam = torch.full((n_rows,), float(lam), dtype=x.dtype)
+    active = torch.isfinite(cost)
+    evaluations = n_rows
+    eye = torch.eye(p, dtype=x.dtype)
+    for _ in range(iters):
+        idx = active.nonzero()[:, 0]
+        if len(idx) == 0:
+            break
+        xa, ra = x[idx], r[idx]
+        h = 1e-6 * (1.0 + xa.abs())                                   # (A, P)
+        batch = xa[:, None, :] + h[:, None, :] * eye                  # (A, P, P)
+        fr = residual_fn(batch.reshape(-1, p), idx.repeat_interleave(p))
+        jac = ((fr.reshape(len(idx), p, -1) - ra[:, None]) / h[..., None]).transpose(1, 2)
+        evaluations += len(idx)
+        a = jac.transpose(1, 2) @ jac                                 # (A, P, P)
+        g = (jac.transpose(1, 2) @ ra[..., None])[..., 0]             # (A, P)
+        pending = torch.ones(len(idx), dtype=torch.bool)
+        while pending.any():
+            k = pending.nonzero()[:, 0]
+            rows = idx[k]
+            give_up = lam[rows] >= max_lam
+            if give_up.any():
+                active[rows[give_up]] = False
+                pending[k[give_up]] = False
+                continue
+            diag = torch.diagonal(a[k], dim1=1, dim2=2)
+            system = a[k] + torch.diag_embed(lam[rows, None] * (diag + 1e-6))
+            step, info = torch.linalg.solve_ex(system, -g[k])
+            singular = info != 0
+            lam[rows[singular]] *= 10.0
+            ok_k, ok_rows = k[~singular], rows[~singular]
+            if len(ok_k) == 0:
+                continue
+            r_new = residual_fn(x[ok_rows] + step[~singular], ok_rows)
+            evaluations += len(ok_rows)
+            c_new = (r_new * r_new).sum(1)
+            better = torch.isfinite(c_new) & (c_new < cost[ok_rows])
+            lam[ok_rows[~better]] *= 4.0
+            rows_b = ok_rows[better]
+            rel = (cost[rows_b] - c_new[better]) / cost[rows_b].clamp_min(1e-12)
+            x[rows_b] = x[rows_b] + step[~singular][better]
+            r[rows_b], cost[rows_b] = r_new[better], c_new[better]
+            lam[rows_b] = (lam[rows_b] / 3.0).clamp_min(1e-9)
+            active[rows_b[rel < rel_tol]] = False
+            pending[ok_k[better]] = False
+    return x, cost, evaluations

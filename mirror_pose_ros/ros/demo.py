@@ -41,10 +41,10 @@ def _edges_from_annotation(annots, out):
 
 
 def run_demo(out_dir=None, annots=None, seed=0, frames=90, rate=30.0, log=print,
-             queue_depth=3):
+             queue_depth=30, skip_stale=True):
     """Run the demo; returns the report dict. ``queue_depth``: observations the fitting node
-    queues (3 rides out a slow frame or two and keeps the latency bounded live; a large
-    value fits every frame)."""
+    queues; ``skip_stale``: it skips those 1.5 frame intervals late (live catch-up after a
+    slow fit; False fits every queued frame, as replays do)."""
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import PoseArray, PoseStamped
@@ -75,7 +75,7 @@ def run_demo(out_dir=None, annots=None, seed=0, frames=90, rate=30.0, log=print,
     mcap_path = out / 'capture.mcap'
     params = {
         'mcap_recorder': {'output': str(mcap_path)},
-        'pose_fitting': {'queue_depth': queue_depth},
+        'pose_fitting': {'queue_depth': queue_depth, 'skip_stale': skip_stale},
         'mirror_calibration': {'image_width': size[0], 'image_height': size[1],
                                **({'edges_file': str(edges)} if edges else {})},
         'keypoint_ingestion': {'source': 'folder', 'folder': str(annots), 'rate': rate,

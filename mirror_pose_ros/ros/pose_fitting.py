@@ -2,6 +2,7 @@
 solution (one beta and plane per stream); publishes SMPL parameters, 3D keypoints, markers
 and diagnostics."""
 
+import collections
 import time
 
 import numpy as np
@@ -41,9 +42,15 @@ class PoseFitting(Node):
             'calibration_delay_s': (0.2, 'a calibration update stamped t applies from the '
                                     'first observation stamped t + this (deterministic '
                                     'replays)', common.non_negative),
-            'queue_depth': (3, 'observations queued while a fit runs; older ones are dropped '
-                            'so latency stays bounded when fitting is slower than the '
-                            'stream', common.positive),
+            'queue_depth': (30, 'observations queued while a fit runs (the middleware drops '
+                            'older ones beyond this)', common.positive),
+            'skip_stale': (True, 'skip an observation that is more than stale_frames frame '
+                           'intervals older than the stream\'s usual lag (newer ones are '
+                           'already due): after a slow fit or a stall the node resumes on '
+                           'the newest frames instead of fitting the backlog late. Off for '
+                           'deterministic replays: every frame is then fitted', None),
+            'stale_frames': (1.5, 'how late (frame intervals) an observation is stale',
+                             common.positive),
         })
         torch.set_num_threads(1)
         self.model = load_body_model(self.p['model'] or None)
@@ -55,6 +62,7 @@ class PoseFitting(Node):
         self.last_stamp = None
         self.period = None  # the stream's frame interval (smallest stamp gap seen)
         self.frames = self.dropped = 0
+        self.lags = collections.deque(maxlen=60)  # reception - stamp (s), recent frames
         self.pending = []  # calibration updates: (stamp s, apply, args)
         self.waiting = []  # observations that arrived before camera_info (at most 30)
         self.pub = {
@@ -68,7 +76,7 @@ class PoseFitting(Node):
         }
         self.create_subscription(CameraInfo, 'camera_info', self.on_camera, common.LATCHED)
         self.create_subscription(PoseStamped, 'mirror/plane', self.on_plane, common.LATCHED)
-        self.create_subscription(PolygonStamped, 'observation', self.on_observation,
+        self.create_subscription(PolygonStamped, 'observation', self._receive,
                                  QoSProfile(depth=self.p['queue_depth'],
                                             reliability=ReliabilityPolicy.RELIABLE))
 
@@ -136,14 +144,23 @@ class PoseFitting(Node):
         self.get_logger().info(f'fitter ready: focal {self.camera.focal:.0f} px, normal '
                                f'{None if self.normal is None else np.round(self.normal, 3)}')
         waiting, self.waiting = self.waiting, []
-        for msg in waiting:
-            self.on_observation(msg)
+        for msg, received in waiting:
+            self.on_observation(msg, received)
 
-    def on_observation(self, msg):
+    def _receive(self, msg, info):
+        """Subscription callback: the message and when the middleware received it."""
+        received = info.get('received_timestamp') or 0
+        self.on_observation(msg, received * 1e-9 if received > 0 else None)
+
+    def on_observation(self, msg, received=None):
+        """Fit one observation; ``received``: its reception time (s, the node's clock;
+        None: now)."""
         t0 = time.perf_counter()
+        if received is None:
+            received = self.get_clock().now().nanoseconds * 1e-9
         if self.fitter is None:
             if len(self.waiting) < 30:
-                self.waiting.append(msg)
+                self.waiting.append((msg, received))
                 return None
             return self._warn(msg.header.stamp, 'no camera_info yet: frame dropped')
         try:
@@ -156,6 +173,7 @@ class PoseFitting(Node):
                               f'{self.last_stamp:.3f}: frame dropped')
         if self.last_stamp is not None and stamp - self.last_stamp > self.p['reset_gap_s']:
             self.fitter.reset()  # track lost: cold start
+            self.lags.clear()  # and a new stream's lag
         if self.last_stamp is not None and self.period is not None:
             skipped = int(round((stamp - self.last_stamp) / self.period)) - 1
             self.dropped += max(skipped, 0)  # frames the queue dropped while we fitted
@@ -164,6 +182,9 @@ class PoseFitting(Node):
             self.period = gap if self.period is None else min(self.period, gap)
         self.last_stamp = stamp
         self._apply_pending(stamp)
+        if self._stale(stamp, received):
+            return self._warn(msg.header.stamp, f'stale observation {stamp:.3f} skipped (a '
+                              'newer one is due)', throttle=1.0)
         try:
             res = self.fitter.fit_frame(obs, self.fitter.previous_state)
         except ValueError as exc:
@@ -179,6 +200,17 @@ class PoseFitting(Node):
             'latency_ms': f'{1000 * (now - stamp):.1f}',
             'callback_ms': f'{1000 * (time.perf_counter() - t0):.1f}',
             'frames': self.frames, 'frames_dropped': self.dropped}))
+
+    def _stale(self, stamp, received):
+        """True when this observation is stale_frames intervals older than the stream's
+        usual lag says it should be: a newer one is due. The usual lag is the smallest
+        reception lag (reception - stamp) of the last 60 frames: transport plus any clock
+        offset, so replays of old stamps are judged by their own lag; taken at reception,
+        it does not grow while frames wait behind a slow fit."""
+        self.lags.append(received - stamp)
+        age = self.get_clock().now().nanoseconds * 1e-9 - stamp
+        return bool(self.p['skip_stale'] and self.period is not None and
+                    age - min(self.lags) > self.p['stale_frames'] * self.period)
 
     def _publish(self, stamp, res):
         fid = self.p['frame_id']
@@ -238,9 +270,12 @@ class PoseFitting(Node):
         m.scale.x, m.scale.y, m.scale.z = 1.6, 2.0, 0.01
         return m
 
-    def _warn(self, stamp, text):
+    def _warn(self, stamp, text, throttle=None):
         self.dropped += 1
-        self.get_logger().warning(text)
+        if throttle:
+            self.get_logger().warning(text, throttle_duration_sec=throttle)
+        else:
+            self.get_logger().warning(text)
         self.pub['diag'].publish(common.diagnostic(self, stamp, common.WARN, text, {
             'frames': self.frames, 'frames_dropped': self.dropped}))
 

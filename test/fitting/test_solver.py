@@ -48,3 +48,22 @@ def test_broyden_updates_reach_the_same_minimum_with_fewer_jacobians():
     # plain: one Jacobian a step; Broyden: fresh ones only when the updated model fails
     assert jacobians['plain'] == plain.steps
     assert jacobians['quasi'] < jacobians['plain']
+
+
+def test_rows_solver_takes_the_steps_of_one_problem_at_a_time():
+    """Three problems in lockstep (Rosenbrock from two starts, one from its minimum) end
+    where each ends alone, with the same evaluation count, in fewer calls."""
+    from mirror_pose_ros.fitting.solver import levenberg_marquardt_rows
+    x0 = torch.tensor([[-1.2, 1.0], [2.0, -1.0], [1.0, 1.0]], dtype=torch.float64)
+    calls = []
+
+    def rows_fn(x, rows):
+        calls.append(len(rows))
+        return _rosenbrock(x)
+    x, costs, evals = levenberg_marquardt_rows(rows_fn, x0, 100)
+    alone = [levenberg_marquardt(_rosenbrock, x0[i], 100) for i in range(3)]
+    for i, (xi, ci, _) in enumerate(alone):
+        assert torch.allclose(x[i], xi, atol=1e-12) and abs(costs[i] - ci) < 1e-12
+    assert torch.allclose(x[:2], torch.ones(2, 2, dtype=torch.float64), atol=1e-6)
+    assert evals == sum(e for _, _, e in alone)
+    assert len(calls) < 0.8 * evals  # 65 calls for 86 evaluations (deterministic)

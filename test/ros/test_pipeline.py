@@ -17,7 +17,7 @@ def demo(tmp_path_factory):
     # 10 fps and a deep queue: every frame is fitted even on a loaded machine (the
     # throughput at 30 fps is measured by tools/bench_pipeline.py, not here).
     return out, run_demo(out, seed=3, frames=30, rate=10.0, log=lambda m: None,
-                         queue_depth=50)
+                         queue_depth=50, skip_stale=False)
 
 
 def test_pipeline_end_to_end_and_mcap_readback(demo):
@@ -179,7 +179,7 @@ def test_replaying_recorded_inputs_reproduces_the_outputs(demo, tmp_path):
         'recorder': [sys.executable, '-m', 'mirror_pose_ros.ros.mcap_recorder', '--ros-args',
                      '-p', f'output:={replay}', '-p', 'topics:=["fit/joints3d"]'],
         'fitting': [sys.executable, '-m', 'mirror_pose_ros.ros.pose_fitting', '--ros-args',
-                    '-p', 'queue_depth:=50'],
+                    '-p', 'queue_depth:=50', '-p', 'skip_stale:=false'],
     }
     procs = {k: subprocess.Popen(v, env=env, stdout=subprocess.DEVNULL,
                                  stderr=subprocess.DEVNULL) for k, v in cmds.items()}
@@ -226,7 +226,7 @@ def test_fitting_node_restarted_mid_stream_resumes_from_latched_calibration():
     scene = make_scene(load_body_model(), np.random.default_rng(2), frames=24)
     env = dict(os.environ)
     fit_cmd = [sys.executable, '-m', 'mirror_pose_ros.ros.pose_fitting', '--ros-args', '-p',
-               'queue_depth:=50']
+               'queue_depth:=50', '-p', 'skip_stale:=false']
     cal = subprocess.Popen([sys.executable, '-m', 'mirror_pose_ros.ros.mirror_calibration',
                             '--ros-args', '-p', f'focal:={scene.K[0, 0]}'], env=env,
                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -319,39 +319,66 @@ def test_folder_source_keeps_its_schedule_when_the_timer_is_late(tmp_path):
         rclpy.try_shutdown(context=context)
 
 
-def test_fitting_mesh_marker_holds_the_model_triangles(body_model):
+@pytest.fixture
+def fitting_node():
+    """A PoseFitting node in this process (no fitter yet: no camera_info)."""
+    import rclpy
+
+    from mirror_pose_ros.ros.pose_fitting import PoseFitting
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = PoseFitting(context=context)
+    yield node
+    node.destroy_node()
+    rclpy.try_shutdown(context=context)
+
+
+def test_fitting_skips_frames_that_are_a_frame_late(fitting_node):
+    """Frames received 10 ms after their stamps are the usual; one that is 100 ms old when
+    its fit would start (90 ms over, > 1.5 x 33 ms: it waited behind a slow fit, or came
+    late) is stale, one 55 ms old is not (45 ms over); a stream of hour-old stamps (a
+    replay) is judged by its own usual lag; skip_stale off never skips."""
+    node = fitting_node
+    now = node.get_clock().now().nanoseconds * 1e-9
+    node.period = 1 / 30
+    assert not any(node._stale(now - 0.010, now) for _ in range(5))
+    assert not node._stale(now - 0.055, now - 0.045)
+    assert node._stale(now - 0.100, now - 0.090)   # received on time, waited 90 ms
+    assert node._stale(now - 0.100, now)           # received 90 ms late
+    node.lags.clear()
+    assert not any(node._stale(now - 3600.0 + 0.01 * i, now) for i in range(5))
+    assert node._stale(now - 3600.2, now)
+    node.p['stale_frames'] = 8.0   # 267 ms > 240 ms
+    assert not node._stale(now - 3600.2, now)
+    node.p['stale_frames'], node.p['skip_stale'] = 1.5, False
+    assert not node._stale(now - 3600.2, now)
+
+
+def test_fitting_mesh_marker_holds_the_model_triangles(body_model, fitting_node):
     """The serialized mesh marker: one TRIANGLE_LIST whose corners are the body model's
     vertices at the published faces (a 4000-face subset), in order."""
-    import rclpy
     import torch
     from rclpy.serialization import deserialize_message
     from visualization_msgs.msg import Marker, MarkerArray
 
     from mirror_pose_ros.ros import convert
-    from mirror_pose_ros.ros.pose_fitting import PoseFitting
     from mirror_pose_ros.types import BodyParams
 
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    node = PoseFitting(context=context)
-    try:
-        params = BodyParams(betas=np.zeros(10), body_pose=np.full(69, 0.1),
-                            global_orient=np.array([np.pi, 0, 0]),
-                            transl=np.array([0.1, -0.2, 3.0]))
-        data = node._mesh(2, params, (0.2, 0.8, 0.2), convert.sec_to_stamp(4.0))
-        (m,) = deserialize_message(data, MarkerArray).markers
-        with torch.no_grad():
-            v = body_model(betas=torch.zeros(1, 10), body_pose=torch.full((1, 69), 0.1),
-                           global_orient=torch.tensor([[np.pi, 0.0, 0.0]]),
-                           transl=torch.tensor([[0.1, -0.2, 3.0]]),
-                           return_vertices=True).vertices[0].numpy()
-        faces = body_model.faces.numpy()
-        assert m.type == Marker.TRIANGLE_LIST and m.header.stamp.sec == 4
-        assert len(node.faces) == len(faces[::len(faces) // 4000])
-        assert len(m.points) == 3 * len(node.faces)
-        corners = np.array([(p.x, p.y, p.z) for p in m.points[-3:]])
-        assert np.allclose(corners, v[node.faces[-1]], atol=1e-6)
-        assert 2.0 < np.mean([p.z for p in m.points]) < 4.0  # 3 m in front of the camera
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown(context=context)
+    node = fitting_node
+    params = BodyParams(betas=np.zeros(10), body_pose=np.full(69, 0.1),
+                        global_orient=np.array([np.pi, 0, 0]),
+                        transl=np.array([0.1, -0.2, 3.0]))
+    data = node._mesh(2, params, (0.2, 0.8, 0.2), convert.sec_to_stamp(4.0))
+    (m,) = deserialize_message(data, MarkerArray).markers
+    with torch.no_grad():
+        v = body_model(betas=torch.zeros(1, 10), body_pose=torch.full((1, 69), 0.1),
+                       global_orient=torch.tensor([[np.pi, 0.0, 0.0]]),
+                       transl=torch.tensor([[0.1, -0.2, 3.0]]),
+                       return_vertices=True).vertices[0].numpy()
+    faces = body_model.faces.numpy()
+    assert m.type == Marker.TRIANGLE_LIST and m.header.stamp.sec == 4
+    assert len(node.faces) == len(faces[::len(faces) // 4000])
+    assert len(m.points) == 3 * len(node.faces)
+    corners = np.array([(p.x, p.y, p.z) for p in m.points[-3:]])
+    assert np.allclose(corners, v[node.faces[-1]], atol=1e-6)
+    assert 2.0 < np.mean([p.z for p in m.points]) < 4.0  # 3 m in front of the camera
