@@ -288,7 +288,8 @@ def cmd_demo(args):
 
     t0 = time.perf_counter()
     report = run_demo(args.out, args.annots, seed=args.seed, frames=args.frames,
-                      rate=args.rate, log=lambda m: print(m, flush=True))
+                      rate=args.rate, log=lambda m: print(m, flush=True),
+                      offline=not args.no_offline)
     print(format_report(report))
     print(f'demo finished in {time.perf_counter() - t0:.0f} s')
     if args.json:
@@ -389,6 +390,8 @@ def build_parser():
     p.add_argument('--seed', type=int, default=0)
     p.add_argument('--frames', type=int, default=90)
     p.add_argument('--rate', type=float, default=30.0, help='frames per second streamed')
+    p.add_argument('--no-offline', action='store_true', help='skip the offline reference '
+                   '(the same synthetic clip fitted as the bench\'s reflect-seq, ~4 s)')
     p.add_argument('--json', metavar='PATH', help='write the figures as JSON')
     p.set_defaults(func=cmd_demo)
 

@@ -34,7 +34,7 @@ from mirror_pose_ros.fitting.solver import LevenbergMarquardt, levenberg_marquar
     levenberg_marquardt_rows
 from mirror_pose_ros.geometry.intrinsics import normal_from_vp
 from mirror_pose_ros.geometry.vanishing import correspondence_lines, epipolar_distance, \
-    vanishing_point
+    estimate_vanishing_point, vanishing_point
 from mirror_pose_ros.geometry.camera import project
 from mirror_pose_ros.geometry.mirror import matrix_to_axis_angle, reflect_body_params, \
     reflect_points
@@ -721,8 +721,17 @@ class MirrorFitter:
         both = (obs.real[:, 2] > 0) & (obs.mirror[FLIP25, 2] > 0)
         if both.sum() < 2:
             raise ValueError('fewer than 2 keypoints visible in both views')
-        lines = correspondence_lines(obs.real[both, :2], obs.mirror[FLIP25][both, :2])
-        v0 = vanishing_point(lines, np.minimum(obs.real[both, 2], obs.mirror[FLIP25][both, 2]))
+        # RANSAC, not least squares: one swapped or outlying pair tilted the least-squares
+        # v0 by 10-45 deg (seeds 0-5, 10 frames each: max 45 deg -> 2.3 deg), and a cold
+        # start from such a plane lands far off (seed 3: 377 mm MPJPE for 8 frames).
+        try:
+            v0 = estimate_vanishing_point(
+                obs.real[both, :2], obs.mirror[FLIP25][both, :2],
+                np.minimum(obs.real[both, 2], obs.mirror[FLIP25][both, 2])).v
+        except ValueError:  # all segments too short or parallel: the least-squares point
+            lines = correspondence_lines(obs.real[both, :2], obs.mirror[FLIP25][both, :2])
+            v0 = vanishing_point(lines, np.minimum(obs.real[both, 2],
+                                                   obs.mirror[FLIP25][both, 2]))
         return normal_from_vp(v0, self.camera.K)
 
     def _cold_start(self, obs, data):

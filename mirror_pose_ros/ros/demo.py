@@ -41,10 +41,12 @@ def _edges_from_annotation(annots, out):
 
 
 def run_demo(out_dir=None, annots=None, seed=0, frames=90, rate=30.0, log=print,
-             queue_depth=30, skip_stale=True):
+             queue_depth=30, skip_stale=True, offline=True):
     """Run the demo; returns the report dict. ``queue_depth``: observations the fitting node
     queues; ``skip_stale``: it skips those 1.5 frame intervals late (live catch-up after a
-    slow fit; False fits every queued frame, as replays do)."""
+    slow fit; False fits every queued frame, as replays do). ``offline``: on a synthetic
+    clip, also fit it as the bench's reflect-seq row does (offline: shape pass, both
+    directions) for the comparable figures (``offline_*`` keys)."""
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import PoseArray, PoseStamped
@@ -57,7 +59,7 @@ def run_demo(out_dir=None, annots=None, seed=0, frames=90, rate=30.0, log=print,
     apply_ros_safety()
     out = Path(out_dir or tempfile.mkdtemp(prefix='mirror_pose_demo_'))
     out.mkdir(parents=True, exist_ok=True)
-    gt = None
+    gt = scene = None
     if annots is None:
         from mirror_pose_ros.body.io import load_body_model
         from mirror_pose_ros.synth.scene import make_scene
@@ -186,7 +188,26 @@ def run_demo(out_dir=None, annots=None, seed=0, frames=90, rate=30.0, log=print,
         if cams:
             f = float(cams[-1].k[0])
             report['focal_err_pct'] = 100.0 * abs(f - gt['K'][0, 0]) / gt['K'][0, 0]
+    if offline and scene is not None:
+        log('demo: the same clip offline, as the bench\'s reflect-seq row fits it')
+        report.update(offline_reference(scene))
     return report
+
+
+def offline_reference(scene):
+    """The bench's reflect-seq figures on one scene (vanishing-point normal prior), keys
+    ``offline_mpjpe_mm``, ``offline_pa_mpjpe_mm``, ``offline_mrpe_scaled_mm``."""
+    from mirror_pose_ros.body.io import load_body_model
+    from mirror_pose_ros.eval import bench, metrics
+
+    results, _ = bench.run_method(load_body_model(), scene, 'reflect-seq',
+                                  bench.normal_prior_for(scene, 'vp'))
+    ok = [i for i, r in enumerate(results) if r is not None]
+    pred = np.stack([results[i].keypoints for i in ok])
+    truth = scene.kp3d[ok]
+    return {'offline_mpjpe_mm': float(metrics.mpjpe(pred, truth).mean()),
+            'offline_pa_mpjpe_mm': float(metrics.pa_mpjpe(pred, truth).mean()),
+            'offline_mrpe_scaled_mm': float(metrics.scale_aligned_mrpe(pred, truth).mean())}
 
 
 def _rate(times):
@@ -243,5 +264,9 @@ def format_report(r):
         f'{f(r.get("pa_mpjpe_mm"), " mm")}, MRPE {f(r["mrpe_mm"], " mm")} (scale-aligned '
         f'{f(r["mrpe_scaled_mm"], " mm")}), normal {f(r["normal_err_deg"], " deg", "{:.2f}")}'
         f', focal {f(r["focal_err_pct"], " %", "{:.2f}")}',
+        *([f'offline (the bench\'s reflect-seq on this clip): MPJPE '
+           f'{f(r["offline_mpjpe_mm"], " mm")}, PA-MPJPE {f(r["offline_pa_mpjpe_mm"], " mm")}'
+           f', scale-aligned MRPE {f(r["offline_mrpe_scaled_mm"], " mm")}']
+          if 'offline_mpjpe_mm' in r else []),
         f'MCAP: {r["mcap"]}',
         '  ' + ', '.join(f'{k}: {v}' for k, v in sorted(r['mcap_messages'].items()))])

@@ -65,6 +65,7 @@ class PoseFitting(Node):
         self.lags = collections.deque(maxlen=60)  # reception - stamp (s), recent frames
         self.pending = []  # calibration updates: (stamp s, apply, args)
         self.waiting = []  # observations that arrived before camera_info (at most 30)
+        self.flush_timer = None  # fits them shortly after the camera arrives
         self.pub = {
             'smpl': self.create_publisher(JointState, 'fit/smpl', common.STREAM),
             'joints': self.create_publisher(PoseArray, 'fit/joints3d', common.STREAM),
@@ -95,14 +96,16 @@ class PoseFitting(Node):
                                      normal / np.linalg.norm(normal))
 
     def _calibration_update(self, stamp, apply, *args):
-        """Apply a calibration now (no stream yet), or at a stamped frame boundary.
+        """Apply a calibration now (no frame fitted yet), or at a stamped frame boundary.
 
         An update stamped t (the observation that produced it) is applied before the first
         observation stamped t + calibration_delay_s or later, not when it happens to
         arrive: the fitted outputs then do not depend on delivery timing, and a replay of
-        the recorded inputs reproduces them.
+        the recorded inputs reproduces them. Before the first fit every update applies at
+        once: the mirror plane that follows the first camera_info must reach the first
+        cold start (without it one started from a single frame's v0).
         """
-        if self.fitter is None:
+        if self.fitter is None or self.frames == 0:
             apply(*args)
         else:
             self.pending.append((convert.stamp_to_sec(stamp), apply, args))
@@ -143,6 +146,15 @@ class PoseFitting(Node):
                                    normal_prior=self.normal, height=height, config=config)
         self.get_logger().info(f'fitter ready: focal {self.camera.focal:.0f} px, normal '
                                f'{None if self.normal is None else np.round(self.normal, 3)}')
+        if self.waiting and self.flush_timer is None:
+            # Not now: the calibration's mirror/plane comes right after its camera_info.
+            self.flush_timer = self.create_timer(0.05, self._flush_waiting)
+
+    def _flush_waiting(self):
+        """Fit the observations that arrived before the camera (oldest first)."""
+        if self.flush_timer is not None:
+            self.destroy_timer(self.flush_timer)
+            self.flush_timer = None
         waiting, self.waiting = self.waiting, []
         for msg, received in waiting:
             self.on_observation(msg, received)
@@ -163,6 +175,8 @@ class PoseFitting(Node):
                 self.waiting.append((msg, received))
                 return None
             return self._warn(msg.header.stamp, 'no camera_info yet: frame dropped')
+        if self.waiting:
+            self._flush_waiting()
         try:
             obs = convert.msg_to_observation(msg, self.size)
         except ValueError as exc:

@@ -177,3 +177,16 @@ def test_shape_pass_takes_the_last_window_alone(body_model):
     assert fitter._window_job is None and fitter._shape_windows == 2
     assert torch.equal(betas, fitter._last_window_betas.float())
     assert not torch.allclose(betas, fitter.seq_betas, atol=1e-4)
+
+
+def test_single_frame_mirror_hint_is_robust(body_model):
+    """Without a normal prior the cold start takes the plane from the frame's own v0. On
+    frame 8 of seed 5's default-noise clip the least-squares v0 it used to take was 45 deg
+    off (noise, a swap, an outlier); the RANSAC one is within 2 deg, and the cold fit from
+    it lands on the body."""
+    s = make_scene(body_model, np.random.default_rng(5), frames=10)
+    obs = observations_from_scene(s)[8]
+    f = MirrorFitter(body_model, Camera(s.K), 'reflect', normal_prior=None)
+    assert metrics.normal_angle_deg(f._mirror_view_hint(obs), s.plane_normal) < 2.0
+    res = f.fit_frame(obs)
+    assert metrics.mpjpe(res.keypoints[None], s.kp3d[8:9]).mean() < 60.0

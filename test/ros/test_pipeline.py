@@ -29,10 +29,13 @@ def test_pipeline_end_to_end_and_mcap_readback(demo):
     counts = report['mcap_messages']
     assert counts['/observation'] == 30 and counts['/fit/smpl'] == 30
     assert counts['/fit/joints3d'] == 30 and counts['/camera_info'] >= 1
-    # Sanity of the live path on a 30-frame clip (the focal comes from the mirror edges and
-    # the normal from the incremental v0); `mirror-pose demo` reports the full figures.
-    assert report['pa_mpjpe_mm'] < 60.0 and report['normal_err_deg'] < 3.0
-    assert report['focal_err_pct'] < 3.0
+    # The live path (focal from the mirror edges, normal from the incremental v0, each
+    # frame warm-started from the last) within 10% (+1 mm) of the same clip fitted offline
+    # as the bench's reflect-seq row does (15.7 / 12.1 vs 15.8 / 12.1 mm when written).
+    assert report['offline_mpjpe_mm'] < 30.0
+    assert report['mpjpe_mm'] <= 1.1 * report['offline_mpjpe_mm'] + 1.0
+    assert report['pa_mpjpe_mm'] <= 1.1 * report['offline_pa_mpjpe_mm'] + 1.0
+    assert report['normal_err_deg'] < 3.0 and report['focal_err_pct'] < 3.0
     # rosbags reads the same file (rosbag2-style MCAP: ros2msg schemas, cdr).
     from rosbags.highlevel import AnyReader
     from pathlib import Path
