@@ -31,8 +31,9 @@ spike_factor: 10.0       # a frame costing this many times the recent median is 
 # last `span` (their poses fixed), every `every` frames and first once `first` frames are
 # in; the shape prior counted once; between windows beta is fixed. The solve (at most
 # `iters` steps) runs `steps` steps a frame, so no frame pays for all of it. `frames: 0`
-# turns it off (then `shape_every` applies).
-shape_window: {frames: 6, first: 3, every: 10, span: 30, iters: 6, steps: 2}
+# turns it off (then `shape_every` applies). `lock_after: N` (live streams, node parameter
+# shape_lock_frames): once N frames are in, the last window's beta is fixed for good.
+shape_window: {frames: 6, first: 3, every: 10, span: 30, iters: 6, steps: 2, lock_after: 0}
 # fit_sequence (offline sequences, the bench's reflect-seq): a first pass over this many
 # frames estimates beta; then every frame is fitted with that beta (0: off, beta evolves
 # as in a live stream).

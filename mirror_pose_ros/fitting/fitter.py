@@ -175,7 +175,12 @@ class MirrorFitter:
 
     # ----------------------------------------------------------------- sequence state
     def reset(self):
-        """Forget the stream: running beta / plane means and the previous frame."""
+        """Forget the stream: running beta / plane means and the previous frame (and a
+        beta the stream locked, :meth:`_lock_shape`; one given by :meth:`set_shape`
+        stays)."""
+        if getattr(self, '_shape_locked', False):
+            self.fixed_betas = None
+        self._shape_locked = False
         self.seq_betas = None if self.fixed_betas is None else self.fixed_betas.clone()
         self.seq_plane = None
         self.seq_count = 0
@@ -262,6 +267,10 @@ class MirrorFitter:
         applied = False
         if self._window_job is not None:
             previous, applied = self._apply_window(previous)
+        cfg = self._window_config()
+        if cfg is not None and cfg['lock_after'] and self.seq_count >= cfg['lock_after']:
+            previous, locked = self._lock_shape(previous)
+            applied = applied or locked
         obs, swaps = self._correct_swaps(obs, previous)
         data = self._data(obs)
         state, iterations, cost = self._solve(obs, data, previous)
@@ -297,7 +306,8 @@ class MirrorFitter:
         return {'frames': int(cfg['frames']), 'every': int(cfg.get('every', 10)),
                 'span': int(cfg.get('span', 30)), 'iters': int(cfg.get('iters', 5)),
                 'first': int(cfg.get('first', cfg['frames'])),
-                'steps': int(cfg.get('steps', 10 ** 6))}
+                'steps': int(cfg.get('steps', 10 ** 6)),
+                'lock_after': int(cfg.get('lock_after', 0))}
 
     def _shape_window(self, state, data):
         """Re-estimate the stream's beta and plane jointly over several past frames.
@@ -333,6 +343,52 @@ class MirrorFitter:
         self._window_job = self._new_window_job(frames, state)
         return True
 
+    def _lock_shape(self, previous):
+        """Fix the stream's beta from its shape windows (live streams, ``lock_after``
+        frames in): the window being solved is completed, and its beta alone (the one the
+        offline shape pass keeps, see :meth:`estimate_shape`) becomes the stream's for
+        good, so the scene is rescaled once instead of at every window. ``previous`` is
+        rescaled to match. Returns (previous, whether beta changed)."""
+        previous = self._finish_window(previous)
+        if self._last_window_betas is None:
+            return previous, False  # no window finished yet: wait for one
+        old, new = self.seq_betas.double(), self._last_window_betas.double()
+        if previous is not None:
+            previous = self._rescaled(previous, old, new)
+        self.fixed_betas = new.float().clone()
+        self.seq_betas = new.float().clone()
+        self._shape_locked = True
+        return previous, True
+
+    def _finish_window(self, previous):
+        """Complete the shape window being solved, if any, and apply it (to ``previous``,
+        which is returned, see :meth:`_apply_window`)."""
+        lm = self._window_job
+        if lm is None:
+            return previous
+        cfg = self._window_config()
+        while not lm.done and lm.steps < cfg['iters']:
+            lm.step()
+        lm.done = True
+        return self._apply_window(previous)[0]
+
+    def _rescaled(self, previous, old, new):
+        """``previous`` with the body's shape old -> new (1, S) and the scene scaled by the
+        stature ratio about the camera centre (root, plane offset), so every image point
+        stays where it was."""
+        ratio = self.stature(new) / self.stature(old)                     # (1,)
+        prev = {k: v.detach().clone() for k, v in previous.items()}
+        with torch.no_grad():
+            j_old = self.model64.shaped_joints(old)[:, 0]                  # (1, 3) root
+            j_new = self.model64.shaped_joints(new)[:, 0]
+        root = prev['transl'].double() + j_old
+        prev['transl'] = (ratio[:, None] * root - j_new).to(prev['transl'].dtype)
+        prev['betas'] = new.to(prev['betas'].dtype).clone()
+        if 'plane' in prev:
+            prev['plane'] = prev['plane'].clone()
+            prev['plane'][0, 3] = prev['plane'][0, 3] * ratio[0].to(prev['plane'].dtype)
+        return prev
+
     def estimate_shape(self, observations):
         """One beta for a clip: a warm-started pass over ``observations`` with the shape
         windows, then the last window's beta alone (completed if still being solved). The
@@ -340,13 +396,7 @@ class MirrorFitter:
         so it supersedes them (the first has 3 frames and the cold start's poses, fitted at
         the mean shape); a live stream averages its windows instead. Returns (1, S)."""
         self.fit_sequence(observations, shape_first=0, backward=False)
-        lm = self._window_job
-        if lm is not None:
-            cfg = self._window_config()
-            while not lm.done and lm.steps < cfg['iters']:
-                lm.step()
-            lm.done = True
-            self._apply_window(None)
+        self._finish_window(None)
         if self._last_window_betas is not None:
             return self._last_window_betas.float().clone()
         return self.seq_betas.clone()
@@ -388,16 +438,9 @@ class MirrorFitter:
         if previous is None:
             self.seq_plane = plane.float()
             return previous, True
-        ratio = self.stature(new) / self.stature(old)                     # (1,)
-        prev = {k: v.detach().clone() for k, v in previous.items()}
-        with torch.no_grad():
-            j_old = self.model64.shaped_joints(old)[:, 0]                  # (1, 3) root
-            j_new = self.model64.shaped_joints(new)[:, 0]
-        root = prev['transl'].double() + j_old
-        prev['transl'] = (ratio[:, None] * root - j_new).to(prev['transl'].dtype)
-        prev['betas'] = self.seq_betas.clone()
+        prev = self._rescaled(previous, old, self.seq_betas.double())
         if 'plane' in prev:
-            plane[3] = prev['plane'][0, 3].double() * ratio[0]
+            plane[3] = prev['plane'][0, 3].double()
             prev['plane'] = plane[None].to(prev['plane'].dtype)
         self.seq_plane = plane.float()
         return prev, True

@@ -39,6 +39,9 @@ class PoseFitting(Node):
                               'stature, but each new beta rescales the scene mid-stream); '
                               'off: beta refined per frame towards its running mean',
                               None),
+            'shape_lock_frames': (0, 'with shape_windows: fix beta from the windows once '
+                                  'this many frames are in (one rescale, then a steady '
+                                  'scale; 0: never)', common.non_negative),
             'calibration_delay_s': (0.2, 'a calibration update stamped t applies from the '
                                     'first observation stamped t + this (deterministic '
                                     'replays)', common.non_negative),
@@ -142,6 +145,9 @@ class PoseFitting(Node):
         config = load_config()
         if not self.p['shape_windows']:
             config['shape_window'] = {'frames': 0}
+        elif self.p['shape_lock_frames']:
+            config['shape_window'] = {**config['shape_window'],
+                                      'lock_after': self.p['shape_lock_frames']}
         self.fitter = MirrorFitter(self.model, self.camera, self.p['method'],
                                    normal_prior=self.normal, height=height, config=config)
         self.get_logger().info(f'fitter ready: focal {self.camera.focal:.0f} px, normal '

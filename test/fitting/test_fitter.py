@@ -190,3 +190,46 @@ def test_single_frame_mirror_hint_is_robust(body_model):
     assert metrics.normal_angle_deg(f._mirror_view_hint(obs), s.plane_normal) < 2.0
     res = f.fit_frame(obs)
     assert metrics.mpjpe(res.keypoints[None], s.kp3d[8:9]).mean() < 60.0
+
+
+def test_shape_lock_fixes_the_last_window_beta_and_keeps_the_image(body_model):
+    """lock_after 15: on frame 15 the window being solved (the second, started on frame 12)
+    is completed and its beta alone, not the mean of the two windows, is the stream's from
+    then on (windows stop); the warm start is rescaled about the camera
+    centre by the stature ratio, so its root projects where it did (< 1e-3 px) and its
+    keypoints within the proportion change (< 1 px); the fits stay on the data; reset
+    unlocks."""
+    import torch
+
+    from mirror_pose_ros.fitting.fitter import load_config
+    from mirror_pose_ros.geometry.camera import project
+    s = make_scene(body_model, np.random.default_rng(5), frames=18, motion='arm_raises',
+                   noise=EXACT)
+    cfg = load_config()
+    cfg['shape_window'] = {**cfg['shape_window'], 'lock_after': 15}
+    f = MirrorFitter(body_model, Camera(s.K), 'reflect', normal_prior=s.plane_normal,
+                     config=cfg)
+    obs = observations_from_scene(s)
+    for o in obs[:15]:
+        f.fit_frame(o, f.previous_state)
+    assert f.fixed_betas is None and f._window_job is not None
+    before = f.previous_state
+    names = ('betas', 'body_pose', 'global_orient', 'transl')
+    out_before = body_model(**{k: before[k] for k in names})
+    after, changed = f._lock_shape({k: v.clone() for k, v in before.items()})
+    f.previous_state = after
+    out_after = body_model(**{k: after[k] for k in names})
+    K = torch.as_tensor(s.K, dtype=torch.float32)
+
+    def shift(a, b):
+        return float((project(a, K) - project(b, K)).abs().max())
+    assert changed and shift(out_after.joints[:, :1], out_before.joints[:, :1]) < 1e-3
+    assert shift(out_after.keypoints, out_before.keypoints) < 1.0
+    assert torch.equal(f.fixed_betas, f._last_window_betas.float())
+    assert abs(float(f.stature(f.fixed_betas)[0]) - float(f.stature(before['betas'])[0])) > 1e-4
+    results = [f.fit_frame(o, f.previous_state) for o in obs[15:]]
+    assert all(np.array_equal(r.real.betas, f.fixed_betas[0].numpy()) for r in results)
+    assert not any(r.extras['shape_window'] for r in results)
+    assert max(r.reproj_px_real for r in results) < 1.5
+    f.reset()
+    assert f.fixed_betas is None and not f._shape_locked
