@@ -68,7 +68,7 @@ class PoseFitting(Node):
         self.lags = collections.deque(maxlen=60)  # reception - stamp (s), recent frames
         self.pending = []  # calibration updates: (stamp s, apply, args)
         self.waiting = []  # observations that arrived before camera_info (at most 30)
-        self.flush_timer = None  # fits them shortly after the camera arrives
+        self.flush_timer = None  # fits them if no mirror/plane follows the camera
         self.pub = {
             'smpl': self.create_publisher(JointState, 'fit/smpl', common.STREAM),
             'joints': self.create_publisher(PoseArray, 'fit/joints3d', common.STREAM),
@@ -137,6 +137,8 @@ class PoseFitting(Node):
         self.normal = normal
         if self.fitter is not None:  # a new prior; the warm start stays
             self.fitter.normal_prior = self.normal
+            if self.waiting:
+                self._flush_waiting()
 
     def _new_fitter(self):
         if self.camera is None:
@@ -152,9 +154,13 @@ class PoseFitting(Node):
                                    normal_prior=self.normal, height=height, config=config)
         self.get_logger().info(f'fitter ready: focal {self.camera.focal:.0f} px, normal '
                                f'{None if self.normal is None else np.round(self.normal, 3)}')
-        if self.waiting and self.flush_timer is None:
-            # Not now: the calibration's mirror/plane comes right after its camera_info.
-            self.flush_timer = self.create_timer(0.05, self._flush_waiting)
+        if self.waiting and self.normal is not None:
+            self._flush_waiting()
+        elif self.waiting and self.flush_timer is None:
+            # Not yet: the calibration's mirror/plane comes right after its camera_info and
+            # flushes them (_apply_plane); without one they are fitted 0.5 s later, or with
+            # the next observation.
+            self.flush_timer = self.create_timer(0.5, self._flush_waiting)
 
     def _flush_waiting(self):
         """Fit the observations that arrived before the camera (oldest first)."""

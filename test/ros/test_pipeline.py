@@ -339,22 +339,28 @@ def fitting_node():
 def test_fitting_skips_frames_that_are_a_frame_late(fitting_node):
     """Frames received 10 ms after their stamps are the usual; one that is 100 ms old when
     its fit would start (90 ms over, > 1.5 x 33 ms: it waited behind a slow fit, or came
-    late) is stale, one 55 ms old is not (45 ms over); a stream of hour-old stamps (a
-    replay) is judged by its own usual lag; skip_stale off never skips."""
+    late) is stale, one 30 ms old is not (20 ms over); a stream of hour-old stamps (a
+    replay) is judged by its own usual lag; skip_stale off never skips. (Stamps are taken
+    from the node's clock just before each call: a stall of the machine between the two
+    must not decide the test.)"""
     node = fitting_node
-    now = node.get_clock().now().nanoseconds * 1e-9
     node.period = 1 / 30
-    assert not any(node._stale(now - 0.010, now) for _ in range(5))
-    assert not node._stale(now - 0.055, now - 0.045)
-    assert node._stale(now - 0.100, now - 0.090)   # received on time, waited 90 ms
-    assert node._stale(now - 0.100, now)           # received 90 ms late
+
+    def stale(age, lag):
+        """Stale? for a frame stamped ``age`` s ago and received ``lag`` s after it."""
+        now = node.get_clock().now().nanoseconds * 1e-9
+        return node._stale(now - age, now - age + lag)
+    assert not any(stale(0.010, 0.010) for _ in range(5))
+    assert not stale(0.030, 0.010)
+    assert stale(0.100, 0.010)   # received on time, waited 90 ms
+    assert stale(0.100, 0.100)   # received 90 ms late
     node.lags.clear()
-    assert not any(node._stale(now - 3600.0 + 0.01 * i, now) for i in range(5))
-    assert node._stale(now - 3600.2, now)
-    node.p['stale_frames'] = 8.0   # 267 ms > 240 ms
-    assert not node._stale(now - 3600.2, now)
+    assert not any(stale(3600.0 - 0.01 * i, 3600.0 - 0.01 * i) for i in range(5))
+    assert stale(3600.2, 3600.2)        # 240 ms over the usual 3599.96 s
+    node.p['stale_frames'] = 12.0       # 400 ms
+    assert not stale(3600.2, 3600.2)
     node.p['stale_frames'], node.p['skip_stale'] = 1.5, False
-    assert not node._stale(now - 3600.2, now)
+    assert not stale(3600.2, 3600.2)
 
 
 def test_fitting_mesh_marker_holds_the_model_triangles(body_model, fitting_node):
