@@ -283,6 +283,12 @@ def cmd_render(args):
     return 0
 
 
+def cmd_pipeline(args):
+    from mirror_pose_ros.ros.pipeline import main as pipeline_main
+
+    return pipeline_main(args.rest, prog='mirror-pose pipeline')
+
+
 def cmd_demo(args):
     from mirror_pose_ros.ros.demo import format_report, run_demo
 
@@ -395,6 +401,12 @@ def build_parser():
     p.add_argument('--json', metavar='PATH', help='write the figures as JSON')
     p.set_defaults(func=cmd_demo)
 
+    p = sub.add_parser('pipeline', add_help=False,
+                       help='ingestion, calibration and fitting (and a recorder) in one '
+                            'process over ROS 2 (see `mirror-pose pipeline --help`)')
+    p.add_argument('rest', nargs=argparse.REMAINDER)
+    p.set_defaults(func=cmd_pipeline)
+
     p = sub.add_parser('fit', help='fit a folder of annotation JSONs (EasyMocap/OpenPose)',
                        description='Fit SMPL bodies to the person and the reflection in every '
                                    'frame of a folder of EasyMocap- or OpenPose-layout JSONs. '
@@ -455,6 +467,9 @@ def build_parser():
 
 def main(argv=None):
     apply_ros_safety()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ['pipeline']:  # its own options, --help included (argparse would eat them)
+        return cmd_pipeline(argparse.Namespace(rest=argv[1:]))
     parser = build_parser()
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,

@@ -1,5 +1,7 @@
 """pipeline: ingestion, calibration, fitting (and optionally the recorder) composed in one
-process with a multi-threaded executor."""
+process with a multi-threaded executor. (One process shares one GIL: its latency is ~3x
+that of the nodes as separate processes, `mirror-pose demo`'s layout, which live use
+should prefer.)"""
 
 import argparse
 import sys
@@ -26,14 +28,14 @@ def build_nodes(folder=None, focal=0.0, record=None, rate=30.0, image_size=(1920
     return nodes
 
 
-def main(args=None):
+def main(args=None, prog='pipeline'):
     import rclpy
     from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 
     from mirror_pose_ros.ros import common
     from mirror_pose_ros.ros.env import apply_ros_safety
 
-    parser = argparse.ArgumentParser(prog='pipeline', description=__doc__.split('\n')[0])
+    parser = argparse.ArgumentParser(prog=prog, description=__doc__.split('\n')[0])
     parser.add_argument('--folder', help='annotation folder to stream (default: subscribe to '
                         'the keypoints topic)')
     parser.add_argument('--focal', type=float, default=0.0, help='known focal length (px)')
@@ -50,6 +52,10 @@ def main(args=None):
         nodes = build_nodes(opts.folder, opts.focal, opts.record, opts.rate,
                             tuple(opts.image_size))
         common.freeze_startup_heap()
+        # One process, several threads, one GIL: with the default 5 ms switch interval the
+        # fitting thread, which drops the GIL in every torch call, waited up to 5 ms for it
+        # each time, and a 13 ms fit took 2-3 s. A 0.2 ms interval: 13.9 ms (median).
+        sys.setswitchinterval(2e-4)
         executor = MultiThreadedExecutor(num_threads=4)
         for n in nodes:
             executor.add_node(n)

@@ -391,3 +391,34 @@ def test_fitting_mesh_marker_holds_the_model_triangles(body_model, fitting_node)
     corners = np.array([(p.x, p.y, p.z) for p in m.points[-3:]])
     assert np.allclose(corners, v[node.faces[-1]], atol=1e-6)
     assert 2.0 < np.mean([p.z for p in m.points]) < 4.0  # 3 m in front of the camera
+
+
+def test_composed_pipeline_fits_the_stream(tmp_path, body_model):
+    """`mirror-pose pipeline` (all nodes in one process, multi-threaded executor) on a
+    30-frame clip at 10 fps: the recorder's MCAP holds the 30 observations and a fit for
+    at least 25 of them (with the default 5 ms GIL switch interval one fit took 2-3 s here
+    and 1 of 60 frames came out)."""
+    from mirror_pose_ros.ros.demo import mcap_counts
+    from mirror_pose_ros.synth.scene import make_scene
+    from mirror_pose_ros.synth.write import write_scene
+
+    annots = write_scene(make_scene(body_model, np.random.default_rng(1), frames=30),
+                         tmp_path / 'clip')
+    mcap = tmp_path / 'composed.mcap'
+    log = tmp_path / 'pipeline.log'
+    with open(log, 'w') as fh:
+        proc = subprocess.Popen([sys.executable, '-m', 'mirror_pose_ros.cli', 'pipeline',
+                                 '--folder', str(annots), '--rate', '10', '--record',
+                                 str(mcap)], env=dict(os.environ), stdout=fh,
+                                stderr=subprocess.STDOUT)
+        try:
+            deadline = time.time() + 90
+            while time.time() < deadline and 'observations published' not in log.read_text():
+                time.sleep(0.2)
+            time.sleep(2.0)  # the last fits and their recording
+        finally:
+            proc.send_signal(2)
+            proc.wait(timeout=20)
+    counts = mcap_counts(mcap)
+    assert counts['/observation'] == 30, log.read_text()[-2000:]
+    assert counts.get('/fit/joints3d', 0) >= 25, log.read_text()[-2000:]
