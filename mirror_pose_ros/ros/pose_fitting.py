@@ -185,6 +185,10 @@ class PoseFitting(Node):
         if self.fitter is None:
             if len(self.waiting) < 30:
                 self.waiting.append((msg, received))
+                self.pub['diag'].publish(common.diagnostic(
+                    self, msg.header.stamp, common.OK, 'queued: no camera_info yet',
+                    {'frames': self.frames, 'frames_dropped': self.dropped,
+                     'queued': len(self.waiting)}))
                 return None
             return self._warn(msg.header.stamp, 'no camera_info yet: frame dropped')
         if self.waiting:

@@ -172,17 +172,25 @@ def _joints_by_stamp(path):
     return out
 
 
-def test_replaying_recorded_inputs_reproduces_the_outputs(demo, tmp_path):
-    """The recorded inputs (observation, camera_info, mirror/plane) played back at the
-    recorded timing through a fresh fitting node give the recorded outputs again."""
+@pytest.mark.parametrize('mode', ['timed', 'lockstep'])
+def test_replaying_recorded_inputs_reproduces_the_outputs(demo, tmp_path, mode):
+    """The recorded inputs (observation, camera_info, mirror/plane) played back through a
+    fresh fitting node (stale-frame skipping off, as for any replay that must reproduce)
+    give the recorded outputs again: at the recorded timing with a deep queue, or in
+    lockstep (each observation once the fitting node answered the last: as fast as it
+    keeps up, with its default queue of 30)."""
     out, report = demo
     env = dict(os.environ)
     replay = tmp_path / 'replay.mcap'
+    fitting_params = ['-p', 'skip_stale:=false']
+    if mode == 'timed':
+        fitting_params += ['-p', 'queue_depth:=50']
+    player_params = ['-p', 'lockstep:=true'] if mode == 'lockstep' else []
     cmds = {
         'recorder': [sys.executable, '-m', 'mirror_pose_ros.ros.mcap_recorder', '--ros-args',
                      '-p', f'output:={replay}', '-p', 'topics:=["fit/joints3d"]'],
         'fitting': [sys.executable, '-m', 'mirror_pose_ros.ros.pose_fitting', '--ros-args',
-                    '-p', 'queue_depth:=50', '-p', 'skip_stale:=false'],
+                    *fitting_params],
     }
     procs = {k: subprocess.Popen(v, env=env, stdout=subprocess.DEVNULL,
                                  stderr=subprocess.DEVNULL) for k, v in cmds.items()}
@@ -190,12 +198,13 @@ def test_replaying_recorded_inputs_reproduces_the_outputs(demo, tmp_path):
         time.sleep(4.0)  # the fitting node loads its model
         player = subprocess.Popen([sys.executable, '-m', 'mirror_pose_ros.ros.mcap_player',
                                    '--ros-args', '-p', f'input:={report["mcap"]}', '-p',
-                                   'start_delay:=2.0'], env=env, stdout=subprocess.DEVNULL,
-                                  stderr=subprocess.DEVNULL)
-        time.sleep(6.0)
-        deadline = time.time() + 30  # the clip lasts 3 s at 10 fps; wait for the fitter
+                                   'start_delay:=2.0', *player_params], env=env,
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        t_play = time.time()
+        deadline = time.time() + 36  # the clip lasts 3 s at 10 fps; wait for the fitter
         while time.time() < deadline and player.poll() is None:
             time.sleep(0.5)
+        played_s = time.time() - t_play
         time.sleep(3.0)
         player.send_signal(2)
         player.wait(timeout=15)
@@ -212,6 +221,8 @@ def test_replaying_recorded_inputs_reproduces_the_outputs(demo, tmp_path):
     # stamped frame boundaries (not on arrival): equal to float32 round-off throughout.
     assert diff[:8].max() < 1e-3, diff
     assert diff.max() < 1e-3, diff
+    if mode == 'lockstep':  # no 3 s of recorded timing: 30 fits of ~15 ms and answers
+        assert played_s < 3.0 + 2.5, played_s  # start_delay 2 s, 0.5 s to match, exit 0.5 s
 
 
 def test_fitting_node_restarted_mid_stream_resumes_from_latched_calibration():
