@@ -291,6 +291,9 @@ class MirrorFitter:
         result.extras['cost'] = cost
         result.extras['shape_window'] = window      # a window started on this frame
         result.extras['shape_applied'] = applied    # this frame started from a new beta
+        if self.seq_plane is not None:  # the stream's one plane: running mean of the fits
+            n = self.seq_plane[:3].double()
+            result.extras['stream_plane'] = ((n / n.norm()).numpy(), float(self.seq_plane[3]))
         return result
 
     # ------------------------------------------------------- windowed shape estimation

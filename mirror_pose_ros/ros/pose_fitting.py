@@ -250,8 +250,11 @@ class PoseFitting(Node):
             self.pub['mirror_joints'].publish(convert.points_to_pose_array(
                 res.mirror_keypoints, stamp, fid))
         if res.plane_normal is not None:
-            self.pub['plane'].publish(convert.plane_to_msg(res.plane_normal, res.plane_offset,
-                                                           stamp, fid))
+            # The stream's plane (one per stream: the mirror is static), not this frame's
+            # fit, which jitters around it (0.02-0.8 deg vs <= 0.07 deg on seeds 0-3).
+            normal, offset = res.extras.get('stream_plane',
+                                            (res.plane_normal, res.plane_offset))
+            self.pub['plane'].publish(convert.plane_to_msg(normal, offset, stamp, fid))
         markers = [self._skeleton(0, res.keypoints, (0.2, 0.8, 0.2), stamp)]
         if res.mirror_keypoints is not None:
             markers.append(self._skeleton(1, res.mirror_keypoints, (1.0, 0.55, 0.1), stamp))

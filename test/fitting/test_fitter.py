@@ -233,3 +233,24 @@ def test_shape_lock_fixes_the_last_window_beta_and_keeps_the_image(body_model):
     assert max(r.reproj_px_real for r in results) < 1.5
     f.reset()
     assert f.fixed_betas is None and not f._shape_locked
+
+
+def test_stream_plane_is_the_running_mean_of_the_fitted_planes(body_model, clean_scene):
+    """extras['stream_plane'] (what pose_fitting publishes on fit/mirror_plane): the mean of
+    the frames' fitted planes (unit normals, offsets), the normal renormalized; exact data
+    puts it within 0.1 deg of the true normal and its offset within 3% (the scale follows
+    the fitted stature, not observable from images: 1.7% off here)."""
+    from mirror_pose_ros.fitting.fitter import load_config
+    s = clean_scene
+    cfg = load_config()
+    cfg['shape_window'] = {'frames': 0}  # no window replaces the running mean here
+    f = MirrorFitter(body_model, Camera(s.K), 'reflect', normal_prior=s.plane_normal,
+                     config=cfg)
+    results = [f.fit_frame(o, f.previous_state) for o in observations_from_scene(s)]
+    planes = np.array([[*(r.plane_normal / np.linalg.norm(r.plane_normal)), r.plane_offset]
+                       for r in results]).mean(0)
+    normal, offset = results[-1].extras['stream_plane']
+    assert np.allclose(normal, planes[:3] / np.linalg.norm(planes[:3]), atol=1e-6)
+    assert abs(offset - planes[3]) < 1e-5
+    assert metrics.normal_angle_deg(normal, s.plane_normal) < 0.1
+    assert abs(offset / s.plane_offset - 1.0) < 0.03
