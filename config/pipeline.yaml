@@ -26,8 +26,8 @@ pose_fitting:
     mesh_every: 30
     mesh_faces: 4000
     frame_id: camera_optical
-    shape_windows: false     # true: refine beta over multi-frame windows (rescales mid-stream)
-    shape_lock_frames: 0     # with shape_windows: fix beta after this many frames (0: never)
+    shape_windows: true      # estimate beta over multi-frame windows (false: per frame)
+    shape_lock_frames: 15    # then fix it after this many frames (0: windows all along)
     calibration_delay_s: 0.2 # a calibration stamped t applies from the frame stamped t + this
     queue_depth: 30           # observations queued while a fit runs (older ones dropped)
     skip_stale: true          # skip frames stale_frames intervals late (catch up)

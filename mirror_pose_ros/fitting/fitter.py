@@ -268,7 +268,9 @@ class MirrorFitter:
         if self._window_job is not None:
             previous, applied = self._apply_window(previous)
         cfg = self._window_config()
-        if cfg is not None and cfg['lock_after'] and self.seq_count >= cfg['lock_after']:
+        if cfg is not None and cfg['lock_after'] and self.seq_count >= cfg['lock_after'] \
+                and self._window_job is None and self._last_window_betas is not None:
+            # (a window still being solved finishes first, at its own pace: no stall)
             previous, locked = self._lock_shape(previous)
             applied = applied or locked
         obs, swaps = self._correct_swaps(obs, previous)
@@ -347,11 +349,12 @@ class MirrorFitter:
         return True
 
     def _lock_shape(self, previous):
-        """Fix the stream's beta from its shape windows (live streams, ``lock_after``
-        frames in): the window being solved is completed, and its beta alone (the one the
-        offline shape pass keeps, see :meth:`estimate_shape`) becomes the stream's for
-        good, so the scene is rescaled once instead of at every window. ``previous`` is
-        rescaled to match. Returns (previous, whether beta changed)."""
+        """Fix the stream's beta from its shape windows (live streams: the first frame
+        ``lock_after`` frames in with no window being solved): the last window's beta alone
+        (the one the offline shape pass keeps, see :meth:`estimate_shape`) becomes the
+        stream's for good, so the scene is rescaled once instead of at every window. A
+        window still being solved is completed first (none is, when fit_frame calls).
+        ``previous`` is rescaled to match. Returns (previous, whether beta changed)."""
         previous = self._finish_window(previous)
         if self._last_window_betas is None:
             return previous, False  # no window finished yet: wait for one

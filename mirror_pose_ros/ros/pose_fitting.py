@@ -35,13 +35,13 @@ class PoseFitting(Node):
             'mesh_faces': (4000, 'faces of the published mesh marker (a uniform subset of '
                            'the model\'s; 0: all)', common.non_negative),
             'frame_id': ('camera_optical', 'frame of the outputs', None),
-            'shape_windows': (False, 'refine beta live over multi-frame windows (better '
-                              'stature, but each new beta rescales the scene mid-stream); '
-                              'off: beta refined per frame towards its running mean',
-                              None),
-            'shape_lock_frames': (0, 'with shape_windows: fix beta from the windows once '
+            'shape_windows': (True, 'estimate beta live over multi-frame windows (each new '
+                              'beta rescales the scene); off: beta refined per frame '
+                              'towards its running mean, which stays near the prior '
+                              'mean', None),
+            'shape_lock_frames': (15, 'with shape_windows: fix beta from the windows once '
                                   'this many frames are in (one rescale, then a steady '
-                                  'scale; 0: never)', common.non_negative),
+                                  'scale; 0: windows all stream long)', common.non_negative),
             'calibration_delay_s': (0.2, 'a calibration update stamped t applies from the '
                                     'first observation stamped t + this (deterministic '
                                     'replays)', common.non_negative),

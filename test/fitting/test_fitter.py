@@ -254,3 +254,25 @@ def test_stream_plane_is_the_running_mean_of_the_fitted_planes(body_model, clean
     assert abs(offset - planes[3]) < 1e-5
     assert metrics.normal_angle_deg(normal, s.plane_normal) < 0.1
     assert abs(offset / s.plane_offset - 1.0) < 0.03
+
+
+def test_stream_locks_beta_once_its_window_is_done(body_model):
+    """Through fit_frame, lock_after 15 waits for the window being solved (started on
+    frame 12, 2 steps a frame) instead of completing it in one frame: the lock lands on the
+    first frame from 15 on with no window running, and beta is constant after it."""
+    from mirror_pose_ros.fitting.fitter import load_config
+    s = make_scene(body_model, np.random.default_rng(5), frames=20, motion='arm_raises',
+                   noise=EXACT)
+    cfg = load_config()
+    cfg['shape_window'] = {**cfg['shape_window'], 'lock_after': 15}
+    f = MirrorFitter(body_model, Camera(s.K), 'reflect', normal_prior=s.plane_normal,
+                     config=cfg)
+    results, locked_at = [], None
+    for t, o in enumerate(observations_from_scene(s)):
+        results.append(f.fit_frame(o, f.previous_state))
+        if locked_at is None and f._shape_locked:
+            locked_at = t
+    assert locked_at is not None and 15 <= locked_at <= 18
+    betas = np.stack([r.real.betas for r in results[locked_at:]])
+    assert np.abs(betas - f.fixed_betas[0].numpy()).max() == 0.0
+    assert max(r.reproj_px_real for r in results) < 1.5
