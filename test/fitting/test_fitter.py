@@ -192,6 +192,17 @@ def test_single_frame_mirror_hint_is_robust(body_model):
     assert metrics.mpjpe(res.keypoints[None], s.kp3d[8:9]).mean() < 60.0
 
 
+def _locking_fitter(body_model, frames):
+    """An exact arm-raises clip and a reflect fitter whose stream locks beta at 15 frames."""
+    from mirror_pose_ros.fitting.fitter import load_config
+    s = make_scene(body_model, np.random.default_rng(5), frames=frames, motion='arm_raises',
+                   noise=EXACT)
+    cfg = load_config()
+    cfg['shape_window'] = {**cfg['shape_window'], 'lock_after': 15}
+    return s, MirrorFitter(body_model, Camera(s.K), 'reflect', normal_prior=s.plane_normal,
+                           config=cfg)
+
+
 def test_shape_lock_fixes_the_last_window_beta_and_keeps_the_image(body_model):
     """lock_after 15: on frame 15 the window being solved (the second, started on frame 12)
     is completed and its beta alone, not the mean of the two windows, is the stream's from
@@ -201,14 +212,8 @@ def test_shape_lock_fixes_the_last_window_beta_and_keeps_the_image(body_model):
     unlocks."""
     import torch
 
-    from mirror_pose_ros.fitting.fitter import load_config
     from mirror_pose_ros.geometry.camera import project
-    s = make_scene(body_model, np.random.default_rng(5), frames=18, motion='arm_raises',
-                   noise=EXACT)
-    cfg = load_config()
-    cfg['shape_window'] = {**cfg['shape_window'], 'lock_after': 15}
-    f = MirrorFitter(body_model, Camera(s.K), 'reflect', normal_prior=s.plane_normal,
-                     config=cfg)
+    s, f = _locking_fitter(body_model, 18)
     obs = observations_from_scene(s)
     for o in obs[:15]:
         f.fit_frame(o, f.previous_state)
@@ -260,13 +265,7 @@ def test_stream_locks_beta_once_its_window_is_done(body_model):
     """Through fit_frame, lock_after 15 waits for the window being solved (started on
     frame 12, 2 steps a frame) instead of completing it in one frame: the lock lands on the
     first frame from 15 on with no window running, and beta is constant after it."""
-    from mirror_pose_ros.fitting.fitter import load_config
-    s = make_scene(body_model, np.random.default_rng(5), frames=20, motion='arm_raises',
-                   noise=EXACT)
-    cfg = load_config()
-    cfg['shape_window'] = {**cfg['shape_window'], 'lock_after': 15}
-    f = MirrorFitter(body_model, Camera(s.K), 'reflect', normal_prior=s.plane_normal,
-                     config=cfg)
+    s, f = _locking_fitter(body_model, 20)
     results, locked_at = [], None
     for t, o in enumerate(observations_from_scene(s)):
         results.append(f.fit_frame(o, f.previous_state))
