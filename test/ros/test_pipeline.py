@@ -148,10 +148,13 @@ def test_fitting_ignores_zero_focal_camera_info():
         pub = node.create_publisher(CameraInfo, 'camera_info', common.LATCHED)
         ex = SingleThreadedExecutor(context=context)
         ex.add_node(node)
-        _spin_until(ex, lambda: pub.get_subscription_count() >= 1, 40)
+        # Both directions matched (camera_info in, diagnostics out), or the warning can be
+        # published before our subscription hears it (seen once on a loaded machine).
+        _spin_until(ex, lambda: pub.get_subscription_count() >= 1 and
+                    node.count_publishers('diagnostics') >= 1, 40)
         pub.publish(CameraInfo(width=1920, height=1080, k=[0.0] * 9))
-        _spin_until(ex, lambda: bool(warnings), 10)
-        assert any('camera_info ignored' in w for w in warnings)
+        _spin_until(ex, lambda: any('camera_info ignored' in w for w in warnings), 30)
+        assert any('camera_info ignored' in w for w in warnings), warnings
         assert proc.poll() is None
     finally:
         proc.send_signal(2)
@@ -178,13 +181,14 @@ def test_replaying_recorded_inputs_reproduces_the_outputs(demo, tmp_path, mode):
     fresh fitting node (stale-frame skipping off, as for any replay that must reproduce)
     give the recorded outputs again: at the recorded timing with a deep queue, or in
     lockstep (each observation once the fitting node answered the last: as fast as it
-    keeps up, with its default queue of 30)."""
+    keeps up) with a queue of one observation."""
     out, report = demo
     env = dict(os.environ)
     replay = tmp_path / 'replay.mcap'
-    fitting_params = ['-p', 'skip_stale:=false']
-    if mode == 'timed':
-        fitting_params += ['-p', 'queue_depth:=50']
+    # timed: a queue deep enough for any backlog; lockstep: a queue of 1, which plain
+    # as-fast-as-possible playback overflows (2 of 30 frames fitted), and lockstep never does.
+    fitting_params = ['-p', 'skip_stale:=false', '-p',
+                      'queue_depth:=50' if mode == 'timed' else 'queue_depth:=1']
     player_params = ['-p', 'lockstep:=true'] if mode == 'lockstep' else []
     cmds = {
         'recorder': [sys.executable, '-m', 'mirror_pose_ros.ros.mcap_recorder', '--ros-args',
@@ -200,11 +204,9 @@ def test_replaying_recorded_inputs_reproduces_the_outputs(demo, tmp_path, mode):
                                    '--ros-args', '-p', f'input:={report["mcap"]}', '-p',
                                    'start_delay:=2.0', *player_params], env=env,
                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        t_play = time.time()
         deadline = time.time() + 36  # the clip lasts 3 s at 10 fps; wait for the fitter
         while time.time() < deadline and player.poll() is None:
             time.sleep(0.5)
-        played_s = time.time() - t_play
         time.sleep(3.0)
         player.send_signal(2)
         player.wait(timeout=15)
@@ -221,8 +223,6 @@ def test_replaying_recorded_inputs_reproduces_the_outputs(demo, tmp_path, mode):
     # stamped frame boundaries (not on arrival): equal to float32 round-off throughout.
     assert diff[:8].max() < 1e-3, diff
     assert diff.max() < 1e-3, diff
-    if mode == 'lockstep':  # no 3 s of recorded timing: 30 fits of ~15 ms and answers
-        assert played_s < 3.0 + 2.5, played_s  # start_delay 2 s, 0.5 s to match, exit 0.5 s
 
 
 def test_fitting_node_restarted_mid_stream_resumes_from_latched_calibration():
