@@ -98,13 +98,6 @@ class _Data:
     X3d: torch.Tensor = None    # (1, 25, 3) triangulated keypoints (reflect init)
     w3d: torch.Tensor = None    # (1, 25)
 
-    def row(self, i):
-        """The observation of batch row i (hypotheses share one view)."""
-        def pick(t):
-            return None if t is None else t[i:i + 1] if t.shape[0] > 1 else t
-        return _Data(pick(self.real), pick(self.mirror), pick(self.scale_real),
-                     pick(self.scale_mirror), pick(self.X3d), pick(self.w3d))
-
     def take(self, rows):
         """The observations of batch rows ``rows`` (N,) long, one per row (B = N)."""
         def pick(t):
@@ -164,6 +157,7 @@ class MirrorFitter:
         self.rest_root = rest.rest_root[0].numpy().astype(np.float64)
         self._stature_ids = self._stature_vertices()
         self.fixed_betas = None
+        self._shape_locked = False  # fixed_betas came from _lock_shape (reset clears it)
         self._window_cfg = self._parse_window_config(self.config, method)  # parsed once
         self.reset()
 
@@ -178,7 +172,7 @@ class MirrorFitter:
         """Forget the stream: running beta / plane means and the previous frame (and a
         beta the stream locked, :meth:`_lock_shape`; one given by :meth:`set_shape`
         stays)."""
-        if getattr(self, '_shape_locked', False):
+        if self._shape_locked:
             self.fixed_betas = None
         self._shape_locked = False
         self.seq_betas = None if self.fixed_betas is None else self.fixed_betas.clone()
@@ -947,23 +941,21 @@ class MirrorFitter:
         fixed = {k: v.detach().double() for k, v in state.items()}
         sizes = [fixed[k].shape[1] for k in names]
         x0 = torch.cat([fixed[k] for k in names], dim=1)  # (R, P)
+
+        def residuals(x, rows=None):
+            """(N, P) -> (N, M); ``rows``: the problem (batch row of state) of each."""
+            st = {k: v.expand(x.shape[0], -1) if rows is None else v[rows]
+                  for k, v in fixed.items()}
+            for k, part in zip(names, torch.split(x, sizes, dim=1)):
+                st[k] = part
+            rows_data = data if rows is None else data.take(rows)
+            return torch.cat(list(self._residuals(st, rows_data, stage, prev).values()), dim=1)
         if per_row:
-            def rows_fn(x, rows):
-                st = {k: v[rows] for k, v in fixed.items()}
-                for k, part in zip(names, torch.split(x, sizes, dim=1)):
-                    st[k] = part
-                return torch.cat(list(self._residuals(st, data.take(rows), stage,
-                                                      prev).values()), dim=1)
-            x, costs, n = levenberg_marquardt_rows(rows_fn, x0, int(stage['iters']),
+            x, costs, n = levenberg_marquardt_rows(residuals, x0, int(stage['iters']),
                                                    rel_tol=float(stage.get('rel_tol', 1e-7)))
             keep = torch.isfinite(costs)
         else:
-            def residual_fn(x):
-                st = {k: v.expand(x.shape[0], -1) for k, v in fixed.items()}
-                for k, part in zip(names, torch.split(x, sizes, dim=1)):
-                    st[k] = part
-                return torch.cat(list(self._residuals(st, data, stage, prev).values()), dim=1)
-            x, cost, n = levenberg_marquardt(residual_fn, x0[0], int(stage['iters']),
+            x, cost, n = levenberg_marquardt(residuals, x0[0], int(stage['iters']),
                                              rel_tol=float(stage.get('rel_tol', 1e-7)),
                                              broyden=bool(stage.get('broyden', False)))
             x, keep = x[None], torch.tensor([math.isfinite(cost)])
