@@ -8,6 +8,7 @@ import json
 import logging
 import sys
 import time
+from pathlib import Path
 
 from mirror_pose_ros.ros.env import apply_ros_safety
 
@@ -233,6 +234,20 @@ def cmd_fit(args):
     from mirror_pose_ros.offline import fit_folder, FitOptions
 
     torch.set_num_threads(args.threads)
+    source = args.input
+    if str(args.input).endswith('.mcap'):
+        from mirror_pose_ros.io.capture import capture_to_annotations
+        try:
+            cap = capture_to_annotations(args.input, Path(args.out) / 'annots',
+                                         image_size=args.image_size)
+        except (OSError, ValueError) as exc:
+            print(f'mirror-pose fit: error: {exc}', file=sys.stderr)
+            return 2
+        source = cap['folder']
+        focal = 'no camera_info' if cap['K'] is None else f'focal {cap["K"][0, 0]:.1f} px ' \
+            'from its last camera_info'
+        print(f'capture {args.input}: {len(cap["stamps"])} observations '
+              f'({len(cap["skipped"])} skipped), {focal} -> {source}', file=sys.stderr)
     model = load_body_model(args.model)
     opts = FitOptions(mode=args.mode, independent=args.frames_independent, resume=args.resume,
                       focal=args.focal, K=_read_K(args.K) if args.K else None,
@@ -241,7 +256,7 @@ def cmd_fit(args):
                       image_size=tuple(args.image_size) if args.image_size else None,
                       forward_only=args.forward_only)
     try:
-        summary = fit_folder(args.input, args.out, model, opts, progress=not args.quiet)
+        summary = fit_folder(source, args.out, model, opts, progress=not args.quiet)
     except KeyboardInterrupt:
         print(f'interrupted: the frames done so far are in {args.out}; rerun with --resume',
               file=sys.stderr)
@@ -295,7 +310,7 @@ def cmd_demo(args):
     t0 = time.perf_counter()
     report = run_demo(args.out, args.annots, seed=args.seed, frames=args.frames,
                       rate=args.rate, log=lambda m: print(m, flush=True),
-                      offline=not args.no_offline)
+                      offline=not args.no_offline, refit=not args.no_refit)
     print(format_report(report))
     print(f'demo finished in {time.perf_counter() - t0:.0f} s')
     if args.json:
@@ -398,6 +413,9 @@ def build_parser():
     p.add_argument('--rate', type=float, default=30.0, help='frames per second streamed')
     p.add_argument('--no-offline', action='store_true', help='skip the offline reference '
                    '(the same synthetic clip fitted as the bench\'s reflect-seq, ~4 s)')
+    p.add_argument('--no-refit', action='store_true', help='skip refitting the capture '
+                   'offline (mirror-pose fit capture.mcap on the recorded observations and '
+                   'camera, scored against the synthetic clip\'s ground truth, ~6 s)')
     p.add_argument('--json', metavar='PATH', help='write the figures as JSON')
     p.set_defaults(func=cmd_demo)
 
@@ -407,14 +425,19 @@ def build_parser():
     p.add_argument('rest', nargs=argparse.REMAINDER)
     p.set_defaults(func=cmd_pipeline)
 
-    p = sub.add_parser('fit', help='fit a folder of annotation JSONs (EasyMocap/OpenPose)',
+    p = sub.add_parser('fit', help='fit a folder of annotation JSONs (EasyMocap/OpenPose) '
+                       'or a live capture (.mcap)',
                        description='Fit SMPL bodies to the person and the reflection in every '
-                                   'frame of a folder of EasyMocap- or OpenPose-layout JSONs. '
+                                   'frame of a folder of EasyMocap- or OpenPose-layout JSONs, '
+                                   'or of a capture recorded by mcap_recorder (its /observation '
+                                   'messages and last /camera_info, written out as annots/ '
+                                   'first: the offline sequence fit of a live stream). '
                                    'Writes smpl/NNNNNN.json (EasyMocap layout, id 0 real, 1 '
                                    'reflection), keypoints3d/NNNNNN.json (BODY_25, camera '
                                    'frame, metres), camera.json, mirror.json and summary.json.')
     _add_model_arg(p)
-    p.add_argument('input', help='folder of annotation JSONs (or holding annots/)')
+    p.add_argument('input', help='folder of annotation JSONs (or holding annots/), or a '
+                   'capture .mcap')
     p.add_argument('--out', required=True, help='output folder')
     p.add_argument('--mode', choices=['reflect', 'paper', 'single'], default='reflect',
                    help='formulation (default reflect)')

@@ -182,8 +182,10 @@ def bbox_of(kp):
             float(vis[:, 1].max()), 1.0]
 
 
-def write_easymocap_frame(path, image_name, image_size, people, K=None, vanish_lines=None):
-    """One EasyMocap annotation JSON. people: list of (person_id, keypoints (25, 3))."""
+def write_easymocap_frame(path, image_name, image_size, people, K=None, vanish_lines=None,
+                          extra=None):
+    """One EasyMocap annotation JSON. people: list of (person_id, keypoints (25, 3));
+    ``extra``: more top-level keys (readers ignore them)."""
     obj = {'filename': image_name, 'height': int(image_size[1]), 'width': int(image_size[0]),
            'annots': [{'personID': int(pid), 'bbox': bbox_of(np.asarray(kp)),
                        'keypoints': np.asarray(kp).tolist(), 'isKeyframe': False}
@@ -193,4 +195,5 @@ def write_easymocap_frame(path, image_name, image_size, people, K=None, vanish_l
         obj['K'] = np.asarray(K).tolist()
     if vanish_lines is not None:
         obj['vanish_line'] = [np.asarray(g).round(3).tolist() for g in vanish_lines]
+    obj.update(extra or {})
     atomic_write_json(path, obj)

@@ -41,12 +41,14 @@ def _edges_from_annotation(annots, out):
 
 
 def run_demo(out_dir=None, annots=None, seed=0, frames=90, rate=30.0, log=print,
-             queue_depth=30, skip_stale=True, offline=True):
+             queue_depth=30, skip_stale=True, offline=True, refit=True):
     """Run the demo; returns the report dict. ``queue_depth``: observations the fitting node
     queues; ``skip_stale``: it skips those 1.5 frame intervals late (live catch-up after a
     slow fit; False fits every queued frame, as replays do). ``offline``: on a synthetic
     clip, also fit it as the bench's reflect-seq row does (offline: shape pass, both
-    directions) for the comparable figures (``offline_*`` keys)."""
+    directions) for the comparable figures (``offline_*`` keys); ``refit``: also refit the
+    recorded capture the way ``mirror-pose fit capture.mcap`` does (``refit_*`` keys: the
+    offline sequence fit of what the live stream saw, its calibration included)."""
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import PoseArray, PoseStamped
@@ -191,12 +193,44 @@ def run_demo(out_dir=None, annots=None, seed=0, frames=90, rate=30.0, log=print,
     if offline and scene is not None:
         log('demo: the same clip offline, as the bench\'s reflect-seq row fits it')
         report.update(offline_reference(scene))
+    if refit and gt is not None and counts.get('/observation'):
+        log('demo: refitting the capture offline (mirror-pose fit capture.mcap)')
+        report.update(refit_capture(mcap_path, out / 'refit', gt))
     return report
+
+
+def refit_capture(mcap_path, out_dir, gt):
+    """``mirror-pose fit`` of a capture (its observations, the live calibration's camera),
+    scored against ground truth (frames in capture order = annotation order): keys
+    ``refit_mpjpe_mm``, ``refit_pa_mpjpe_mm``, ``refit_mrpe_mm``, ``refit_mrpe_scaled_mm``,
+    ``refit_frames`` (frames fitted), ``refit_dir``."""
+    from mirror_pose_ros.body.io import load_body_model
+    from mirror_pose_ros.eval import metrics
+    from mirror_pose_ros.io.capture import capture_to_annotations
+    from mirror_pose_ros.io.results import read_json
+    from mirror_pose_ros.offline import FitOptions, fit_folder
+
+    out = Path(out_dir)
+    cap = capture_to_annotations(mcap_path, out / 'annots')
+    fit_folder(cap['folder'], out, load_body_model(), FitOptions(), progress=False)
+    pred, idx = [], []
+    for i in range(len(cap['stamps'])):
+        path = out / 'keypoints3d' / f'{i:06d}.json'
+        if path.is_file():
+            pred.append(np.asarray(read_json(path)[0]['keypoints3d'])[:, :3])
+            idx.append(i)
+    pred, truth = np.stack(pred), gt['kp3d'][idx]
+    return {'refit_mpjpe_mm': float(metrics.mpjpe(pred, truth).mean()),
+            'refit_pa_mpjpe_mm': float(metrics.pa_mpjpe(pred, truth).mean()),
+            'refit_mrpe_mm': float(metrics.mrpe(pred, truth).mean()),
+            'refit_mrpe_scaled_mm': float(metrics.scale_aligned_mrpe(pred, truth).mean()),
+            'refit_frames': len(idx), 'refit_dir': str(out)}
 
 
 def offline_reference(scene):
     """The bench's reflect-seq figures on one scene (vanishing-point normal prior), keys
-    ``offline_mpjpe_mm``, ``offline_pa_mpjpe_mm``, ``offline_mrpe_scaled_mm``."""
+    ``offline_mpjpe_mm``, ``offline_pa_mpjpe_mm``, ``offline_mrpe_mm``,
+    ``offline_mrpe_scaled_mm``."""
     from mirror_pose_ros.body.io import load_body_model
     from mirror_pose_ros.eval import bench, metrics
 
@@ -207,6 +241,7 @@ def offline_reference(scene):
     truth = scene.kp3d[ok]
     return {'offline_mpjpe_mm': float(metrics.mpjpe(pred, truth).mean()),
             'offline_pa_mpjpe_mm': float(metrics.pa_mpjpe(pred, truth).mean()),
+            'offline_mrpe_mm': float(metrics.mrpe(pred, truth).mean()),
             'offline_mrpe_scaled_mm': float(metrics.scale_aligned_mrpe(pred, truth).mean())}
 
 
@@ -266,7 +301,12 @@ def format_report(r):
         f', focal {f(r["focal_err_pct"], " %", "{:.2f}")}',
         *([f'offline (the bench\'s reflect-seq on this clip): MPJPE '
            f'{f(r["offline_mpjpe_mm"], " mm")}, PA-MPJPE {f(r["offline_pa_mpjpe_mm"], " mm")}'
-           f', scale-aligned MRPE {f(r["offline_mrpe_scaled_mm"], " mm")}']
+           f', MRPE {f(r.get("offline_mrpe_mm"), " mm")} (scale-aligned '
+           f'{f(r["offline_mrpe_scaled_mm"], " mm")})']
           if 'offline_mpjpe_mm' in r else []),
+        *([f'refit of the capture (mirror-pose fit capture.mcap): MPJPE '
+           f'{f(r["refit_mpjpe_mm"], " mm")}, PA-MPJPE {f(r["refit_pa_mpjpe_mm"], " mm")}, '
+           f'MRPE {f(r["refit_mrpe_mm"], " mm")} (scale-aligned '
+           f'{f(r["refit_mrpe_scaled_mm"], " mm")})'] if 'refit_mpjpe_mm' in r else []),
         f'MCAP: {r["mcap"]}',
         '  ' + ', '.join(f'{k}: {v}' for k, v in sorted(r['mcap_messages'].items()))])

@@ -36,6 +36,13 @@ def test_pipeline_end_to_end_and_mcap_readback(demo):
     assert report['mpjpe_mm'] <= 1.1 * report['offline_mpjpe_mm'] + 1.0
     assert report['pa_mpjpe_mm'] <= 1.1 * report['offline_pa_mpjpe_mm'] + 1.0
     assert report['normal_err_deg'] < 3.0 and report['focal_err_pct'] < 3.0
+    # The capture refitted offline (mirror-pose fit capture.mcap, the live calibration's
+    # camera): every frame, the offline fit's scale-free error, and one scale for the whole
+    # clip where the live stream rescaled at its shape lock (scale-aligned MRPE 24.0 vs
+    # live 76.6 mm when written).
+    assert report['refit_frames'] == 30
+    assert report['refit_pa_mpjpe_mm'] <= 1.1 * report['offline_pa_mpjpe_mm'] + 1.0
+    assert report['refit_mrpe_scaled_mm'] < 0.6 * report['mrpe_scaled_mm']
     # rosbags reads the same file (rosbag2-style MCAP: ros2msg schemas, cdr).
     from rosbags.highlevel import AnyReader
     from pathlib import Path

@@ -1,0 +1,94 @@
+"""Recorded live captures (MCAP, as ``mcap_recorder`` writes them) -> annotation folders.
+
+A live stream fits causally: the body's stature is learned from the first frames and every
+frame is published as it comes. A capture of that stream holds every paired observation and
+the calibration's camera; refitting it offline (``mirror-pose fit capture.mcap``) runs the
+sequence fit (shape from the clip first, both directions), the pseudo ground truth the
+method is for. ROS-free: messages are decoded with ``mcap-ros2-support``.
+
+The observation topic carries geometry_msgs/PolygonStamped with two BODY_25 blocks (the real
+person, then the reflection in detector labels: msg_docs/observation.md); they are written
+as EasyMocap-layout JSONs with personID 0 and 1, the camera's K and image size in every file
+(so the fit takes the intrinsics as known and derives the normal from vanishing points).
+"""
+
+from pathlib import Path
+
+import numpy as np
+
+from mirror_pose_ros.io.annotations import write_easymocap_frame
+
+BODY25 = 25
+
+
+def _stamp(header):
+    return header.stamp.sec + header.stamp.nanosec * 1e-9
+
+
+def read_capture(path, topic='/observation', camera_topic='/camera_info'):
+    """The paired observations and the last camera of a capture.
+
+    Returns a dict: ``stamps`` (N,) s, ``real`` and ``mirror`` (N, 25, 3) pixel x, y and
+    confidence, in stamp order with duplicate stamps dropped; ``K`` (3, 3) and ``image_size``
+    (W, H) from the last camera_info (None when none was recorded); ``skipped`` [(stamp,
+    reason)] for messages that are not a pair of BODY_25 blocks or hold NaN/inf.
+    Raises FileNotFoundError, or ValueError when the file holds no usable observation.
+    """
+    from mcap.exceptions import McapError
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f'{path}: no such capture file')
+    by_stamp, skipped, camera = {}, [], None
+    try:
+        with open(path, 'rb') as fh:
+            reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+            for _, channel, _, msg in reader.iter_decoded_messages(
+                    topics=[topic, camera_topic]):
+                if channel.topic == camera_topic:
+                    camera = msg
+                    continue
+                t = _stamp(msg.header)
+                pts = np.array([(p.x, p.y, p.z) for p in msg.polygon.points], dtype=np.float64)
+                if len(pts) != 2 * BODY25:
+                    skipped.append((t, f'{len(pts)} points, not two BODY_25 people'))
+                elif not np.all(np.isfinite(pts)):
+                    skipped.append((t, 'keypoints contain NaN or inf'))
+                elif t in by_stamp:
+                    skipped.append((t, 'duplicate stamp'))
+                else:
+                    by_stamp[t] = pts.reshape(2, BODY25, 3)
+    except McapError as exc:
+        raise ValueError(f'{path}: not a readable MCAP file ({exc})') from exc
+    if not by_stamp:
+        raise ValueError(f'{path}: no usable {topic} message (PolygonStamped, two BODY_25 '
+                         'people)')
+    stamps = np.array(sorted(by_stamp))
+    pairs = np.stack([by_stamp[t] for t in stamps])  # (N, 2, 25, 3)
+    K = size = None
+    if camera is not None and float(camera.k[0]) > 0:
+        K = np.asarray(camera.k, dtype=np.float64).reshape(3, 3)
+        size = (int(camera.width), int(camera.height))
+    return {'stamps': stamps, 'real': pairs[:, 0], 'mirror': pairs[:, 1], 'K': K,
+            'image_size': size, 'skipped': skipped}
+
+
+def capture_to_annotations(path, out_dir, image_size=None, topic='/observation'):
+    """Write a capture's observations as ``out_dir/NNNNNN.json`` (EasyMocap layout, personID
+    0 real, 1 reflection, ``stamp`` in seconds). ``image_size`` (W, H) is needed when the
+    capture has no camera_info. Returns :func:`read_capture`'s dict plus ``folder``."""
+    cap = read_capture(path, topic=topic)
+    size = cap['image_size'] or (tuple(image_size) if image_size else None)
+    if size is None:
+        raise ValueError(f'{path}: no camera_info recorded; pass the image size')
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    for i, (real, mirror) in enumerate(zip(cap['real'], cap['mirror'])):
+        write_easymocap_frame(out / f'{i:06d}.json', f'images/{i:06d}.jpg', size,
+                              [(0, real), (1, mirror)], K=cap['K'],
+                              extra={'stamp': float(cap['stamps'][i])})
+    cap['folder'] = out
+    cap['image_size'] = size
+    return cap

@@ -1,0 +1,130 @@
+"""Captures (MCAP as mcap_recorder writes them) read back and refitted offline."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from mirror_pose_ros.io.annotations import read_folder
+from mirror_pose_ros.io.capture import capture_to_annotations, read_capture
+
+
+def _write_capture(path, scene, extra=()):
+    """A rosbag2-style MCAP (ros2msg schemas, cdr) of a scene's observations and its camera,
+    serialized by rclpy as the recorder receives them; ``extra``: (stamp s, people list)
+    observations written after the scene's (bad or duplicated ones)."""
+    from geometry_msgs.msg import PolygonStamped
+    from mcap.writer import Writer
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import CameraInfo
+
+    from mirror_pose_ros.ros import convert
+    from mirror_pose_ros.ros.msgdefs import message_definition
+    from mirror_pose_ros.types import Camera
+
+    with open(path, 'wb') as fh:
+        writer = Writer(fh)
+        writer.start(profile='ros2', library='test')
+        channels = {}
+        for topic, cls in (('/observation', PolygonStamped), ('/camera_info', CameraInfo)):
+            name = f'{cls.__module__.split(".")[0]}/msg/{cls.__name__}'
+            schema = writer.register_schema(name=name, encoding='ros2msg',
+                                            data=message_definition(name).encode())
+            channels[topic] = writer.register_channel(topic=topic, message_encoding='cdr',
+                                                      schema_id=schema)
+
+        def put(topic, msg, t):
+            ns = int(t * 1e9)
+            writer.add_message(channels[topic], log_time=ns, publish_time=ns,
+                               data=serialize_message(msg))
+        # A first, wrong camera, then the calibration's final one: the last one counts.
+        wrong = Camera(scene.K * np.array([[2.0], [2.0], [1.0]]))
+        put('/camera_info', convert.camera_to_msg(wrong, scene.image_size,
+                                                  convert.sec_to_stamp(100.0)), 100.0)
+        put('/camera_info', convert.camera_to_msg(Camera(scene.K), scene.image_size,
+                                                  convert.sec_to_stamp(100.1)), 100.1)
+        order = list(range(scene.frames))
+        order[2], order[3] = order[3], order[2]  # out of order on the wire
+        for t in order:
+            stamp = 100.0 + t / 30.0
+            put('/observation', convert.people_to_polygon(
+                [scene.kp2d[t], scene.mirror_kp2d[t]], convert.sec_to_stamp(stamp)), stamp)
+        for stamp, people in extra:
+            put('/observation', convert.people_to_polygon(
+                people, convert.sec_to_stamp(stamp)), stamp)
+        writer.finish()
+    return path
+
+
+@pytest.fixture(scope='module')
+def scene(body_model):
+    from mirror_pose_ros.synth.scene import make_scene
+    return make_scene(body_model, np.random.default_rng(4), frames=12)
+
+
+def test_read_capture_orders_dedupes_and_skips_bad_messages(tmp_path, scene):
+    kp = scene.kp2d
+    nan = kp[0].copy()
+    nan[3, 0] = np.nan
+    path = _write_capture(tmp_path / 'c.mcap', scene, extra=[
+        (100.0 + 5 / 30.0, [kp[9], scene.mirror_kp2d[9]]),     # a repeated stamp
+        (101.0, [kp[0], kp[1], kp[2]]),                         # three people
+        (101.1, [nan, scene.mirror_kp2d[0]])])                  # NaN
+    cap = read_capture(path)
+    assert len(cap['stamps']) == 12 and np.all(np.diff(cap['stamps']) > 0)
+    np.testing.assert_allclose(cap['stamps'][3], 100.1, atol=1e-6)
+    # Frame order restored, the first message of a stamp kept (frame 5, not 9's keypoints).
+    np.testing.assert_allclose(cap['real'], scene.kp2d, atol=1e-4)  # float32 on the wire
+    np.testing.assert_allclose(cap['mirror'], scene.mirror_kp2d, atol=1e-4)
+    reasons = sorted(r for _, r in cap['skipped'])
+    assert reasons == ['75 points, not two BODY_25 people', 'duplicate stamp',
+                       'keypoints contain NaN or inf']
+    np.testing.assert_allclose(cap['K'], scene.K)  # the last camera_info
+    assert cap['image_size'] == tuple(scene.image_size)
+
+
+def test_capture_to_annotations_round_trip(tmp_path, scene):
+    cap = capture_to_annotations(_write_capture(tmp_path / 'c.mcap', scene), tmp_path / 'a')
+    frames, errors = read_folder(cap['folder'])
+    assert not errors and [f.name for f in frames] == [f'{i:06d}' for i in range(12)]
+    for t, fr in enumerate(frames):
+        assert [p.person_id for p in fr.people] == [0, 1]
+        np.testing.assert_allclose(fr.people[1].keypoints, scene.mirror_kp2d[t], atol=1e-4)
+        np.testing.assert_allclose(fr.K, scene.K)
+    stamp = json.load(open(cap['folder'] / '000007.json'))['stamp']
+    assert stamp == pytest.approx(100.0 + 7 / 30.0, abs=1e-6)
+
+
+def test_read_capture_errors(tmp_path):
+    with pytest.raises(FileNotFoundError, match='no such capture'):
+        read_capture(tmp_path / 'missing.mcap')
+    junk = tmp_path / 'junk.mcap'
+    junk.write_bytes(b'not an mcap file at all')
+    with pytest.raises(ValueError, match='not a readable MCAP'):
+        read_capture(junk)
+
+
+def test_cli_fit_refits_a_capture(tmp_path, scene):
+    """`mirror-pose fit capture.mcap`: the observations fitted offline with the recorded
+    camera taken as known, scored against the scene's ground truth."""
+    from mirror_pose_ros.eval import metrics
+
+    path = _write_capture(tmp_path / 'c.mcap', scene)
+    out = tmp_path / 'fit'
+    cmd = [sys.executable, '-m', 'mirror_pose_ros.cli', 'fit', str(path), '--out', str(out),
+           '--quiet']
+    run = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    assert '12 observations (0 skipped)' in run.stderr
+    summary = json.load(open(out / 'summary.json'))
+    assert summary['frames_fitted'] == 12 and summary['focal_source'] == 'given'
+    assert summary['focal_px'] == pytest.approx(scene.K[0, 0])
+    pred = np.stack([np.asarray(json.load(open(out / 'keypoints3d' / f'{t:06d}.json'))[0][
+        'keypoints3d'])[:, :3] for t in range(12)])
+    # Scale-free pose error of the bench's reflect-seq is 11-21 mm on seeds 0-7.
+    assert metrics.pa_mpjpe(pred, scene.kp3d).mean() < 30.0
+    bad = subprocess.run(cmd[:4] + [str(tmp_path / 'none.mcap'), '--out', str(out)],
+                         capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and 'no such capture file' in bad.stderr
