@@ -409,7 +409,8 @@ def build_parser():
                    'clip')
     p.add_argument('--out', default=None, help='output folder (default: a temp folder)')
     p.add_argument('--seed', type=int, default=0)
-    p.add_argument('--frames', type=int, default=90)
+    p.add_argument('--frames', type=int, default=300,
+                   help='frames of the synthetic clip (default 300: 10 s at 30 fps)')
     p.add_argument('--rate', type=float, default=30.0, help='frames per second streamed')
     p.add_argument('--no-offline', action='store_true', help='skip the offline reference '
                    '(the same synthetic clip fitted as the bench\'s reflect-seq, ~4 s)')

@@ -82,7 +82,7 @@ def main(argv=None):
         probe = StallProbe() if args.probe else contextlib.nullcontext()
         with tempfile.TemporaryDirectory() as tmp, probe:
             report = run_demo(tmp, seed=args.seed, frames=args.frames, rate=args.rate,
-                              log=lambda m: None)
+                              log=lambda m: None, refit=False)  # (tools/bench_live.py)
         reports.append(report)
         if args.runs > 1:
             print(f'--- run {i + 1}/{args.runs}')

@@ -40,7 +40,7 @@ def _edges_from_annotation(annots, out):
     return out
 
 
-def run_demo(out_dir=None, annots=None, seed=0, frames=90, rate=30.0, log=print,
+def run_demo(out_dir=None, annots=None, seed=0, frames=300, rate=30.0, log=print,
              queue_depth=30, skip_stale=True, offline=True, refit=True):
     """Run the demo; returns the report dict. ``queue_depth``: observations the fitting node
     queues; ``skip_stale``: it skips those 1.5 frame intervals late (live catch-up after a

@@ -23,8 +23,11 @@ def build_nodes(folder=None, focal=0.0, record=None, rate=30.0, image_size=(1920
     nodes.append(PoseFitting())
     nodes.append(MirrorCalibration(parameter_overrides=params(
         focal=float(focal), image_width=image_size[0], image_height=image_size[1])))
+    # A folder streams once fitting, calibration (and the recorder, which subscribes when it
+    # sees the topic on the graph) listen: its first frames were lost to the recorder once.
     nodes.append(KeypointIngestion(parameter_overrides=params(
-        source='folder' if folder else 'topic', folder=folder or '', rate=float(rate))))
+        source='folder' if folder else 'topic', folder=folder or '', rate=float(rate),
+        wait_for_subscribers=3 if record else 2)))
     return nodes
 
 
