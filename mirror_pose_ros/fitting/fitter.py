@@ -188,6 +188,17 @@ class MirrorFitter:
         self._window_job = None
         self._last_window_betas = None
 
+    def shape_status(self):
+        """(state, stature m or None) of the stream's beta: 'locked' (fixed from the shape
+        windows, :meth:`_lock_shape`), 'fixed' (given: :meth:`set_shape`), 'learning' (still
+        estimated: a later change rescales the scene, so root positions so far are at a
+        provisional scale) or 'none' (no frame fitted yet)."""
+        if self.seq_betas is None:
+            return 'none', None
+        state = 'locked' if self._shape_locked else \
+            'fixed' if self.fixed_betas is not None else 'learning'
+        return state, float(self.stature(self.seq_betas.double())[0])
+
     def set_shape(self, betas):
         """Fix the body shape, (S,) or (1, S), for this and later streams (None: free).
 

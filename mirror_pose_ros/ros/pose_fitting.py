@@ -223,7 +223,9 @@ class PoseFitting(Node):
         self.frames += 1
         self._publish(msg.header.stamp, res)
         now = self.get_clock().now().nanoseconds * 1e-9
+        shape, stature = self.fitter.shape_status()
         self.pub['diag'].publish(common.diagnostic(self, msg.header.stamp, common.OK, 'fitted', {
+            'shape': shape, 'stature_m': f'{stature:.3f}',
             'residual_px_real': f'{res.reproj_px_real:.2f}',
             'residual_px_mirror': f'{res.reproj_px_mirror or 0:.2f}',
             'iterations': res.iterations, 'fit_ms': f'{res.time_ms:.1f}',

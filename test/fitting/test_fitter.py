@@ -266,12 +266,20 @@ def test_stream_locks_beta_once_its_window_is_done(body_model):
     frame 12, 2 steps a frame) instead of completing it in one frame: the lock lands on the
     first frame from 15 on with no window running, and beta is constant after it."""
     s, f = _locking_fitter(body_model, 20)
-    results, locked_at = [], None
+    assert f.shape_status() == ('none', None)
+    results, locked_at, states = [], None, []
     for t, o in enumerate(observations_from_scene(s)):
         results.append(f.fit_frame(o, f.previous_state))
+        states.append(f.shape_status()[0])  # what pose_fitting's diagnostics say
         if locked_at is None and f._shape_locked:
             locked_at = t
     assert locked_at is not None and 15 <= locked_at <= 18
+    assert states == ['learning'] * locked_at + ['locked'] * (20 - locked_at)
     betas = np.stack([r.real.betas for r in results[locked_at:]])
     assert np.abs(betas - f.fixed_betas[0].numpy()).max() == 0.0
     assert max(r.reproj_px_real for r in results) < 1.5
+    assert f.shape_status()[1] == pytest.approx(float(f.stature(f.fixed_betas.double())[0]))
+    locked = f.fixed_betas.clone()
+    f.reset()
+    f.set_shape(locked)
+    assert f.shape_status()[0] == 'fixed'

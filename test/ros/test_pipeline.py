@@ -47,13 +47,25 @@ def test_pipeline_end_to_end_and_mcap_readback(demo):
     from rosbags.highlevel import AnyReader
     from pathlib import Path
     with AnyReader([Path(report['mcap'])]) as reader:
-        seen = {}
+        seen, shapes = {}, []
         for conn, _, raw in reader.messages():
             msg = reader.deserialize(raw, conn.msgtype)
             seen[conn.topic] = seen.get(conn.topic, 0) + 1
             if conn.topic == '/fit/smpl':
                 assert len(msg.name) == 170 and msg.name[0] == 'betas_0'
+            if conn.topic == '/diagnostics':
+                for st in msg.status:
+                    kv = {v.key: v.value for v in st.values}
+                    if 'shape' in kv:
+                        shapes.append((kv['shape'], float(kv['stature_m'])))
     assert seen == counts
+    # Every fitted frame says whether its scale is provisional: the shape windows' first
+    # 15-18 frames 'learning', then 'locked' at one stature.
+    states = [a for a, _ in shapes]
+    n = states.index('locked')
+    assert len(shapes) == 30 and 15 <= n <= 18
+    assert states == ['learning'] * n + ['locked'] * (30 - n)
+    assert len({b for a, b in shapes[n:]}) == 1 and 1.4 < shapes[-1][1] < 2.1
 
 
 def _spin_until(executor, done, timeout):
