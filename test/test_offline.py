@@ -153,10 +153,12 @@ def test_interrupt_and_resume_give_the_same_outputs(clip, tmp_path):
     proc.send_signal(signal.SIGINT)
     proc.communicate(timeout=60)
     # Interrupted part-way (exit 130), in the forward or the reverse pass: the checkpoint
-    # holds fewer than the 2 x FRAMES fits of a whole run.
+    # holds fewer than the 2 x FRAMES fits of a whole run, and at least the 4 frames seen
+    # but the last (the signal may land between a frame's files and its checkpoint: the
+    # resumed run fits that frame again).
     assert proc.returncode == 130, 'the run should have been interrupted part-way'
     saved = torch.load(out / '.checkpoint.pt', weights_only=False)
-    assert 4 <= len(saved['done']) + len(saved['done_back']) < 2 * FRAMES
+    assert 3 <= len(saved['done']) + len(saved['done_back']) < 2 * FRAMES
     assert not list(out.rglob('*.tmp'))  # no half-written file
     subprocess.run(cmd + ['--resume'], check=True, capture_output=True, timeout=300)
     for sub in ('smpl', 'keypoints3d'):

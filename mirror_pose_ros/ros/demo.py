@@ -219,6 +219,9 @@ def refit_capture(mcap_path, out_dir, gt):
         if path.is_file():
             pred.append(np.asarray(read_json(path)[0]['keypoints3d'])[:, :3])
             idx.append(i)
+    if not pred:
+        return {'refit_mpjpe_mm': None, 'refit_pa_mpjpe_mm': None, 'refit_mrpe_mm': None,
+                'refit_mrpe_scaled_mm': None, 'refit_frames': 0, 'refit_dir': str(out)}
     pred, truth = np.stack(pred), gt['kp3d'][idx]
     return {'refit_mpjpe_mm': float(metrics.mpjpe(pred, truth).mean()),
             'refit_pa_mpjpe_mm': float(metrics.pa_mpjpe(pred, truth).mean()),
