@@ -27,7 +27,9 @@ pose_fitting:
     mesh_faces: 4000
     frame_id: camera_optical
     shape_windows: true      # estimate beta over multi-frame windows (false: per frame)
-    shape_lock_frames: 15    # then fix it after this many frames (0: windows all along)
+    shape_lock_frames: 15    # then fix it from the first this many frames (0: windows all along)
+    shape_worker: true       # ... by the offline shape pass over them, in a worker process
+    shape_lock_delay_s: 1.0  # its beta applies this long (stamps) after the last of them
     calibration_delay_s: 0.2 # a calibration stamped t applies from the frame stamped t + this
     queue_depth: 30           # observations queued while a fit runs (older ones dropped)
     skip_stale: true          # skip frames stale_frames intervals late (catch up)

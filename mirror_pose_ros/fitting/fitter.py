@@ -209,6 +209,23 @@ class MirrorFitter:
             torch.as_tensor(betas, dtype=torch.float32).reshape(1, -1).clone()
         self.seq_betas = None if betas is None else self.fixed_betas.clone()
 
+    def adopt_shape(self, betas):
+        """Lock the running stream's beta to ``betas`` (S,) or (1, S), estimated elsewhere
+        (a live stream's shape pass in a worker process, :mod:`~mirror_pose_ros.fitting.
+        shape_worker`): as :meth:`_lock_shape` does with the windows' beta, the previous
+        frame is rescaled to the new stature (so the next warm start is consistent), the
+        windows stop, and :meth:`reset` (a new stream) frees beta again."""
+        new = torch.as_tensor(betas, dtype=torch.float64).reshape(1, -1)
+        if not torch.isfinite(new).all():
+            raise ValueError('adopt_shape: non-finite betas')
+        self._window_job = None  # a window still being solved would overwrite it
+        if self.previous_state is not None and self.seq_betas is not None:
+            self.previous_state = self._rescaled(self.previous_state,
+                                                 self.seq_betas.double(), new)
+        self.fixed_betas = new.float().clone()
+        self.seq_betas = new.float().clone()
+        self._shape_locked = True
+
     def stream_state(self):
         """Everything a warm-started stream carries from frame to frame (for --resume)."""
         def copy_(v):

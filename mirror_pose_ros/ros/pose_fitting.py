@@ -17,6 +17,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 from mirror_pose_ros.body import keypoints as kpfmt
 from mirror_pose_ros.body.io import load_body_model
 from mirror_pose_ros.fitting.fitter import MirrorFitter, load_config
+from mirror_pose_ros.fitting.shape_worker import LiveShape, ShapeWorker
 from mirror_pose_ros.ros import common, convert
 
 
@@ -39,9 +40,20 @@ class PoseFitting(Node):
                               'beta rescales the scene); off: beta refined per frame '
                               'towards its running mean, which stays near the prior '
                               'mean', None),
-            'shape_lock_frames': (15, 'with shape_windows: fix beta from the windows once '
-                                  'this many frames are in (one rescale, then a steady '
-                                  'scale; 0: windows all stream long)', common.non_negative),
+            'shape_lock_frames': (15, 'with shape_windows: fix beta from the stream\'s '
+                                  'first this many observations (one rescale, then a '
+                                  'steady scale; 0: windows all stream long)',
+                                  common.non_negative),
+            'shape_worker': (True, 'with shape_lock_frames: the locked beta is the offline '
+                             'shape pass over those observations, run in a worker process '
+                             '(reproducible: the same stature whichever frames the stream '
+                             'skipped); off: the last window\'s beta after that many '
+                             'fitted frames', None),
+            'shape_lock_delay_s': (1.0, 'shape_worker: its beta applies from the first '
+                                   'observation stamped this long after the last one it '
+                                   'used (the stream waits for it there when skip_stale is '
+                                   'off, so a replay locks at the same frame)',
+                                   common.non_negative),
             'calibration_delay_s': (0.2, 'a calibration update stamped t applies from the '
                                     'first observation stamped t + this (deterministic '
                                     'replays)', common.non_negative),
@@ -62,6 +74,17 @@ class PoseFitting(Node):
         self.faces = faces[::step]  # (F, 3) vertex indices of the published mesh
         self.camera = self.size = self.normal = None
         self.fitter = None
+        self.shape = None  # LiveShape: when the worker's beta is estimated and adopted
+        self.worker = None
+        if self.p['shape_windows'] and self.p['shape_lock_frames'] and \
+                self.p['shape_worker'] and self.p['method'] == 'reflect':
+            if self.p['shape_lock_frames'] < 2:
+                raise ValueError('parameter shape_lock_frames: the shape worker needs at '
+                                 'least 2')
+            self.worker = ShapeWorker(self.p['model'] or None)  # loads while we wait
+            self.shape = LiveShape(self.worker, self.p['shape_lock_frames'],
+                                   self.p['shape_lock_delay_s'],
+                                   wait=not self.p['skip_stale'])
         self.last_stamp = None
         self.period = None  # the stream's frame interval (smallest stamp gap seen)
         self.frames = self.dropped = 0
@@ -147,11 +170,13 @@ class PoseFitting(Node):
         config = load_config()
         if not self.p['shape_windows']:
             config['shape_window'] = {'frames': 0}
-        elif self.p['shape_lock_frames']:
+        elif self.p['shape_lock_frames'] and self.shape is None:
             config['shape_window'] = {**config['shape_window'],
                                       'lock_after': self.p['shape_lock_frames']}
         self.fitter = MirrorFitter(self.model, self.camera, self.p['method'],
                                    normal_prior=self.normal, height=height, config=config)
+        if self.shape is not None:
+            self.shape.reset()  # a new stream (new intrinsics): its own first frames
         self.get_logger().info(f'fitter ready: focal {self.camera.focal:.0f} px, normal '
                                f'{None if self.normal is None else np.round(self.normal, 3)}')
         if self.waiting and self.normal is not None:
@@ -204,6 +229,8 @@ class PoseFitting(Node):
         if self.last_stamp is not None and stamp - self.last_stamp > self.p['reset_gap_s']:
             self.fitter.reset()  # track lost: cold start
             self.lags.clear()  # and a new stream's lag
+            if self.shape is not None:
+                self.shape.reset()  # perhaps someone else: the shape is learnt again
         if self.last_stamp is not None and self.period is not None:
             skipped = int(round((stamp - self.last_stamp) / self.period)) - 1
             self.dropped += max(skipped, 0)  # frames the queue dropped while we fitted
@@ -212,6 +239,8 @@ class PoseFitting(Node):
             self.period = gap if self.period is None else min(self.period, gap)
         self.last_stamp = stamp
         self._apply_pending(stamp)
+        if self.shape is not None:
+            self._shape_event(msg.header.stamp, self.shape.observe(self.fitter, obs))
         if self._stale(stamp, received):
             return self._warn(msg.header.stamp, f'stale observation {stamp:.3f} skipped (a '
                               'newer one is due)', throttle=1.0)
@@ -232,6 +261,25 @@ class PoseFitting(Node):
             'latency_ms': f'{1000 * (now - stamp):.1f}',
             'callback_ms': f'{1000 * (time.perf_counter() - t0):.1f}',
             'frames': self.frames, 'frames_dropped': self.dropped}))
+
+    def _shape_event(self, stamp, event):
+        if event is None:
+            return
+        kind, value = event
+        if kind == 'submitted':
+            self.get_logger().info(f'shape pass over the first {value} observations started '
+                                   'in the worker')
+        elif kind in ('adopted', 'late'):
+            self.get_logger().info(f'beta locked: stature {value:.3f} m (shape pass)' +
+                                   (' after its due frame' if kind == 'late' else ''))
+        else:
+            self._warn(stamp, f'shape pass failed ({value}): beta stays the windows\' '
+                       'running estimate', dropped=False)
+
+    def close(self):
+        if self.worker is not None:
+            self.worker.close()
+            self.worker = None
 
     def _stale(self, stamp, received):
         """True when this observation is stale_frames intervals older than the stream's
@@ -305,8 +353,8 @@ class PoseFitting(Node):
         m.scale.x, m.scale.y, m.scale.z = 1.6, 2.0, 0.01
         return m
 
-    def _warn(self, stamp, text, throttle=None):
-        self.dropped += 1
+    def _warn(self, stamp, text, throttle=None, dropped=True):
+        self.dropped += int(dropped)
         if throttle:
             self.get_logger().warning(text, throttle_duration_sec=throttle)
         else:
