@@ -178,7 +178,7 @@ class LiveShape:
             self.buffer = []
             self.state = 'estimating'
             return ('submitted', self.frames)
-        if self.state != 'estimating' or obs.stamp < self.due:
+        if self.state != 'estimating' or obs.stamp < self.due - 1e-4:  # (stamp round-off)
             return None
         try:
             betas = self.worker.result(timeout=self.timeout_s if self.wait else 0.0)

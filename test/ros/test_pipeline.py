@@ -59,11 +59,13 @@ def test_pipeline_end_to_end_and_mcap_readback(demo):
                     if 'shape' in kv:
                         shapes.append((kv['shape'], float(kv['stature_m'])))
     assert seen == counts
-    # Every fitted frame says whether its scale is provisional: the shape windows' first
-    # 15-18 frames 'learning', then 'locked' at one stature.
+    # Every fitted frame says whether its scale is provisional: 'learning' (the shape
+    # windows' running beta) until the worker's shape pass over the first 15 frames is
+    # adopted, at the first frame stamped 1 s after the 15th (frame 24 at 10 fps; with
+    # skip_stale off the stream waits for it there), then 'locked' at one stature.
     states = [a for a, _ in shapes]
     n = states.index('locked')
-    assert len(shapes) == 30 and 15 <= n <= 18
+    assert len(shapes) == 30 and n == 24
     assert states == ['learning'] * n + ['locked'] * (30 - n)
     assert len({b for a, b in shapes[n:]}) == 1 and 1.4 < shapes[-1][1] < 2.1
 
