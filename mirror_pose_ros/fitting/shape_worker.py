@@ -8,8 +8,10 @@ run that skipped other frames during its cold start locked another stature (seed
 ``frames`` observations, as received, go to a worker process that runs the offline shape
 pass on them (:meth:`MirrorFitter.estimate_shape`, as ``fit_sequence``'s ``shape_first``
 does); the beta it returns is adopted at the first observation stamped ``delay_s`` after
-the last of them. The locked stature then depends on the observations alone, equals what
-the offline fit of the same frames finds, and a replay reproduces it.
+the last of them, or (live) at the first one after the worker is done, if later. The
+locked stature then depends on the observations alone, equals what the offline fit of the
+same frames finds, and a replay (which waits for the worker at the due frame) reproduces
+it at the same frame.
 
 The worker's cost (~0.45 s of one core for 15 frames) runs on the other core while the
 stream goes on with the windows' provisional beta.
@@ -146,7 +148,7 @@ class LiveShape:
         timeout_s: with ``wait``, give up after this long (the windows' beta stays).
     """
 
-    def __init__(self, worker, frames=15, delay_s=1.0, wait=False, timeout_s=30.0):
+    def __init__(self, worker, frames=15, delay_s=0.5, wait=False, timeout_s=30.0):
         if frames < 2:
             raise ValueError(f'LiveShape: frames must be at least 2, got {frames}')
         self.worker, self.frames, self.delay_s = worker, int(frames), float(delay_s)

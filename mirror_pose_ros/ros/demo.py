@@ -90,7 +90,7 @@ def run_demo(out_dir=None, annots=None, seed=0, frames=300, rate=30.0, log=print
     logs = {}
     rclpy.init()
     node = rclpy.create_node('mirror_pose_demo')
-    received, latencies, cams, planes, arrival = {}, [], [], [], {}
+    received, latencies, cams, planes, arrival, shapes = {}, [], [], [], {}, []
     t_first_out = t_last_out = None
 
     def on_joints(msg):
@@ -112,6 +112,9 @@ def run_demo(out_dir=None, annots=None, seed=0, frames=300, rate=30.0, log=print
                 if 'latency_ms' in kv:
                     latencies.append((convert.stamp_to_sec(msg.header.stamp),
                                       float(kv['latency_ms'])))
+                if 'stature_m' in kv:
+                    shapes.append((convert.stamp_to_sec(msg.header.stamp), kv['shape'],
+                                   float(kv['stature_m'])))
     node.create_subscription(PoseArray, 'fit/joints3d', on_joints, common.STREAM)
     node.create_subscription(DiagnosticArray, 'diagnostics', on_diag, 50)
     node.create_subscription(CameraInfo, 'camera_info', lambda m: cams.append(m),
@@ -163,6 +166,7 @@ def run_demo(out_dir=None, annots=None, seed=0, frames=300, rate=30.0, log=print
               'mpjpe_mm': None, 'mrpe_mm': None, 'mrpe_scaled_mm': None,
               'normal_err_deg': None, 'focal_err_pct': None,
               'mcap': str(mcap_path), 'mcap_messages': counts}
+    report.update(_shape_summary(shapes, received, scene))
     # Steady state: frames stamped at least 1 s after the first one (the first second holds
     # the cold start, ~0.2-0.3 s, during which the fitting queue drops frames).
     if received:
@@ -197,6 +201,22 @@ def run_demo(out_dir=None, annots=None, seed=0, frames=300, rate=30.0, log=print
         log('demo: refitting the capture offline (mirror-pose fit capture.mcap)')
         report.update(refit_capture(mcap_path, out / 'refit', gt))
     return report
+
+
+def _shape_summary(shapes, received, scene):
+    """The stream's beta from pose_fitting's diagnostics [(stamp, shape, stature)]: keys
+    ``stature_m`` (the last frame's), ``shape`` (its state), ``shape_locked_after_s``
+    (stamp of the first locked frame - the first frame's; None: never locked),
+    ``stature_true_m`` (synthetic clips)."""
+    out = {'stature_m': None, 'shape': None, 'shape_locked_after_s': None,
+           'stature_true_m': None if scene is None else float(scene.stature)}
+    if shapes:
+        shapes = sorted(shapes)
+        out['shape'], out['stature_m'] = shapes[-1][1], shapes[-1][2]
+        locked = [t for t, state, _ in shapes if state == 'locked']
+        if locked and received:
+            out['shape_locked_after_s'] = locked[0] - min(received)
+    return out
 
 
 def refit_capture(mcap_path, out_dir, gt):
@@ -311,5 +331,11 @@ def format_report(r):
            f'{f(r["refit_mpjpe_mm"], " mm")}, PA-MPJPE {f(r["refit_pa_mpjpe_mm"], " mm")}, '
            f'MRPE {f(r["refit_mrpe_mm"], " mm")} (scale-aligned '
            f'{f(r["refit_mrpe_scaled_mm"], " mm")})'] if 'refit_mpjpe_mm' in r else []),
+        *([f'shape: {r["shape"]}'
+           + ('' if r.get('shape_locked_after_s') is None else
+              f' from {r["shape_locked_after_s"]:.2f} s in')
+           + f', stature {r["stature_m"]:.3f} m'
+           + ('' if r.get('stature_true_m') is None else
+              f' (true {r["stature_true_m"]:.3f} m)')] if r.get('stature_m') else []),
         f'MCAP: {r["mcap"]}',
         '  ' + ', '.join(f'{k}: {v}' for k, v in sorted(r['mcap_messages'].items()))])

@@ -49,10 +49,11 @@ class PoseFitting(Node):
                              '(reproducible: the same stature whichever frames the stream '
                              'skipped); off: the last window\'s beta after that many '
                              'fitted frames', None),
-            'shape_lock_delay_s': (1.0, 'shape_worker: its beta applies from the first '
+            'shape_lock_delay_s': (0.5, 'shape_worker: its beta applies from the first '
                                    'observation stamped this long after the last one it '
-                                   'used (the stream waits for it there when skip_stale is '
-                                   'off, so a replay locks at the same frame)',
+                                   'used, or when it is done if later (the stream waits for '
+                                   'it there when skip_stale is off, so a replay locks at '
+                                   'the same frame)',
                                    common.non_negative),
             'calibration_delay_s': (0.2, 'a calibration update stamped t applies from the '
                                     'first observation stamped t + this (deterministic '
