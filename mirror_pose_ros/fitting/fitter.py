@@ -226,6 +226,13 @@ class MirrorFitter:
         self.seq_betas = new.float().clone()
         self._shape_locked = True
 
+    def lock_windows_shape(self):
+        """Lock the running stream's beta to its last finished shape window's (the
+        fallback when a live stream's shape pass fails; :meth:`_lock_shape`), the previous
+        frame rescaled to match. Returns whether beta is locked (False: no window yet)."""
+        self.previous_state, _ = self._lock_shape(self.previous_state)
+        return self._shape_locked
+
     def stream_state(self):
         """Everything a warm-started stream carries from frame to frame (for --resume)."""
         def copy_(v):

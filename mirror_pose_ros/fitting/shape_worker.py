@@ -175,7 +175,11 @@ class LiveShape:
             self.buffer.append(obs)
             if len(self.buffer) < self.frames:
                 return None
-            self.worker.submit(fitter, self.buffer)
+            try:
+                self.worker.submit(fitter, self.buffer)
+            except (OSError, RuntimeError, ValueError) as exc:  # the worker is gone
+                self.state, self.buffer = 'failed', []
+                return ('failed', f'shape worker unavailable: {exc}')
             self.due = self.buffer[-1].stamp + self.delay_s
             self.buffer = []
             self.state = 'estimating'

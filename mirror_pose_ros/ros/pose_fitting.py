@@ -82,10 +82,15 @@ class PoseFitting(Node):
             if self.p['shape_lock_frames'] < 2:
                 raise ValueError('parameter shape_lock_frames: the shape worker needs at '
                                  'least 2')
-            self.worker = ShapeWorker(self.p['model'] or None)  # loads while we wait
-            self.shape = LiveShape(self.worker, self.p['shape_lock_frames'],
-                                   self.p['shape_lock_delay_s'],
-                                   wait=not self.p['skip_stale'])
+            try:
+                self.worker = ShapeWorker(self.p['model'] or None)  # loads while we wait
+            except (OSError, RuntimeError) as exc:
+                self.get_logger().warning(f'no shape worker ({exc}): beta locks from the '
+                                          'shape windows instead')
+            else:
+                self.shape = LiveShape(self.worker, self.p['shape_lock_frames'],
+                                       self.p['shape_lock_delay_s'],
+                                       wait=not self.p['skip_stale'])
         self.last_stamp = None
         self.period = None  # the stream's frame interval (smallest stamp gap seen)
         self.frames = self.dropped = 0
@@ -273,9 +278,11 @@ class PoseFitting(Node):
         elif kind in ('adopted', 'late'):
             self.get_logger().info(f'beta locked: stature {value:.3f} m (shape pass)' +
                                    (' after its due frame' if kind == 'late' else ''))
-        else:
-            self._warn(stamp, f'shape pass failed ({value}): beta stays the windows\' '
-                       'running estimate', dropped=False)
+        else:  # the windows' last beta instead (as with shape_worker:=false)
+            locked = self.fitter.lock_windows_shape()
+            self._warn(stamp, f'shape pass failed ({value}): beta ' + (
+                'locked from the shape windows' if locked else 'stays the shape windows\' '
+                'running estimate'), dropped=False)
 
     def close(self):
         if self.worker is not None:

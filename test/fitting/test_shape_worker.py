@@ -155,3 +155,24 @@ def test_live_shape_late_failed_and_reset(body_model, scene):
     assert worker.sent[-1] == [obs[7].stamp, obs[8].stamp]
     with pytest.raises(ValueError, match='at least 2'):
         LiveShape(worker, frames=1)
+
+
+def test_live_shape_with_a_dead_worker_fails_cleanly_and_the_windows_lock(body_model, scene):
+    """A worker that cannot take the pass (its process gone: the pipe is broken) is a
+    'failed' event, not an exception in the node's callback; the node's fallback,
+    lock_windows_shape, fixes the last finished window's beta (none yet: nothing locked)."""
+    class Dead(FakeWorker):
+        def submit(self, fitter, observations):
+            raise BrokenPipeError(32, 'Broken pipe')
+    f, betas, obs = _stream(body_model, scene)
+    live = LiveShape(Dead(betas), frames=2)
+    assert f.lock_windows_shape() is False  # no window finished yet
+    assert live.observe(f, obs[0]) is None
+    kind, reason = live.observe(f, obs[1])
+    assert kind == 'failed' and 'unavailable' in reason and 'Broken pipe' in reason
+    for o in obs[:8]:  # windows: the first after 3 frames (2 solver steps a frame)
+        f.fit_frame(o, f.previous_state)
+        assert live.observe(f, o) is None
+    assert f._last_window_betas is not None and f.lock_windows_shape() is True
+    assert f.shape_status()[0] == 'locked'
+    assert torch.equal(f.fixed_betas, f._last_window_betas.float())
