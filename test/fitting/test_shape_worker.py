@@ -176,3 +176,28 @@ def test_live_shape_with_a_dead_worker_fails_cleanly_and_the_windows_lock(body_m
     assert f._last_window_betas is not None and f.lock_windows_shape() is True
     assert f.shape_status()[0] == 'locked'
     assert torch.equal(f.fixed_betas, f._last_window_betas.float())
+
+
+def test_worker_killed_mid_pass_is_an_error_not_a_hang(body_model, scene):
+    """The worker process killed while a pass runs: result() raises (EOF on its pipe)
+    within the timeout, and the next submit is refused with an OSError (broken pipe),
+    which LiveShape turns into a 'failed' event."""
+    import os
+    import signal
+    obs = observations_from_scene(scene)[:8]
+    fitter = MirrorFitter(body_model, Camera(scene.K), 'reflect',
+                          normal_prior=scene.plane_normal)
+    worker = ShapeWorker()
+    try:
+        worker.submit(fitter, obs)
+        os.kill(worker.proc.pid, signal.SIGKILL)
+        worker.proc.join(timeout=10)
+        with pytest.raises(RuntimeError, match='shape worker'):
+            worker.result(timeout=10.0)
+        live = LiveShape(worker, frames=2)
+        live.observe(fitter, obs[0])
+        kind, reason = live.observe(fitter, obs[1])
+        assert kind == 'failed' and 'unavailable' in reason
+    finally:
+        worker.close()
+    assert worker.proc.exitcode == -signal.SIGKILL
