@@ -17,15 +17,17 @@ The worker's cost (~0.45 s of one core for 15 frames) runs on the other core whi
 stream goes on with the windows' provisional beta.
 """
 
-import multiprocessing as mp
 import os
 import signal
+import subprocess
+import sys
+from multiprocessing.connection import Connection
 
 import numpy as np
 import torch
 
 
-def _serve(conn, model_path):
+def _serve(conn_in, conn_out, model_path):
     """Worker process: load the body model once, then answer estimate requests until the
     pipe closes: (K (3, 3), method, normal prior (3,) or None, height or None, config,
     [(real, mirror, (w, h), stamp)]) -> ('ok', betas (1, S)) or ('error', text)."""
@@ -39,10 +41,10 @@ def _serve(conn, model_path):
     from mirror_pose_ros.types import Camera, Observation
     torch.set_num_threads(1)
     model = load_body_model(model_path)
-    conn.send(('ready', None))
+    conn_out.send(('ready', None))
     while True:
         try:
-            request = conn.recv()
+            request = conn_in.recv()
         except (EOFError, OSError):
             return
         if request is None:
@@ -53,9 +55,13 @@ def _serve(conn, model_path):
                                   height=height, config=config)
             obs = [Observation(real=r, mirror=m, image_size=s, stamp=t)
                    for r, m, s, t in frames]
-            conn.send(('ok', fitter.estimate_shape(obs).double().numpy()))
+            answer = ('ok', fitter.estimate_shape(obs).double().numpy())
         except Exception as exc:  # noqa: BLE001 -- reported to the stream, which goes on
-            conn.send(('error', f'{type(exc).__name__}: {exc}'))
+            answer = ('error', f'{type(exc).__name__}: {exc}')
+        try:
+            conn_out.send(answer)
+        except OSError:  # the stream is gone
+            return
 
 
 class ShapeWorker:
@@ -63,29 +69,41 @@ class ShapeWorker:
 
     Args:
         model_path: the body model file the stream uses (None: the embedded model).
-    The process starts at once (it loads torch and the model, ~1-2 s) and ends with
-    :meth:`close`, when the owner exits, or when its pipe closes.
+    The process (``python -m mirror_pose_ros.fitting.shape_worker``, two pipes) starts at
+    once, loads torch and the model (~1-2 s), and ends with :meth:`close` or when the
+    owner's end of its pipe closes (the owner exited). A subprocess rather than
+    multiprocessing's spawn, which re-runs the owner's main script in the child.
     """
 
     def __init__(self, model_path=None):
-        ctx = mp.get_context('spawn')  # no fork of a process with middleware threads
-        self._conn, child = ctx.Pipe()
-        self.proc = ctx.Process(target=_serve, args=(child, model_path), daemon=True,
-                                name='mirror_pose_shape_worker')
-        self.proc.start()
-        child.close()
-        self._ready = False
+        to_child, from_parent = os.pipe()[::-1]
+        to_parent, from_child = os.pipe()[::-1]
+        try:
+            self.proc = subprocess.Popen(
+                [sys.executable, '-m', 'mirror_pose_ros.fitting.shape_worker',
+                 str(from_parent), str(to_parent), model_path or ''],
+                pass_fds=(from_parent, to_parent), stdin=subprocess.DEVNULL)
+        except BaseException:
+            for fd in (to_child, from_parent, to_parent, from_child):
+                os.close(fd)
+            raise
+        os.close(from_parent)
+        os.close(to_parent)
+        self._out = Connection(to_child, readable=False)
+        self._in = Connection(from_child, writable=False)
         self._busy = False
+        self._discard = 0  # answers of cancelled passes still to come
 
     def submit(self, fitter, observations):
         """Start a shape pass over ``observations`` (Observations) with ``fitter``'s
-        camera, method, mirror-normal prior, stature and config. One at a time."""
+        camera, method, mirror-normal prior, stature and config. One at a time. Raises
+        OSError when the worker is gone."""
         if self._busy:
             raise RuntimeError('ShapeWorker: a shape pass is already running')
         frames = [(o.real, o.mirror, o.image_size, o.stamp) for o in observations]
         prior = None if fitter.normal_prior is None else np.asarray(fitter.normal_prior)
-        self._conn.send((np.asarray(fitter.camera.K), fitter.method, prior, fitter.height,
-                         fitter.config, frames))
+        self._out.send((np.asarray(fitter.camera.K), fitter.method, prior, fitter.height,
+                        fitter.config, frames))
         self._busy = True
 
     def result(self, timeout=0.0):
@@ -94,43 +112,44 @@ class ShapeWorker:
         if not self._busy:
             raise RuntimeError('ShapeWorker: nothing submitted')
         while True:
-            if not self._conn.poll(timeout):
-                if not self.proc.is_alive():
-                    self._busy = False
-                    raise RuntimeError(f'shape worker exited (code {self.proc.exitcode})')
-                return None
             try:
-                kind, value = self._conn.recv()
+                ready = self._in.poll(timeout)
+                kind, value = self._in.recv() if ready else (None, None)
             except (EOFError, OSError) as exc:
                 self._busy = False
-                raise RuntimeError(f'shape worker lost: {exc}') from exc
+                raise RuntimeError(f'shape worker lost (exit code {self.proc.poll()}): '
+                                   f'{exc or "end of pipe"}') from exc
+            if kind is None:
+                return None
             if kind == 'ready':
-                self._ready = True
-                continue  # the answer is still to come
+                continue  # loaded; the answer is still to come
+            if self._discard:  # a cancelled pass's answer
+                self._discard -= 1
+                continue
             self._busy = False
             if kind == 'error':
                 raise RuntimeError(f'shape pass failed: {value}')
             return value
 
     def cancel(self):
-        """Forget a running pass (its answer, when it comes, is read and dropped)."""
+        """Forget the running pass, at once: its answer, when it comes, is dropped."""
         if self._busy:
-            try:
-                while self.result(timeout=30.0) is None:
-                    pass
-            except RuntimeError:
-                pass
+            self._busy = False
+            self._discard += 1
 
     def close(self):
+        """Stop the worker (asked to end, then terminated after 5 s)."""
         try:
-            self._conn.send(None)
+            self._out.send(None)
         except (OSError, ValueError):
             pass
-        self.proc.join(timeout=5)
-        if self.proc.is_alive():
+        for conn in (self._out, self._in):
+            conn.close()
+        try:
+            self.proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:
             self.proc.terminate()
-            self.proc.join(timeout=5)
-        self._conn.close()
+            self.proc.wait(timeout=5)
 
 
 class LiveShape:
@@ -205,3 +224,18 @@ class LiveShape:
         self.state, self.betas = 'adopted', betas
         stature = float(fitter.stature(torch.as_tensor(betas, dtype=torch.float64))[0])
         return ('late' if self._late else 'adopted', stature)
+
+
+def main(argv=None):
+    """``python -m mirror_pose_ros.fitting.shape_worker FD_IN FD_OUT [MODEL]`` (started by
+    :class:`ShapeWorker`)."""
+    argv = sys.argv[1:] if argv is None else argv
+    if len(argv) not in (2, 3):
+        sys.exit('usage: python -m mirror_pose_ros.fitting.shape_worker FD_IN FD_OUT '
+                 '[MODEL] (started by ShapeWorker, not by hand)')
+    _serve(Connection(int(argv[0]), writable=False), Connection(int(argv[1]), readable=False),
+           (argv[2] if len(argv) == 3 else '') or None)
+
+
+if __name__ == '__main__':
+    main()

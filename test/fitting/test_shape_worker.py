@@ -37,9 +37,18 @@ def test_worker_shape_pass_equals_the_in_process_one(body_model, scene):
         worker.submit(fitter, obs[:1] * 0)
         with pytest.raises(RuntimeError, match='shape pass failed'):
             worker.result(timeout=60.0)
+        # a cancelled pass's answer is dropped: the next result is the next pass's
+        fewer = MirrorFitter(body_model, Camera(scene.K), 'reflect',
+                             normal_prior=scene.plane_normal).estimate_shape(obs[3:8])
+        worker.submit(fitter, obs)
+        worker.cancel()
+        worker.submit(fitter, obs[3:8])
+        betas = worker.result(timeout=120.0)
+        assert np.abs(betas - fewer.double().numpy()).max() < 1e-6
+        assert float((fewer - expected).abs().max()) > 1e-4  # (not the first's answer)
     finally:
         worker.close()
-    assert worker.proc.exitcode == 0
+    assert worker.proc.returncode == 0
 
 
 def test_adopt_shape_locks_beta_and_rescales_the_warm_start(body_model, scene):
@@ -191,7 +200,7 @@ def test_worker_killed_mid_pass_is_an_error_not_a_hang(body_model, scene):
     try:
         worker.submit(fitter, obs)
         os.kill(worker.proc.pid, signal.SIGKILL)
-        worker.proc.join(timeout=10)
+        worker.proc.wait(timeout=10)
         with pytest.raises(RuntimeError, match='shape worker'):
             worker.result(timeout=10.0)
         live = LiveShape(worker, frames=2)
@@ -200,4 +209,4 @@ def test_worker_killed_mid_pass_is_an_error_not_a_hang(body_model, scene):
         assert kind == 'failed' and 'unavailable' in reason
     finally:
         worker.close()
-    assert worker.proc.exitcode == -signal.SIGKILL
+    assert worker.proc.returncode == -signal.SIGKILL
