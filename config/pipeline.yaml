@@ -29,7 +29,7 @@ pose_fitting:
     shape_windows: true      # estimate beta over multi-frame windows (false: per frame)
     shape_lock_frames: 15    # then fix it from the first this many frames (0: windows all along)
     shape_worker: true       # ... by the offline shape pass over them, in a worker process
-    shape_lock_delay_s: 0.5  # its beta applies this long (stamps) after the last of them, or later when done
+    shape_lock_delay_s: 0.3  # its beta applies this long (stamps) after the last of them, or later when done
     calibration_delay_s: 0.2 # a calibration stamped t applies from the frame stamped t + this
     queue_depth: 30           # observations queued while a fit runs (older ones dropped)
     skip_stale: true          # skip frames stale_frames intervals late (catch up)

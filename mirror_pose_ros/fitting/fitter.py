@@ -429,11 +429,32 @@ class MirrorFitter:
         windows, then the last window's beta alone (completed if still being solved). The
         last window spans the most frames, with poses fitted at the earlier windows' beta,
         so it supersedes them (the first has 3 frames and the cold start's poses, fitted at
-        the mean shape); a live stream averages its windows instead. Returns (1, S)."""
-        self.fit_sequence(observations, shape_first=0, backward=False)
+        the mean shape); a live stream averages its windows instead. Returns (1, S).
+        The same pass, a frame at a time: :meth:`shape_pass_add` ... :meth:`shape_pass_end`
+        (the live stream's worker fits the frames as they arrive)."""
+        self.reset()
+        for obs in observations:
+            self.shape_pass_add(obs)
+        return self.shape_pass_end()
+
+    def shape_pass_add(self, obs):
+        """One more frame of a shape pass (:meth:`estimate_shape`; :meth:`reset` starts
+        one): fitted warm-started from the last; a frame that cannot be fitted is skipped
+        and resets the warm start, as :meth:`fit_sequence` does."""
+        try:
+            self.fit_frame(obs, self.previous_state)
+        except ValueError as exc:
+            LOG.warning('frame %s skipped: %s', obs.frame, exc)
+            self.previous_state = None
+
+    def shape_pass_end(self):
+        """The shape pass's beta (1, S): its last window's, completed if still being
+        solved; without a window, the running beta. ValueError if no frame was fitted."""
         self._finish_window(None)
         if self._last_window_betas is not None:
             return self._last_window_betas.float().clone()
+        if self.seq_betas is None:
+            raise ValueError('shape pass: no frame could be fitted')
         return self.seq_betas.clone()
 
     def _new_window_job(self, frames, state, saved=None):

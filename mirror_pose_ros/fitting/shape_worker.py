@@ -5,16 +5,17 @@ mirror's by one factor leaves every image point in place), and the live shape wi
 (:meth:`MirrorFitter._shape_window`) see whichever frames the stream had time to fit: a
 run that skipped other frames during its cold start locked another stature (seed 0,
 300 frames: 1.588-1.629 m over four demo runs, MRPE 27-104 mm). Here the stream's first
-``frames`` observations, as received, go to a worker process that runs the offline shape
-pass on them (:meth:`MirrorFitter.estimate_shape`, as ``fit_sequence``'s ``shape_first``
-does); the beta it returns is adopted at the first observation stamped ``delay_s`` after
-the last of them, or (live) at the first one after the worker is done, if later. The
+``frames`` observations, as received (fitted or skipped), go to a worker process that runs
+the offline shape pass on them (:meth:`MirrorFitter.estimate_shape`, as ``fit_sequence``'s
+``shape_first`` does), each fitted as it arrives, with the stream's calibration as it was
+at that frame; the beta it returns is adopted at the first observation stamped ``delay_s``
+after the last of them, or (live) at the first one after the worker is done, if later. The
 locked stature then depends on the observations alone, equals what the offline fit of the
-same frames finds, and a replay (which waits for the worker at the due frame) reproduces
-it at the same frame.
+same frames finds (with the same camera), and a replay (which waits for the worker at the
+due frame) reproduces it at the same frame.
 
-The worker's cost (~0.45 s of one core for 15 frames) runs on the other core while the
-stream goes on with the windows' provisional beta.
+The worker's cost (~0.45 s of one core for 15 frames) runs on the other core, at nice 10,
+while the stream goes on with the windows' provisional beta.
 """
 
 import os
@@ -28,9 +29,11 @@ import torch
 
 
 def _serve(conn_in, conn_out, model_path):
-    """Worker process: load the body model once, then answer estimate requests until the
-    pipe closes: (K (3, 3), method, normal prior (3,) or None, height or None, config,
-    [(real, mirror, (w, h), stamp)]) -> ('ok', betas (1, S)) or ('error', text)."""
+    """Worker process: load the body model once, then run shape passes until the pipe
+    closes. Requests: ('begin', K (3, 3), method, normal prior (3,) or None, height or
+    None, config) starts a pass; ('calib', K, prior) the stream's new calibration;
+    ('frame', real, mirror, (w, h), stamp) one more observation, fitted at once;
+    ('end',) -> answers ('ok', betas (1, S)) or ('error', text); None: exit."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when it ends
     try:  # below the stream's own processes: it takes the CPU they leave
         os.nice(10)
@@ -42,6 +45,7 @@ def _serve(conn_in, conn_out, model_path):
     torch.set_num_threads(1)
     model = load_body_model(model_path)
     conn_out.send(('ready', None))
+    fitter, error = None, None
     while True:
         try:
             request = conn_in.recv()
@@ -49,15 +53,35 @@ def _serve(conn_in, conn_out, model_path):
             return
         if request is None:
             return
+        kind, args = request[0], request[1:]
         try:
-            K, method, prior, height, config, frames = request
-            fitter = MirrorFitter(model, Camera(np.asarray(K)), method, normal_prior=prior,
-                                  height=height, config=config)
-            obs = [Observation(real=r, mirror=m, image_size=s, stamp=t)
-                   for r, m, s, t in frames]
-            answer = ('ok', fitter.estimate_shape(obs).double().numpy())
+            if kind == 'begin':
+                fitter, error = None, None
+                K, method, prior, height, config = args
+                fitter = MirrorFitter(model, Camera(np.asarray(K)), method,
+                                      normal_prior=prior, height=height, config=config)
+                fitter.reset()
+            elif error is not None or fitter is None:
+                pass  # the pass already failed (or never began): answered at its end
+            elif kind == 'calib':
+                fitter.set_camera(Camera(np.asarray(args[0])))
+                fitter.normal_prior = args[1]
+            elif kind == 'frame':
+                real, mirror, size, stamp = args
+                fitter.shape_pass_add(Observation(real=real, mirror=mirror,
+                                                  image_size=size, stamp=stamp))
         except Exception as exc:  # noqa: BLE001 -- reported to the stream, which goes on
+            error = f'{type(exc).__name__}: {exc}'
+        if kind != 'end':
+            continue
+        try:
+            if error is None and fitter is None:
+                error = 'no pass begun'
+            answer = ('error', error) if error else ('ok', fitter.shape_pass_end().double()
+                                                     .numpy())
+        except Exception as exc:  # noqa: BLE001
             answer = ('error', f'{type(exc).__name__}: {exc}')
+        fitter, error = None, None
         try:
             conn_out.send(answer)
         except OSError:  # the stream is gone
@@ -65,12 +89,14 @@ def _serve(conn_in, conn_out, model_path):
 
 
 class ShapeWorker:
-    """One worker process that runs shape passes (:meth:`MirrorFitter.estimate_shape`).
+    """One worker process that runs shape passes (:meth:`MirrorFitter.estimate_shape`),
+    fitting each frame as it is sent (:meth:`begin`, :meth:`add`, :meth:`end`; or
+    :meth:`submit` for a list), so that little is left to do when the last one comes.
 
     Args:
         model_path: the body model file the stream uses (None: the embedded model).
     The process (``python -m mirror_pose_ros.fitting.shape_worker``, two pipes) starts at
-    once, loads torch and the model (~1-2 s), and ends with :meth:`close` or when the
+    once, loads torch and the model (~1 s), and ends with :meth:`close` or when the
     owner's end of its pipe closes (the owner exited). A subprocess rather than
     multiprocessing's spawn, which re-runs the owner's main script in the child.
     """
@@ -91,20 +117,51 @@ class ShapeWorker:
         os.close(to_parent)
         self._out = Connection(to_child, readable=False)
         self._in = Connection(from_child, writable=False)
-        self._busy = False
-        self._discard = 0  # answers of cancelled passes still to come
+        self._open = False  # a pass begun, not yet ended
+        self._busy = False  # a pass ended, its answer not yet read
+        self._discard = 0   # answers of cancelled passes still to come
+        self._calib = None  # (K, prior) the open pass was last sent
+
+    @staticmethod
+    def _calibration(fitter):
+        prior = None if fitter.normal_prior is None else np.asarray(fitter.normal_prior)
+        return np.asarray(fitter.camera.K), prior
+
+    def begin(self, fitter):
+        """Start a shape pass with ``fitter``'s camera, method, mirror-normal prior,
+        stature and config. One at a time. Raises OSError when the worker is gone."""
+        if self._open or self._busy:
+            raise RuntimeError('ShapeWorker: a shape pass is already running')
+        K, prior = self._calib = self._calibration(fitter)
+        self._out.send(('begin', K, fitter.method, prior, fitter.height, fitter.config))
+        self._open = True
+
+    def add(self, fitter, obs):
+        """One more observation for the open pass (fitted in the worker at once). A change
+        of ``fitter``'s camera or normal prior since the last call goes first."""
+        if not self._open:
+            raise RuntimeError('ShapeWorker: no shape pass begun')
+        K, prior = self._calibration(fitter)
+        old_K, old_prior = self._calib
+        if not np.array_equal(K, old_K) or (prior is None) != (old_prior is None) or (
+                prior is not None and not np.array_equal(prior, old_prior)):
+            self._out.send(('calib', K, prior))
+            self._calib = (K, prior)
+        self._out.send(('frame', obs.real, obs.mirror, obs.image_size, obs.stamp))
+
+    def end(self):
+        """Close the open pass; its beta comes through :meth:`result`."""
+        if not self._open:
+            raise RuntimeError('ShapeWorker: no shape pass begun')
+        self._out.send(('end',))
+        self._open, self._busy = False, True
 
     def submit(self, fitter, observations):
-        """Start a shape pass over ``observations`` (Observations) with ``fitter``'s
-        camera, method, mirror-normal prior, stature and config. One at a time. Raises
-        OSError when the worker is gone."""
-        if self._busy:
-            raise RuntimeError('ShapeWorker: a shape pass is already running')
-        frames = [(o.real, o.mirror, o.image_size, o.stamp) for o in observations]
-        prior = None if fitter.normal_prior is None else np.asarray(fitter.normal_prior)
-        self._out.send((np.asarray(fitter.camera.K), fitter.method, prior, fitter.height,
-                        fitter.config, frames))
-        self._busy = True
+        """A whole pass over ``observations`` (Observations): begin, add each, end."""
+        self.begin(fitter)
+        for obs in observations:
+            self.add(fitter, obs)
+        self.end()
 
     def result(self, timeout=0.0):
         """The submitted pass's betas (1, S) once done; None while it runs (after waiting up
@@ -133,6 +190,11 @@ class ShapeWorker:
 
     def cancel(self):
         """Forget the running pass, at once: its answer, when it comes, is dropped."""
+        if self._open:
+            try:
+                self.end()
+            except OSError:
+                self._open, self._busy = False, True
         if self._busy:
             self._busy = False
             self._discard += 1
@@ -167,7 +229,7 @@ class LiveShape:
         timeout_s: with ``wait``, give up after this long (the windows' beta stays).
     """
 
-    def __init__(self, worker, frames=15, delay_s=0.5, wait=False, timeout_s=30.0):
+    def __init__(self, worker, frames=15, delay_s=0.3, wait=False, timeout_s=30.0):
         if frames < 2:
             raise ValueError(f'LiveShape: frames must be at least 2, got {frames}')
         self.worker, self.frames, self.delay_s = worker, int(frames), float(delay_s)
@@ -177,9 +239,9 @@ class LiveShape:
 
     def reset(self):
         """A new stream: collect its first frames again."""
-        if self.state == 'estimating':
+        if self.state == 'estimating' or (self.state == 'collecting' and self.sent):
             self.worker.cancel()
-        self.buffer = []
+        self.sent = 0       # observations sent to the worker's pass
         self.due = None     # stamp from which the beta applies
         self.state = 'collecting'  # -> estimating -> adopted (or failed)
         self.betas = None
@@ -187,20 +249,23 @@ class LiveShape:
 
     def observe(self, fitter, obs):
         """Called before ``obs`` (an Observation) is fitted or skipped. Returns None, or
-        an event for the log: ('submitted', n) when the shape pass starts, ('adopted',
-        stature m) when ``fitter`` takes its beta, ('late', stature m) when it does so after
-        the due frame (live, the worker was slow), ('failed', reason)."""
+        an event for the log: ('submitted', n) when the last of the pass's n frames is
+        sent, ('adopted', stature m) when ``fitter`` takes its beta, ('late', stature m)
+        when it does so after the due frame (live, the worker was slow), ('failed',
+        reason)."""
         if self.state == 'collecting':
-            self.buffer.append(obs)
-            if len(self.buffer) < self.frames:
-                return None
             try:
-                self.worker.submit(fitter, self.buffer)
+                if self.sent == 0:
+                    self.worker.begin(fitter)
+                self.worker.add(fitter, obs)
+                self.sent += 1
+                if self.sent < self.frames:
+                    return None
+                self.worker.end()
             except (OSError, RuntimeError, ValueError) as exc:  # the worker is gone
-                self.state, self.buffer = 'failed', []
+                self.state = 'failed'
                 return ('failed', f'shape worker unavailable: {exc}')
-            self.due = self.buffer[-1].stamp + self.delay_s
-            self.buffer = []
+            self.due = obs.stamp + self.delay_s
             self.state = 'estimating'
             return ('submitted', self.frames)
         if self.state != 'estimating' or obs.stamp < self.due - 1e-4:  # (stamp round-off)

@@ -49,7 +49,7 @@ class PoseFitting(Node):
                              '(reproducible: the same stature whichever frames the stream '
                              'skipped); off: the last window\'s beta after that many '
                              'fitted frames', None),
-            'shape_lock_delay_s': (0.5, 'shape_worker: its beta applies from the first '
+            'shape_lock_delay_s': (0.3, 'shape_worker: its beta applies from the first '
                                    'observation stamped this long after the last one it '
                                    'used, or when it is done if later (the stream waits for '
                                    'it there when skip_stale is off, so a replay locks at '
@@ -273,8 +273,8 @@ class PoseFitting(Node):
             return
         kind, value = event
         if kind == 'submitted':
-            self.get_logger().info(f'shape pass over the first {value} observations started '
-                                   'in the worker')
+            self.get_logger().info(f'shape pass: the first {value} observations are with '
+                                   'the worker')
         elif kind in ('adopted', 'late'):
             self.get_logger().info(f'beta locked: stature {value:.3f} m (shape pass)' +
                                    (' after its due frame' if kind == 'late' else ''))

@@ -93,8 +93,14 @@ class FakeWorker:
         self.betas, self.ready, self.error = betas, False, None
         self.sent, self.waits, self.cancelled = [], [], 0
 
-    def submit(self, fitter, observations):
-        self.sent.append([o.stamp for o in observations])
+    def begin(self, fitter):
+        self.sent.append([])
+
+    def add(self, fitter, obs):
+        self.sent[-1].append(obs.stamp)
+
+    def end(self):
+        pass
 
     def result(self, timeout=0.0):
         self.waits.append(timeout)
@@ -171,13 +177,12 @@ def test_live_shape_with_a_dead_worker_fails_cleanly_and_the_windows_lock(body_m
     'failed' event, not an exception in the node's callback; the node's fallback,
     lock_windows_shape, fixes the last finished window's beta (none yet: nothing locked)."""
     class Dead(FakeWorker):
-        def submit(self, fitter, observations):
+        def add(self, fitter, obs):
             raise BrokenPipeError(32, 'Broken pipe')
     f, betas, obs = _stream(body_model, scene)
     live = LiveShape(Dead(betas), frames=2)
     assert f.lock_windows_shape() is False  # no window finished yet
-    assert live.observe(f, obs[0]) is None
-    kind, reason = live.observe(f, obs[1])
+    kind, reason = live.observe(f, obs[0])  # its first frame cannot be sent
     assert kind == 'failed' and 'unavailable' in reason and 'Broken pipe' in reason
     for o in obs[:8]:  # windows: the first after 3 frames (2 solver steps a frame)
         f.fit_frame(o, f.previous_state)
@@ -189,8 +194,8 @@ def test_live_shape_with_a_dead_worker_fails_cleanly_and_the_windows_lock(body_m
 
 def test_worker_killed_mid_pass_is_an_error_not_a_hang(body_model, scene):
     """The worker process killed while a pass runs: result() raises (EOF on its pipe)
-    within the timeout, and the next submit is refused with an OSError (broken pipe),
-    which LiveShape turns into a 'failed' event."""
+    within the timeout, and the next pass cannot be sent (OSError: broken pipe), which
+    LiveShape turns into a 'failed' event at its first frame."""
     import os
     import signal
     obs = observations_from_scene(scene)[:8]
@@ -204,9 +209,49 @@ def test_worker_killed_mid_pass_is_an_error_not_a_hang(body_model, scene):
         with pytest.raises(RuntimeError, match='shape worker'):
             worker.result(timeout=10.0)
         live = LiveShape(worker, frames=2)
-        live.observe(fitter, obs[0])
-        kind, reason = live.observe(fitter, obs[1])
+        kind, reason = live.observe(fitter, obs[0])
         assert kind == 'failed' and 'unavailable' in reason
     finally:
         worker.close()
     assert worker.proc.returncode == -signal.SIGKILL
+
+
+def test_streamed_pass_follows_the_streams_calibration(body_model, scene):
+    """Frames sent one at a time (begin / add / end) are fitted as they come, and a new
+    camera or normal prior on the stream's fitter between two frames reaches the worker
+    before the next one: the answer equals the same pass run here with the same change
+    at the same frame (and differs from the pass without it)."""
+    obs = observations_from_scene(scene)[:8]
+    K2 = scene.K.copy()
+    K2[0, 0] *= 1.03
+    K2[1, 1] *= 1.03
+    tilted = scene.plane_normal + np.array([0.02, 0.0, 0.0])
+    tilted /= np.linalg.norm(tilted)
+
+    def local(change):
+        f = MirrorFitter(body_model, Camera(scene.K), 'reflect',
+                         normal_prior=scene.plane_normal)
+        f.reset()
+        for t, o in enumerate(obs):
+            if change and t == 4:
+                f.set_camera(Camera(K2))
+                f.normal_prior = tilted
+            f.shape_pass_add(o)
+        return f.shape_pass_end().double().numpy()
+    stream = MirrorFitter(body_model, Camera(scene.K), 'reflect',
+                          normal_prior=scene.plane_normal)
+    worker = ShapeWorker()
+    try:
+        worker.begin(stream)
+        for t, o in enumerate(obs):
+            if t == 4:
+                stream.set_camera(Camera(K2))
+                stream.normal_prior = tilted
+            worker.add(stream, o)
+        worker.end()
+        betas = worker.result(timeout=120.0)
+    finally:
+        worker.close()
+    expected, unchanged = local(True), local(False)
+    assert np.abs(betas - expected).max() < 1e-6
+    assert np.abs(unchanged - expected).max() > 1e-4

@@ -61,16 +61,16 @@ def test_pipeline_end_to_end_and_mcap_readback(demo):
     assert seen == counts
     # Every fitted frame says whether its scale is provisional: 'learning' (the shape
     # windows' running beta) until the worker's shape pass over the first 15 frames is
-    # adopted, at the first frame stamped 0.5 s after the 15th (frame 19 at 10 fps; with
+    # adopted, at the first frame stamped 0.3 s after the 15th (frame 17 at 10 fps; with
     # skip_stale off the stream waits for it there), then 'locked' at one stature.
     states = [a for a, _ in shapes]
     n = states.index('locked')
-    assert len(shapes) == 30 and n == 19
+    assert len(shapes) == 30 and n == 17
     assert states == ['learning'] * n + ['locked'] * (30 - n)
     assert len({b for a, b in shapes[n:]}) == 1 and 1.4 < shapes[-1][1] < 2.1
-    # ... which the demo reports (and prints: 'shape: locked from 1.90 s in, stature ...')
+    # ... which the demo reports (and prints: 'shape: locked from 1.70 s in, stature ...')
     assert report['shape'] == 'locked' and report['stature_m'] == shapes[-1][1]
-    assert report['shape_locked_after_s'] == pytest.approx(1.9, abs=1e-3)
+    assert report['shape_locked_after_s'] == pytest.approx(1.7, abs=1e-3)
     assert abs(report['stature_m'] - report['stature_true_m']) < 0.15
 
 
