@@ -69,12 +69,6 @@ class PoseFitting(Node):
                              common.positive),
         })
         torch.set_num_threads(1)
-        self.model = load_body_model(self.p['model'] or None)
-        faces = self.model.faces.numpy()
-        step = max(1, len(faces) // self.p['mesh_faces']) if self.p['mesh_faces'] else 1
-        self.faces = faces[::step]  # (F, 3) vertex indices of the published mesh
-        self.camera = self.size = self.normal = None
-        self.fitter = None
         self.shape = None  # LiveShape: when the worker's beta is estimated and adopted
         self.worker = None
         if self.p['shape_windows'] and self.p['shape_lock_frames'] and \
@@ -83,7 +77,7 @@ class PoseFitting(Node):
                 raise ValueError('parameter shape_lock_frames: the shape worker needs at '
                                  'least 2')
             try:
-                self.worker = ShapeWorker(self.p['model'] or None)  # loads while we wait
+                self.worker = ShapeWorker(self.p['model'] or None)  # loads beside us
             except (OSError, RuntimeError) as exc:
                 self.get_logger().warning(f'no shape worker ({exc}): beta locks from the '
                                           'shape windows instead')
@@ -91,6 +85,12 @@ class PoseFitting(Node):
                 self.shape = LiveShape(self.worker, self.p['shape_lock_frames'],
                                        self.p['shape_lock_delay_s'],
                                        wait=not self.p['skip_stale'])
+        self.model = load_body_model(self.p['model'] or None)
+        faces = self.model.faces.numpy()
+        step = max(1, len(faces) // self.p['mesh_faces']) if self.p['mesh_faces'] else 1
+        self.faces = faces[::step]  # (F, 3) vertex indices of the published mesh
+        self.camera = self.size = self.normal = None
+        self.fitter = None
         self.last_stamp = None
         self.period = None  # the stream's frame interval (smallest stamp gap seen)
         self.frames = self.dropped = 0
