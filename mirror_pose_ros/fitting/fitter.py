@@ -219,12 +219,7 @@ class MirrorFitter:
         if not torch.isfinite(new).all():
             raise ValueError('adopt_shape: non-finite betas')
         self._window_job = None  # a window still being solved would overwrite it
-        if self.previous_state is not None and self.seq_betas is not None:
-            self.previous_state = self._rescaled(self.previous_state,
-                                                 self.seq_betas.double(), new)
-        self.fixed_betas = new.float().clone()
-        self.seq_betas = new.float().clone()
-        self._shape_locked = True
+        self.previous_state = self._fix_stream_shape(self.previous_state, new)
 
     def lock_windows_shape(self):
         """Lock the running stream's beta to its last finished shape window's (the
@@ -387,13 +382,17 @@ class MirrorFitter:
         previous = self._finish_window(previous)
         if self._last_window_betas is None:
             return previous, False  # no window finished yet: wait for one
-        old, new = self.seq_betas.double(), self._last_window_betas.double()
-        if previous is not None:
-            previous = self._rescaled(previous, old, new)
+        return self._fix_stream_shape(previous, self._last_window_betas.double()), True
+
+    def _fix_stream_shape(self, previous, new):
+        """Make ``new`` (1, S) the stream's beta for good (until :meth:`reset`); returns
+        ``previous`` (or None) rescaled from the running beta to it."""
+        if previous is not None and self.seq_betas is not None:
+            previous = self._rescaled(previous, self.seq_betas.double(), new)
         self.fixed_betas = new.float().clone()
         self.seq_betas = new.float().clone()
         self._shape_locked = True
-        return previous, True
+        return previous
 
     def _finish_window(self, previous):
         """Complete the shape window being solved, if any, and apply it (to ``previous``,
@@ -441,11 +440,17 @@ class MirrorFitter:
         """One more frame of a shape pass (:meth:`estimate_shape`; :meth:`reset` starts
         one): fitted warm-started from the last; a frame that cannot be fitted is skipped
         and resets the warm start, as :meth:`fit_sequence` does."""
+        self._fit_or_skip(obs, self.previous_state)
+
+    def _fit_or_skip(self, obs, previous):
+        """:meth:`fit_frame`, or None (logged; the warm start reset) for a frame that
+        cannot be fitted."""
         try:
-            self.fit_frame(obs, self.previous_state)
+            return self.fit_frame(obs, previous)
         except ValueError as exc:
             LOG.warning('frame %s skipped: %s', obs.frame, exc)
             self.previous_state = None
+            return None
 
     def shape_pass_end(self):
         """The shape pass's beta (1, S): its last window's, completed if still being
@@ -770,14 +775,8 @@ class MirrorFitter:
         self.reset()
         results = []
         for obs in observations:
-            try:
-                prev = None if independent else self.previous_state
-                res = self.fit_frame(obs, prev)
-            except ValueError as exc:
-                LOG.warning('frame %s skipped: %s', obs.frame, exc)
-                self.previous_state = None
-                res = None
-            results.append(res)
+            results.append(self._fit_or_skip(obs, None if independent else
+                                             self.previous_state))
             if independent:
                 self.reset()
             if progress is not None:

@@ -44,7 +44,6 @@ def _serve(conn_in, conn_out, model_path):
     from mirror_pose_ros.types import Camera, Observation
     torch.set_num_threads(1)
     model = load_body_model(model_path)
-    conn_out.send(('ready', None))
     fitter, error = None, None
     while True:
         try:
@@ -178,8 +177,6 @@ class ShapeWorker:
                                    f'{exc or "end of pipe"}') from exc
             if kind is None:
                 return None
-            if kind == 'ready':
-                continue  # loaded; the answer is still to come
             if self._discard:  # a cancelled pass's answer
                 self._discard -= 1
                 continue
@@ -219,7 +216,8 @@ class LiveShape:
     calls :meth:`observe` with every valid observation it receives, fitted or skipped).
 
     Args:
-        worker: a :class:`ShapeWorker` (or any object with its submit/result/cancel).
+        worker: a :class:`ShapeWorker` (or any object with its begin/add/end/result/
+            cancel).
         frames: observations the shape pass runs on (the stream's first).
         delay_s: the beta is adopted at the first observation stamped this long after
             the last of them (stamps, not arrival: a replay adopts it at the same frame).
@@ -244,7 +242,6 @@ class LiveShape:
         self.sent = 0       # observations sent to the worker's pass
         self.due = None     # stamp from which the beta applies
         self.state = 'collecting'  # -> estimating -> adopted (or failed)
-        self.betas = None
         self._late = False  # the due frame passed before the worker answered
 
     def observe(self, fitter, obs):
@@ -286,7 +283,7 @@ class LiveShape:
         except ValueError as exc:
             self.state = 'failed'
             return ('failed', str(exc))
-        self.state, self.betas = 'adopted', betas
+        self.state = 'adopted'
         stature = float(fitter.stature(torch.as_tensor(betas, dtype=torch.float64))[0])
         return ('late' if self._late else 'adopted', stature)
 
