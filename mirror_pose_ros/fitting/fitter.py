@@ -526,6 +526,13 @@ class MirrorFitter:
                                    for f in frames]).reshape(-1)])
         w = self.w
         K = self.K64
+        # The problem is solved over several frames (a few steps a frame) while the stream
+        # goes on: its residual layout must not change under it, so it keeps the normal
+        # prior and stature of its start (a mirror/plane arriving mid-solve once added 3
+        # rows that the solver's cached residual lacked). Later windows take the new ones.
+        normal_prior = None if self.normal_prior is None else \
+            torch.as_tensor(np.array(self.normal_prior, dtype=np.float64))
+        height = self.height
 
         shared = nb + 4  # beta and plane; then per frame: orient (3), transl (3)
 
@@ -546,13 +553,13 @@ class MirrorFitter:
             res = [torch.cat(res, dim=2).reshape(r, -1),  # frame-major: (R, W * 100)
                    100.0 * (plane[:, :3].norm(dim=-1, keepdim=True) - 1.0),
                    math.sqrt(w['betas']) * betas]
-            if self.normal_prior is not None:
-                np_t = torch.as_tensor(self.normal_prior).expand(r, 3)
+            if normal_prior is not None:
+                np_t = normal_prior.expand(r, 3)
                 res.append(math.sqrt(w['normal_prior'] * w_n) *
                            torch.cross(_unit(plane[:, :3]), np_t, dim=-1))
-            if self.height is not None:
+            if height is not None:
                 res.append(math.sqrt(w['height'] * w_n) *
-                           (self.stature(betas) - self.height)[:, None])
+                           (self.stature(betas) - height)[:, None])
             return torch.cat(res, dim=1)
 
         def jacobian_fn(x, r0):

@@ -19,6 +19,7 @@ from sensor_msgs.msg import CameraInfo, JointState
 from std_msgs.msg import Header
 
 from mirror_pose_ros.types import BodyParams, Camera, Observation
+from mirror_pose_ros.validation import check_camera, check_keypoints, normal_from_quaternion
 
 BLOCK = {'body25': 25, 'coco17': 17}
 
@@ -28,8 +29,10 @@ def stamp_to_sec(stamp):
 
 
 def sec_to_stamp(t):
-    sec = int(np.floor(t))
-    return Time(sec=sec, nanosec=int(round((t - sec) * 1e9)) % 1000000000)
+    """builtin_interfaces/Time of ``t`` seconds, rounded to the nanosecond (101.9999999999
+    is 102 s 0 ns, not 101 s 0 ns)."""
+    sec, nanosec = divmod(int(round(t * 1e9)), 1000000000)
+    return Time(sec=sec, nanosec=nanosec)
 
 
 def people_to_polygon(people, stamp, frame_id='camera_optical'):
@@ -39,15 +42,19 @@ def people_to_polygon(people, stamp, frame_id='camera_optical'):
                           polygon=Polygon(points=pts))
 
 
-def polygon_to_people(msg, fmt='body25'):
-    """List of (K, 3) arrays from a PolygonStamped. Raises ValueError (message says why)."""
+def polygon_to_people(msg, fmt='body25', max_people=None, image_size=None):
+    """List of (K, 3) arrays from a PolygonStamped. Raises ValueError (message says why):
+    not whole people, more than ``max_people`` (checked before the points are read),
+    or values that :func:`~mirror_pose_ros.validation.check_keypoints` refuses."""
     k = BLOCK[fmt]
     n = len(msg.polygon.points)
     if n == 0 or n % k:
         raise ValueError(f'{n} points is not a whole number of {fmt} people ({k} each)')
+    if max_people is not None and n // k > max_people:
+        raise ValueError(f'{n // k} people in one message, more than max_people '
+                         f'{max_people}')
     arr = np.array([(p.x, p.y, p.z) for p in msg.polygon.points], dtype=np.float64)
-    if not np.all(np.isfinite(arr)):
-        raise ValueError('keypoints contain NaN or inf')
+    arr = check_keypoints(arr, image_size)
     return list(arr.reshape(-1, k, 3))
 
 
@@ -56,7 +63,7 @@ def observation_to_msg(obs, stamp, frame_id='camera_optical'):
 
 
 def msg_to_observation(msg, image_size):
-    people = polygon_to_people(msg)
+    people = polygon_to_people(msg, image_size=image_size)
     if len(people) != 2:
         raise ValueError(f'an observation holds 2 people (real, reflection), got {len(people)}')
     return Observation(real=people[0], mirror=people[1], image_size=image_size,
@@ -75,8 +82,11 @@ def camera_to_msg(camera, image_size, stamp, frame_id='camera_optical'):
 
 
 def msg_to_camera(msg):
-    K = np.array(msg.k, dtype=np.float64).reshape(3, 3)
-    return Camera(K, 'camera_info'), (int(msg.width), int(msg.height))
+    """(Camera, (width, height)) from a CameraInfo; ValueError (naming the field) for
+    intrinsics :func:`~mirror_pose_ros.validation.check_camera` refuses."""
+    size = (int(msg.width), int(msg.height))
+    K = check_camera(np.array(msg.k, dtype=np.float64).reshape(3, 3), size, 'camera_info')
+    return Camera(K, 'camera_info'), size
 
 
 def quaternion_z_to(n):
@@ -103,11 +113,13 @@ def plane_to_msg(normal, offset, stamp, frame_id='camera_optical'):
 
 
 def msg_to_plane(msg):
-    """(normal (3,), offset) from a PoseStamped written by plane_to_msg."""
+    """(unit normal (3,), offset) from a PoseStamped written by plane_to_msg; ValueError
+    for a non-finite or non-unit quaternion, or a non-finite position."""
     q = msg.pose.orientation
-    x, y, z, w = q.x, q.y, q.z, q.w
-    normal = np.array([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)])
+    normal = normal_from_quaternion((q.x, q.y, q.z, q.w), 'mirror/plane orientation')
     p = msg.pose.position
+    if not np.all(np.isfinite([p.x, p.y, p.z])):
+        raise ValueError('mirror/plane position: contains NaN or inf')
     return normal, float(normal @ np.array([p.x, p.y, p.z]))
 
 

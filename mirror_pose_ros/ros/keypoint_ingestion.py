@@ -11,6 +11,7 @@ from mirror_pose_ros.geometry.roles import assign_roles, mirror_in_detector_labe
 from mirror_pose_ros.geometry.vanishing import IncrementalVanishingPoint, \
     mirror_correspondences
 from mirror_pose_ros.io.annotations import read_folder
+from mirror_pose_ros.live.session import StreamTiming
 from mirror_pose_ros.ros import common, convert
 from mirror_pose_ros.body import keypoints as kpfmt
 
@@ -31,13 +32,21 @@ class KeypointIngestion(Node):
             'wait_for_subscribers': (0, 'folder source: wait until this many subscribers '
                                      'listen to observation before publishing',
                                      common.non_negative),
+            'max_people': (12, 'keypoints messages with more people are refused (pairing '
+                           'compares every two: ~40 ms for 12 on one core)',
+                           common.positive),
+            'max_ahead_s': (5.0, 'keypoints stamped more than this ahead of the clock are '
+                            'refused', common.positive),
         })
         self.pub = self.create_publisher(PolygonStamped, 'observation', common.STREAM)
         self.diag = self.create_publisher(common.DiagnosticArray, 'diagnostics', 10)
         self.vp = IncrementalVanishingPoint()
         self.dropped = 0
         self.published = 0
-        self.last_stamp = None
+        # Order only (no stale skipping here): refuses stamps far ahead of the clock and
+        # starts a new timeline after a few stamps before the latest.
+        self.timing = StreamTiming(reset_gap_s=float('inf'), skip_stale=False,
+                                   max_ahead_s=self.p['max_ahead_s'])
         if self.p['source'] == 'folder':
             frames, errors = read_folder(self.p['folder'])
             for e in errors:
@@ -88,11 +97,13 @@ class KeypointIngestion(Node):
     def on_keypoints(self, msg):
         stamp = convert.stamp_to_sec(msg.header.stamp)
         try:
-            people = convert.polygon_to_people(msg, self.p['format'])
+            people = convert.polygon_to_people(msg, self.p['format'], self.p['max_people'])
         except ValueError as exc:
             return self._drop(msg, str(exc))
-        if self.last_stamp is not None and stamp <= self.last_stamp:
-            return self._drop(msg, f'stamp {stamp:.3f} not after the previous one')
+        now = self.get_clock().now().nanoseconds * 1e-9
+        verdict = self.timing.admit(stamp, now, now)
+        if not verdict.fit:
+            return self._drop(msg, verdict.reason)
         if self.p['format'] == 'coco17':
             people = [coco17_to_body25(kp) for kp in people]
         people = [self._clean(kp) for kp in people]
@@ -108,7 +119,6 @@ class KeypointIngestion(Node):
         real, mirror = people[role.real], mirror_in_detector_labels(role, people)
         a, b, w = mirror_correspondences(real[None], mirror[None], kpfmt.FLIP['body25'])
         self.vp.add(a, b, w)
-        self.last_stamp = stamp
         self.pub.publish(convert.people_to_polygon([real, mirror], msg.header.stamp,
                                                    msg.header.frame_id or self.p['frame_id']))
         self.published += 1

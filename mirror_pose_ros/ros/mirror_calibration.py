@@ -13,6 +13,7 @@ from mirror_pose_ros.geometry.vanishing import estimate_vanishing_point, \
     IncrementalVanishingPoint, mirror_correspondences
 from mirror_pose_ros.ros import common, convert
 from mirror_pose_ros.types import Camera
+from mirror_pose_ros.validation import check_camera, InputError
 
 
 class MirrorCalibration(Node):
@@ -43,7 +44,7 @@ class MirrorCalibration(Node):
                 self.v1 = estimate_vanishing_point(edges['parallel'][:, 0],
                                                    edges['parallel'][:, 1]).v
         self.camera, self.focal_source = self._initial_camera()
-        self.frames = 0
+        self.frames = self.ignored = 0
         if self.v1 is None or self.p['focal'] > 0:
             # With mirror edges the focal comes with the first v0: publish nothing sooner.
             self.cam_pub.publish(convert.camera_to_msg(self.camera, self.size, self._now(),
@@ -67,8 +68,7 @@ class MirrorCalibration(Node):
         try:
             obs = convert.msg_to_observation(msg, self.size)
         except ValueError as exc:
-            self.get_logger().warning(f'observation ignored: {exc}')
-            return
+            return self._warn(msg.header.stamp, f'observation ignored: {exc}')
         self.frames += 1
         a, b, w = mirror_correspondences(obs.real[None], obs.mirror[None], kpfmt.FLIP['body25'])
         if not self.vp.add(a, b, w):
@@ -78,14 +78,15 @@ class MirrorCalibration(Node):
         if self.v1 is not None and self.p['focal'] <= 0:
             try:
                 f = intr.focal_from_orthogonal_vps(v0, self.v1, centre)
+                check_camera(intr.intrinsics_from_focal(f, centre), self.size, 'focal')
                 if self.focal_source != 'edges' or abs(f - self.camera.focal) > \
                         0.005 * self.camera.focal:  # republish on material changes only
                     self.camera, self.focal_source = Camera.from_focal(f, self.size, 'edges'), \
                         'edges'
                     self.cam_pub.publish(convert.camera_to_msg(
                         self.camera, self.size, msg.header.stamp, self.p['frame_id']))
-            except intr.DegenerateGeometry as exc:
-                self.get_logger().warning(str(exc))
+            except (intr.DegenerateGeometry, InputError) as exc:
+                self._warn(msg.header.stamp, f'focal not updated: {exc}')
         normal = intr.normal_from_vp(v0, self.camera.K)
         # The offset is not observable here (scale); the fitter estimates it. 0 = unknown.
         self.plane_pub.publish(convert.plane_to_msg(normal, 0.0, msg.header.stamp,
@@ -95,6 +96,12 @@ class MirrorCalibration(Node):
             'v0_sigma_deg': f'{self.vp.estimate.sigma_deg:.3f}',
             'focal_px': f'{self.camera.focal:.1f}', 'focal_source': self.focal_source,
             'normal': np.round(normal, 4).tolist()}))
+
+    def _warn(self, stamp, text):
+        self.ignored += 1
+        self.get_logger().warning(text, throttle_duration_sec=1.0)
+        self.diag.publish(common.diagnostic(self, stamp, common.WARN, text, {
+            'frames': self.frames, 'ignored': self.ignored}))
 
 
 def main(args=None):

@@ -2,7 +2,6 @@
 solution (one beta and plane per stream); publishes SMPL parameters, 3D keypoints, markers
 and diagnostics."""
 
-import collections
 import time
 
 import numpy as np
@@ -18,6 +17,7 @@ from mirror_pose_ros.body import keypoints as kpfmt
 from mirror_pose_ros.body.io import load_body_model
 from mirror_pose_ros.fitting.fitter import MirrorFitter, load_config
 from mirror_pose_ros.fitting.shape_worker import LiveShape, ShapeWorker
+from mirror_pose_ros.live.session import CalibrationSchedule, StreamTiming
 from mirror_pose_ros.ros import common, convert
 
 
@@ -67,6 +67,12 @@ class PoseFitting(Node):
                            'deterministic replays: every frame is then fitted', None),
             'stale_frames': (1.5, 'how late (frame intervals) an observation is stale',
                              common.positive),
+            'max_ahead_s': (5.0, 'observations stamped more than this ahead of the node\'s '
+                            'clock are refused (they would block every later frame)',
+                            common.positive),
+            'rewind_after': (5, 'this many observations in a row stamped before the '
+                             'latest start a new timeline (the stream resets) instead of '
+                             'being refused', common.positive),
         })
         torch.set_num_threads(1)
         self.shape = None  # LiveShape: when the worker's beta is estimated and adopted
@@ -91,11 +97,11 @@ class PoseFitting(Node):
         self.faces = faces[::step]  # (F, 3) vertex indices of the published mesh
         self.camera = self.size = self.normal = None
         self.fitter = None
-        self.last_stamp = None
-        self.period = None  # the stream's frame interval (smallest stamp gap seen)
+        self.timing = StreamTiming(self.p['reset_gap_s'], self.p['stale_frames'],
+                                   self.p['skip_stale'], self.p['max_ahead_s'],
+                                   self.p['rewind_after'])
         self.frames = self.dropped = 0
-        self.lags = collections.deque(maxlen=60)  # reception - stamp (s), recent frames
-        self.pending = []  # calibration updates: (stamp s, apply, args)
+        self.schedule = CalibrationSchedule(self.p['calibration_delay_s'])
         self.waiting = []  # observations that arrived before camera_info (at most 30)
         self.flush_timer = None  # fits them if no mirror/plane follows the camera
         self.pub = {
@@ -122,10 +128,12 @@ class PoseFitting(Node):
         self._calibration_update(msg.header.stamp, self._apply_camera, camera, size)
 
     def on_plane(self, msg):
-        normal, _ = convert.msg_to_plane(msg)
-        if np.all(np.isfinite(normal)) and np.linalg.norm(normal) > 0.5:
-            self._calibration_update(msg.header.stamp, self._apply_plane,
-                                     normal / np.linalg.norm(normal))
+        try:
+            normal, _ = convert.msg_to_plane(msg)
+        except ValueError as exc:
+            self._warn(msg.header.stamp, f'mirror/plane ignored: {exc}', dropped=False)
+            return
+        self._calibration_update(msg.header.stamp, self._apply_plane, normal)
 
     def _calibration_update(self, stamp, apply, *args):
         """Apply a calibration now (no frame fitted yet), or at a stamped frame boundary.
@@ -140,14 +148,11 @@ class PoseFitting(Node):
         if self.fitter is None or self.frames == 0:
             apply(*args)
         else:
-            self.pending.append((convert.stamp_to_sec(stamp), apply, args))
+            self.schedule.add(convert.stamp_to_sec(stamp), apply.__name__, (apply, args))
 
     def _apply_pending(self, stamp):
-        due = [u for u in self.pending if u[0] + self.p['calibration_delay_s'] <= stamp]
-        if due:
-            self.pending = [u for u in self.pending if u not in due]
-            for _, apply, args in sorted(due, key=lambda u: u[0]):
-                apply(*args)
+        for _, (apply, args) in self.schedule.due(stamp):
+            apply(*args)
 
     def _apply_camera(self, camera, size):
         if self.camera is None or self.size != size:
@@ -229,27 +234,19 @@ class PoseFitting(Node):
         except ValueError as exc:
             return self._warn(msg.header.stamp, f'observation dropped: {exc}')
         stamp = obs.stamp
-        if self.last_stamp is not None and stamp <= self.last_stamp:
-            return self._warn(msg.header.stamp, f'stamp {stamp:.3f} not after the previous '
-                              f'{self.last_stamp:.3f}: frame dropped')
-        if self.last_stamp is not None and stamp - self.last_stamp > self.p['reset_gap_s']:
-            self.fitter.reset()  # track lost: cold start
-            self.lags.clear()  # and a new stream's lag
+        verdict = self.timing.admit(stamp, received, self._now())
+        if not verdict.fit and not verdict.stale:
+            return self._warn(msg.header.stamp, verdict.reason)
+        if verdict.reset:
+            self.fitter.reset()  # track lost, or a new timeline: cold start
             if self.shape is not None:
                 self.shape.reset()  # perhaps someone else: the shape is learnt again
-        if self.last_stamp is not None and self.period is not None:
-            skipped = int(round((stamp - self.last_stamp) / self.period)) - 1
-            self.dropped += max(skipped, 0)  # frames the queue dropped while we fitted
-        if self.last_stamp is not None and stamp > self.last_stamp:
-            gap = stamp - self.last_stamp
-            self.period = gap if self.period is None else min(self.period, gap)
-        self.last_stamp = stamp
+        self.dropped += verdict.missing  # frames the queue dropped while we fitted
         self._apply_pending(stamp)
         if self.shape is not None:
             self._shape_event(msg.header.stamp, self.shape.observe(self.fitter, obs))
-        if self._stale(stamp, received):
-            return self._warn(msg.header.stamp, f'stale observation {stamp:.3f} skipped (a '
-                              'newer one is due)', throttle=1.0)
+        if verdict.stale:
+            return self._warn(msg.header.stamp, verdict.reason, throttle=1.0)
         try:
             res = self.fitter.fit_frame(obs, self.fitter.previous_state)
         except ValueError as exc:
@@ -289,16 +286,8 @@ class PoseFitting(Node):
             self.worker.close()
             self.worker = None
 
-    def _stale(self, stamp, received):
-        """True when this observation is stale_frames intervals older than the stream's
-        usual lag says it should be: a newer one is due. The usual lag is the smallest
-        reception lag (reception - stamp) of the last 60 frames: transport plus any clock
-        offset, so replays of old stamps are judged by their own lag; taken at reception,
-        it does not grow while frames wait behind a slow fit."""
-        self.lags.append(received - stamp)
-        age = self.get_clock().now().nanoseconds * 1e-9 - stamp
-        return bool(self.p['skip_stale'] and self.period is not None and
-                    age - min(self.lags) > self.p['stale_frames'] * self.period)
+    def _now(self):
+        return self.get_clock().now().nanoseconds * 1e-9
 
     def _publish(self, stamp, res):
         fid = self.p['frame_id']

@@ -5,7 +5,7 @@ import pytest
 
 from mirror_pose_ros.eval import metrics
 from mirror_pose_ros.eval.bench import BenchConfig, run_bench
-from mirror_pose_ros.fitting.fitter import MirrorFitter, observations_from_scene
+from mirror_pose_ros.fitting.fitter import MirrorFitter, load_config, observations_from_scene
 from mirror_pose_ros.synth.scene import make_scene, NoiseConfig
 from mirror_pose_ros.types import Camera, Observation
 
@@ -283,3 +283,26 @@ def test_stream_locks_beta_once_its_window_is_done(body_model):
     f.reset()
     f.set_shape(locked)
     assert f.shape_status()[0] == 'fixed'
+
+
+def test_normal_prior_arriving_while_a_shape_window_is_solved(body_model):
+    """A live stream's first mirror/plane often arrives while the first shape window is
+    being solved (a few steps a frame): the window keeps the residual layout it started
+    with, instead of gaining the prior's 3 rows under the solver's cached residual (a
+    RuntimeError 'size of tensor a (314) must match ... (311)' once), and the prior reaches
+    the next window."""
+    s = make_scene(body_model, np.random.default_rng(5), frames=24, motion='squat')
+    config = load_config()
+    config['shape_window'] = {**config['shape_window'], 'steps': 1}  # spread the solve
+    fitter = MirrorFitter(body_model, Camera(s.K), 'reflect', config=config)
+    obs = observations_from_scene(s)
+    started, applied = None, []
+    for i, o in enumerate(obs):
+        res = fitter.fit_frame(o, fitter.previous_state)
+        applied.append(res.extras['shape_applied'])
+        if res.extras['shape_window'] and started is None:
+            started = i
+            fitter.normal_prior = np.asarray(s.plane_normal, dtype=np.float64)
+    assert started is not None and started < len(obs) - 2
+    assert any(applied[started + 1:])  # the window begun without the prior finished
+    assert metrics.normal_angle_deg(res.plane_normal, s.plane_normal) < 2.0

@@ -7,8 +7,9 @@ from mirror_pose_ros.types import BodyParams, Camera, Observation
 
 def test_observation_roundtrip():
     rng = np.random.default_rng(0)
-    obs = Observation(real=rng.uniform(0, 100, (25, 3)), mirror=rng.uniform(0, 100, (25, 3)),
-                      image_size=(640, 480))
+    scale = np.array([100.0, 100.0, 1.0])  # pixels, confidence in [0, 1]
+    obs = Observation(real=rng.uniform(0, 1, (25, 3)) * scale,
+                      mirror=rng.uniform(0, 1, (25, 3)) * scale, image_size=(640, 480))
     msg = convert.observation_to_msg(obs, convert.sec_to_stamp(12.25))
     assert len(msg.polygon.points) == 50
     back = convert.msg_to_observation(msg, (640, 480))
@@ -85,3 +86,13 @@ def test_points_splicer_serializes_a_mesh_marker_as_the_middleware_would():
     assert empty.markers[0].points == [] and empty.markers[0].colors[0].a == 0.5
     with pytest.raises(ValueError, match='sentinel'):
         convert.PointsSplicer(MarkerArray(markers=[marker()]), m)
+
+
+def test_stamp_rounding_carries_into_the_seconds():
+    """101.99999999999999 s (100.7 + 1.3) once became 101 s 0 ns, a stamp 1 s early."""
+    stamp = convert.sec_to_stamp(100.7 + 1.3)
+    assert (stamp.sec, stamp.nanosec) == (102, 0)
+    stamp = convert.sec_to_stamp(3.25)
+    assert (stamp.sec, stamp.nanosec) == (3, 250000000)
+    assert convert.stamp_to_sec(convert.sec_to_stamp(1797404682.123456789)) == \
+        pytest.approx(1797404682.123456789, abs=1e-6)

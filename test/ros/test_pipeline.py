@@ -136,16 +136,30 @@ def test_ingestion_survives_bad_keypoint_messages(tmp_path):
         pub.publish(convert.people_to_polygon(
             [np.zeros((25, 3)), scene.mirror_kp2d[8], scene.kp2d[8]],
             convert.sec_to_stamp(t + 1)))  # three people (one empty), reflection first
-        _spin_until(ex, lambda: len(got) >= 5 and len(warnings) >= 4, 15)
+        _spin_until(ex, lambda: len(got) >= 5, 15)
+        # 400 people (10,000 points: pairing them all once blocked the node for 35 s), an
+        # hour ahead of the clock (it once refused every later frame), a confidence of 2.
+        pub.publish(convert.people_to_polygon([scene.kp2d[4]] * 400,
+                                              convert.sec_to_stamp(t + 1.1)))
+        pub.publish(convert.people_to_polygon([scene.kp2d[9], scene.mirror_kp2d[9]],
+                                              convert.sec_to_stamp(time.time() + 3600)))
+        over = scene.kp2d[9].copy()
+        over[0, 2] = 2.0
+        pub.publish(convert.people_to_polygon([over, scene.mirror_kp2d[9]],
+                                              convert.sec_to_stamp(t + 1.2)))
+        pub.publish(convert.people_to_polygon([scene.kp2d[9], scene.mirror_kp2d[9]],
+                                              convert.sec_to_stamp(t + 1.3)))
+        _spin_until(ex, lambda: len(got) >= 6 and len(warnings) >= 7, 15)
         assert proc.poll() is None, 'the node must keep running'
-        # Four good frames and the three-person one pass, in the right roles.
-        assert len(got) == 5
-        last = convert.msg_to_observation(got[-1], (1920, 1080))
+        # Four good frames, the three-person one and the last pass, in the right roles.
+        assert len(got) == 6, warnings
+        last = convert.msg_to_observation(got[-2], (1920, 1080))
         vis = last.real[:, 2] > 0
         assert np.allclose(last.real[vis, :2], scene.kp2d[8][vis, :2], atol=1e-3)
         text = ' | '.join(warnings)
         for expected in ('whole number', 'NaN', 'need the person and the reflection',
-                         'not after the previous'):
+                         'not after the previous', 'more than max_people',
+                         'ahead of the clock', 'confidence'):
             assert expected in text
     finally:
         proc.send_signal(2)
@@ -370,33 +384,6 @@ def fitting_node():
     yield node
     node.destroy_node()
     rclpy.try_shutdown(context=context)
-
-
-def test_fitting_skips_frames_that_are_a_frame_late(fitting_node):
-    """Frames received 10 ms after their stamps are the usual; one that is 100 ms old when
-    its fit would start (90 ms over, > 1.5 x 33 ms: it waited behind a slow fit, or came
-    late) is stale, one 30 ms old is not (20 ms over); a stream of hour-old stamps (a
-    replay) is judged by its own usual lag; skip_stale off never skips. (Stamps are taken
-    from the node's clock just before each call: a stall of the machine between the two
-    must not decide the test.)"""
-    node = fitting_node
-    node.period = 1 / 30
-
-    def stale(age, lag):
-        """Stale? for a frame stamped ``age`` s ago and received ``lag`` s after it."""
-        now = node.get_clock().now().nanoseconds * 1e-9
-        return node._stale(now - age, now - age + lag)
-    assert not any(stale(0.010, 0.010) for _ in range(5))
-    assert not stale(0.030, 0.010)
-    assert stale(0.100, 0.010)   # received on time, waited 90 ms
-    assert stale(0.100, 0.100)   # received 90 ms late
-    node.lags.clear()
-    assert not any(stale(3600.0 - 0.01 * i, 3600.0 - 0.01 * i) for i in range(5))
-    assert stale(3600.2, 3600.2)        # 240 ms over the usual 3599.96 s
-    node.p['stale_frames'] = 12.0       # 400 ms
-    assert not stale(3600.2, 3600.2)
-    node.p['stale_frames'], node.p['skip_stale'] = 1.5, False
-    assert not stale(3600.2, 3600.2)
 
 
 def test_fitting_mesh_marker_holds_the_model_triangles(body_model, fitting_node):

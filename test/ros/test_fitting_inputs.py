@@ -1,0 +1,156 @@
+"""pose_fitting against hostile and odd inputs, in this process (no DDS traffic): each
+case once stopped the stream, crashed the node or was fitted silently."""
+
+import numpy as np
+import pytest
+
+from mirror_pose_ros.fitting.fitter import observations_from_scene
+from mirror_pose_ros.synth.scene import make_scene
+from mirror_pose_ros.types import Camera
+
+SIZE = (1920, 1080)
+
+
+def _warn_level():
+    from mirror_pose_ros.ros import common
+    return common.WARN
+
+
+@pytest.fixture(scope='module')
+def scene(body_model):
+    return make_scene(body_model, np.random.default_rng(11), frames=40, motion='squat')
+
+
+@pytest.fixture
+def node(scene):
+    import rclpy
+    from rclpy.parameter import Parameter
+
+    from mirror_pose_ros.ros import convert
+    from mirror_pose_ros.ros.pose_fitting import PoseFitting
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = PoseFitting(context=context, parameter_overrides=[
+        Parameter('shape_worker', value=False), Parameter('mesh_every', value=0)])
+    node.diags = []
+    node.pub['diag'].publish = lambda m: node.diags.extend(
+        (s.level, s.message) for s in m.status)
+    node.stream = Stream(node, scene)
+    stamp = convert.sec_to_stamp(node.stream.clock())
+    node.on_camera(convert.camera_to_msg(Camera(scene.K), SIZE, stamp))
+    node.on_plane(convert.plane_to_msg(scene.plane_normal, 0.0, stamp))
+    yield node
+    node.destroy_node()
+    rclpy.try_shutdown(context=context)
+
+
+class Stream:
+    """Observations of the scene stamped as a live camera would: 10 ms before they are
+    handed to the node, received 2 ms after the stamp."""
+
+    def __init__(self, node, scene):
+        self.node, self.obs, self.i = node, observations_from_scene(scene), 0
+
+    def clock(self):
+        return self.node.get_clock().now().nanoseconds * 1e-9
+
+    def send(self, stamp=None, kp=None):
+        from mirror_pose_ros.ros import convert
+
+        o = self.obs[self.i % len(self.obs)]
+        self.i += 1
+        stamp = self.clock() - 0.010 if stamp is None else stamp
+        real, mirror = (o.real, o.mirror) if kp is None else kp
+        msg = convert.people_to_polygon([real, mirror], convert.sec_to_stamp(stamp))
+        before = len(self.node.diags)
+        self.node.on_observation(msg, stamp + 0.002)
+        return [m for _, m in self.node.diags[before:]]
+
+    def fitted(self, n):
+        return sum('fitted' in m for _ in range(n) for m in self.send())
+
+
+def test_calibration_twice_with_one_stamp(node):
+    from mirror_pose_ros.ros import convert
+
+    assert node.stream.fitted(3) == 3
+    stamp = node.stream.clock() - 0.3
+    cam = convert.camera_to_msg(Camera(np.array(node.camera.K)), SIZE,
+                                convert.sec_to_stamp(stamp))
+    node.on_camera(cam)
+    node.on_camera(cam)  # the same stamp again: both due at the next frame
+    plane = convert.plane_to_msg(node.normal, 0.0, convert.sec_to_stamp(stamp))
+    node.on_plane(plane)
+    node.on_plane(plane)
+    assert node.stream.fitted(2) == 2
+
+
+def test_one_far_future_stamp_does_not_stop_the_stream(node):
+    assert node.stream.fitted(2) == 2
+    refused = node.stream.send(stamp=node.stream.clock() + 3600.0)
+    assert refused and 'ahead of the clock' in refused[0]
+    assert node.stream.fitted(3) == 3
+
+
+def test_a_1ms_duplicate_does_not_make_every_frame_stale(node):
+    assert node.stream.fitted(3) == 3
+    t = node.stream.clock() - 0.010
+    node.stream.send(stamp=t - 0.001)
+    node.stream.send(stamp=t)
+    assert node.stream.fitted(4) == 4
+
+
+@pytest.mark.parametrize('field,change', [
+    ('focal inf', lambda m: m.k.__setitem__(0, float('inf'))),
+    ('focal 1e30', lambda m: (m.k.__setitem__(0, 1e30), m.k.__setitem__(4, 1e30))),
+    ('K zeros', lambda m: setattr(m, 'k', [0.0] * 9)),
+    ('principal point NaN', lambda m: m.k.__setitem__(2, float('nan'))),
+    ('principal point (0, 0)', lambda m: (m.k.__setitem__(2, 0.0), m.k.__setitem__(5, 0.0))),
+    ('size 0 x 0', lambda m: (setattr(m, 'width', 0), setattr(m, 'height', 0))),
+])
+def test_bad_camera_info_is_refused_and_the_last_good_one_kept(node, field, change):
+    from mirror_pose_ros.ros import convert
+
+    assert node.stream.fitted(2) == 2
+    K = np.array(node.camera.K)
+    msg = convert.camera_to_msg(Camera(K), SIZE, convert.sec_to_stamp(node.stream.clock()))
+    change(msg)
+    node.on_camera(msg)
+    warns = [m for level, m in node.diags if level == _warn_level()]
+    assert warns and 'camera_info ignored: camera_info' in warns[-1], (field, warns)
+    assert node.stream.fitted(3) == 3
+    assert np.allclose(node.camera.K, K)
+
+
+@pytest.mark.parametrize('quaternion', [(float('nan'), 0, 0, 1), (0, 0, 0, float('inf')),
+                                        (0, 0, 0, 0), (0.3, 0, 0, 0.3)])
+def test_bad_plane_quaternions_are_refused_with_a_warning(node, quaternion):
+    from mirror_pose_ros.ros import convert
+
+    normal = np.array(node.normal)
+    msg = convert.plane_to_msg(normal, 0.0, convert.sec_to_stamp(node.stream.clock()))
+    o = msg.pose.orientation
+    o.x, o.y, o.z, o.w = (float(v) for v in quaternion)
+    node.on_plane(msg)
+    level, text = node.diags[-1]
+    assert level == _warn_level()
+    assert text.startswith('mirror/plane ignored: mirror/plane orientation')
+    assert np.allclose(node.normal, normal)
+
+
+@pytest.mark.parametrize('what,edit', [
+    ('confidence 1.5', lambda kp: kp.__setitem__((3, 2), 1.5)),
+    ('confidence -0.2', lambda kp: kp.__setitem__((3, 2), -0.2)),
+    ('x 1e30', lambda kp: kp.__setitem__((4, 0), 1e30)),
+    ('y far below the image', lambda kp: kp.__setitem__((4, 1), 5000.0)),
+])
+def test_out_of_range_keypoints_are_refused_naming_the_field(node, scene, what, edit):
+    assert node.stream.fitted(1) == 1
+    o = observations_from_scene(scene)[0]
+    real = o.real.copy()
+    real[3:5, 2] = 0.9
+    edit(real)
+    refused = node.stream.send(kp=(real, o.mirror))
+    assert refused and refused[0].startswith('observation dropped: keypoints'), refused
+    assert node.stream.fitted(2) == 2
