@@ -246,8 +246,10 @@ def cmd_fit(args):
         source = cap['folder']
         focal = 'no camera_info' if cap['K'] is None else f'focal {cap["K"][0, 0]:.1f} px ' \
             'from its last camera_info'
+        cut = ' (the file was not closed: read to its last complete chunk)' \
+            if cap['truncated'] else ''
         print(f'capture {args.input}: {len(cap["stamps"])} observations '
-              f'({len(cap["skipped"])} skipped), {focal} -> {source}', file=sys.stderr)
+              f'({len(cap["skipped"])} skipped){cut}, {focal} -> {source}', file=sys.stderr)
     model = load_body_model(args.model)
     opts = FitOptions(mode=args.mode, independent=args.frames_independent, resume=args.resume,
                       focal=args.focal, K=_read_K(args.K) if args.K else None,

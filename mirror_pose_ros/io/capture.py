@@ -25,46 +25,80 @@ def _stamp(header):
     return header.stamp.sec + header.stamp.nanosec * 1e-9
 
 
+def _decoded_messages(path, topics):
+    """[(topic, message)] of ``topics`` in a capture, and whether the file was cut short.
+
+    A file closed normally is read through its index. One that was not (the recorder was
+    killed, the power went: no summary, maybe a half-written last chunk) is read from the
+    start record by record, as a non-seeking reader does, up to its last complete record.
+    """
+    import struct
+
+    from mcap.exceptions import McapError
+    from mcap.reader import make_reader, NonSeekingReader
+    from mcap_ros2.decoder import DecoderFactory
+
+    decoders = [DecoderFactory()]
+    try:
+        with open(path, 'rb') as fh:
+            reader = make_reader(fh, decoder_factories=decoders)
+            return [(ch.topic, msg) for _, ch, _, msg in
+                    reader.iter_decoded_messages(topics=topics)], False
+    except (McapError, struct.error, EOFError):
+        pass
+    out = []
+    try:
+        with open(path, 'rb') as fh:
+            reader = NonSeekingReader(fh, decoder_factories=decoders)
+            messages = reader.iter_decoded_messages(topics=topics, log_time_order=False)
+            for _, ch, _, msg in messages:
+                out.append((ch.topic, msg))
+    except (McapError, struct.error, EOFError) as exc:
+        if not out and not _starts_like_mcap(path):
+            raise ValueError(f'{path}: not a readable MCAP file ({exc or type(exc).__name__})'
+                             ) from exc
+        return out, True
+    return out, False
+
+
+def _starts_like_mcap(path):
+    with open(path, 'rb') as fh:
+        return fh.read(8) == b'\x89MCAP0\r\n'
+
+
 def read_capture(path, topic='/observation', camera_topic='/camera_info'):
     """The paired observations and the last camera of a capture.
 
     Returns a dict: ``stamps`` (N,) s, ``real`` and ``mirror`` (N, 25, 3) pixel x, y and
     confidence, in stamp order with duplicate stamps dropped; ``K`` (3, 3) and ``image_size``
     (W, H) from the last camera_info (None when none was recorded); ``skipped`` [(stamp,
-    reason)] for messages that are not a pair of BODY_25 blocks or hold NaN/inf.
+    reason)] for messages that are not a pair of BODY_25 blocks or hold NaN/inf;
+    ``truncated``: the file was not closed (the recorder killed), and was read up to its
+    last complete chunk.
     Raises FileNotFoundError, or ValueError when the file holds no usable observation.
     """
-    from mcap.exceptions import McapError
-    from mcap.reader import make_reader
-    from mcap_ros2.decoder import DecoderFactory
-
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f'{path}: no such capture file')
     by_stamp, skipped, camera = {}, [], None
-    try:
-        with open(path, 'rb') as fh:
-            reader = make_reader(fh, decoder_factories=[DecoderFactory()])
-            for _, channel, _, msg in reader.iter_decoded_messages(
-                    topics=[topic, camera_topic]):
-                if channel.topic == camera_topic:
-                    camera = msg
-                    continue
-                t = _stamp(msg.header)
-                pts = np.array([(p.x, p.y, p.z) for p in msg.polygon.points], dtype=np.float64)
-                if len(pts) != 2 * BODY25:
-                    skipped.append((t, f'{len(pts)} points, not two BODY_25 people'))
-                elif not np.all(np.isfinite(pts)):
-                    skipped.append((t, 'keypoints contain NaN or inf'))
-                elif t in by_stamp:
-                    skipped.append((t, 'duplicate stamp'))
-                else:
-                    by_stamp[t] = pts.reshape(2, BODY25, 3)
-    except McapError as exc:
-        raise ValueError(f'{path}: not a readable MCAP file ({exc})') from exc
+    messages, truncated = _decoded_messages(path, [topic, camera_topic])
+    for name, msg in messages:
+        if name == camera_topic:
+            camera = msg
+            continue
+        t = _stamp(msg.header)
+        pts = np.array([(p.x, p.y, p.z) for p in msg.polygon.points], dtype=np.float64)
+        if len(pts) != 2 * BODY25:
+            skipped.append((t, f'{len(pts)} points, not two BODY_25 people'))
+        elif not np.all(np.isfinite(pts)):
+            skipped.append((t, 'keypoints contain NaN or inf'))
+        elif t in by_stamp:
+            skipped.append((t, 'duplicate stamp'))
+        else:
+            by_stamp[t] = pts.reshape(2, BODY25, 3)
     if not by_stamp:
         raise ValueError(f'{path}: no usable {topic} message (PolygonStamped, two BODY_25 '
-                         'people)')
+                         'people)' + (' (the file is cut short)' if truncated else ''))
     stamps = np.array(sorted(by_stamp))
     pairs = np.stack([by_stamp[t] for t in stamps])  # (N, 2, 25, 3)
     K = size = None
@@ -72,7 +106,7 @@ def read_capture(path, topic='/observation', camera_topic='/camera_info'):
         K = np.asarray(camera.k, dtype=np.float64).reshape(3, 3)
         size = (int(camera.width), int(camera.height))
     return {'stamps': stamps, 'real': pairs[:, 0], 'mirror': pairs[:, 1], 'K': K,
-            'image_size': size, 'skipped': skipped}
+            'image_size': size, 'skipped': skipped, 'truncated': truncated}
 
 
 def capture_to_annotations(path, out_dir, image_size=None, topic='/observation'):

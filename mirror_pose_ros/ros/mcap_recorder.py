@@ -1,7 +1,15 @@
 """mcap_recorder: records topics through raw (serialized) subscriptions into a rosbag2-style
 MCAP file (ros2msg schemas, cdr encoding); closes the file on SIGINT / SIGTERM so every
-message received before the signal is readable."""
+message received before the signal is readable.
 
+Crash safety: the open chunk is written out and the file fsync'ed every ``flush_period_s``
+(1 s) and whenever it reaches ``chunk_size`` bytes (1 MB), so a SIGKILL or a power loss
+loses at most the last second (or megabyte) of messages. Such a file has no summary or
+index; ``mirror-pose fit capture.mcap`` (io/capture.py) reads it up to its last complete
+chunk, as any non-seeking MCAP reader does.
+"""
+
+import os
 import time
 
 from mcap.writer import CompressionType, Writer
@@ -20,10 +28,19 @@ class McapRecorder(Node):
         self.p = common.declare(self, {
             'output': ('capture.mcap', 'MCAP file to write', None),
             'topics': (DEFAULT_TOPICS, 'topics to record (relative names)', None),
+            'flush_period_s': (1.0, 'write out the open chunk and fsync at least this often '
+                               '(the most a SIGKILL or power loss can lose; 0: only at '
+                               'chunk_size)', common.non_negative),
+            'chunk_size': (1024 * 1024, 'bytes of messages per chunk (a full chunk is '
+                           'written out at once)', common.positive),
         })
         self.fh = open(self.p['output'], 'wb')
-        self.writer = Writer(self.fh, compression=CompressionType.ZSTD)
+        self.writer = Writer(self.fh, compression=CompressionType.ZSTD,
+                             chunk_size=self.p['chunk_size'])
         self.writer.start(profile='ros2', library='mirror_pose_ros')
+        self.flushes = 0
+        if self.p['flush_period_s'] > 0:
+            self.flush_timer = self.create_timer(self.p['flush_period_s'], self.flush)
         self.channels, self.counts, self.subs = {}, {}, []
         self.closed = False
         self.pending = {self.resolve_topic_name(t) for t in self.p['topics']}
@@ -60,6 +77,14 @@ class McapRecorder(Node):
         self.writer.add_message(self.channels[topic], log_time=now, data=bytes(data),
                                 publish_time=now, sequence=self.counts[topic])
         self.counts[topic] += 1
+
+    def flush(self):
+        """The open chunk to the file, and the file to the disk."""
+        if self.closed or not any(self.counts.values()):
+            return
+        self.writer.flush()
+        os.fsync(self.fh.fileno())
+        self.flushes += 1
 
     def close(self):
         if not self.closed:

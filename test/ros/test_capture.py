@@ -11,10 +11,11 @@ from mirror_pose_ros.io.annotations import read_folder
 from mirror_pose_ros.io.capture import capture_to_annotations, read_capture
 
 
-def _write_capture(path, scene, extra=()):
+def _write_capture(path, scene, extra=(), flush_every=None):
     """A rosbag2-style MCAP (ros2msg schemas, cdr) of a scene's observations and its camera,
     serialized by rclpy as the recorder receives them; ``extra``: (stamp s, people list)
-    observations written after the scene's (bad or duplicated ones)."""
+    observations written after the scene's (bad or duplicated ones). ``flush_every``: a
+    chunk every this many observations and no summary, as a killed recorder leaves it."""
     from geometry_msgs.msg import PolygonStamped
     from mcap.writer import Writer
     from rclpy.serialization import serialize_message
@@ -24,6 +25,7 @@ def _write_capture(path, scene, extra=()):
     from mirror_pose_ros.ros.msgdefs import message_definition
     from mirror_pose_ros.types import Camera
 
+    ends = []  # file size after each flush
     with open(path, 'wb') as fh:
         writer = Writer(fh)
         writer.start(profile='ros2', library='test')
@@ -47,13 +49,18 @@ def _write_capture(path, scene, extra=()):
                                                   convert.sec_to_stamp(100.1)), 100.1)
         order = list(range(scene.frames))
         order[2], order[3] = order[3], order[2]  # out of order on the wire
-        for t in order:
+        for i, t in enumerate(order):
             stamp = 100.0 + t / 30.0
             put('/observation', convert.people_to_polygon(
                 [scene.kp2d[t], scene.mirror_kp2d[t]], convert.sec_to_stamp(stamp)), stamp)
+            if flush_every and (i + 1) % flush_every == 0:
+                writer.flush()
+                ends.append(fh.tell())
         for stamp, people in extra:
             put('/observation', convert.people_to_polygon(
                 people, convert.sec_to_stamp(stamp)), stamp)
+        if flush_every:
+            return path, ends
         writer.finish()
     return path
 
@@ -95,6 +102,28 @@ def test_capture_to_annotations_round_trip(tmp_path, scene):
         np.testing.assert_allclose(fr.K, scene.K)
     stamp = json.load(open(cap['folder'] / '000007.json'))['stamp']
     assert stamp == pytest.approx(100.0 + 7 / 30.0, abs=1e-6)
+
+
+def test_a_capture_cut_short_is_read_to_its_last_complete_chunk(tmp_path, scene):
+    """A recorder killed mid-chunk leaves no summary or index and a half-written last chunk:
+    the seeking reader (and so rosbags) reads nothing; the capture reader recovers every
+    complete chunk."""
+    from mcap.reader import make_reader
+
+    # Chunks of 5 observations: 10 of the 12 written when the recorder was killed.
+    path, ends = _write_capture(tmp_path / 'killed.mcap', scene, flush_every=5)
+    with pytest.raises(Exception):
+        with open(path, 'rb') as fh:
+            list(make_reader(fh).iter_messages())
+    cap = read_capture(path)
+    assert cap['truncated'] and len(cap['stamps']) == 10
+    data = path.read_bytes()
+    path.write_bytes(data[:(ends[0] + ends[1]) // 2])  # the second chunk half written
+    cap = read_capture(path)
+    assert cap['truncated'] and len(cap['stamps']) == 5
+    np.testing.assert_allclose(cap['real'][:2], scene.kp2d[:2], atol=1e-4)
+    whole = read_capture(_write_capture(tmp_path / 'whole.mcap', scene))
+    assert not whole['truncated'] and len(whole['stamps']) == 12
 
 
 def test_read_capture_errors(tmp_path):
