@@ -8,7 +8,6 @@ so that ``--resume`` continues exactly where an interrupted run stopped.
 """
 
 import logging
-import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,6 +16,7 @@ from typing import Optional
 import numpy as np
 import torch
 
+from mirror_pose_ros.fitting import checkpoint as checkpoints
 from mirror_pose_ros.fitting.fitter import MirrorFitter, prefers_reverse
 from mirror_pose_ros.geometry import intrinsics as intr
 from mirror_pose_ros.geometry.calibration import calibrate, pairs_from_frames
@@ -150,7 +150,7 @@ def fit_folder(input_dir, out_dir, model, opts, progress=True):
     cost = {'forward': {}, 'backward': {}}
     pending = {}
     if opts.resume and ckpt.is_file():
-        saved = torch.load(ckpt, weights_only=False)
+        saved = _load_checkpoint(ckpt)
         betas, phase = saved.get('betas'), saved.get('phase', 'forward')
         if betas is not None:
             fitter.set_shape(betas)
@@ -198,11 +198,11 @@ def fit_folder(input_dir, out_dir, model, opts, progress=True):
                               'pass': phase}
 
     def checkpoint():
-        _atomic_torch_save(ckpt, {'stream': fitter.stream_state(),
-                                  'per_frame': list(per_frame.values()), 'done': sorted(done),
-                                  'done_back': sorted(done_back), 'skipped': skipped,
-                                  'phase': phase, 'betas': betas, 'cost': cost,
-                                  'pending': pending})
+        checkpoints.save(ckpt, {'stream': fitter.stream_state(),
+                                'per_frame': list(per_frame.values()), 'done': sorted(done),
+                                'done_back': sorted(done_back), 'skipped': skipped,
+                                'phase': phase, 'betas': betas, 'cost': cost,
+                                'pending': pending})
 
     index = {fr.name: i for i, fr in enumerate(order)}
 
@@ -320,13 +320,12 @@ def _summary(frames, read_errors, per_frame, skipped, camera, fitter, cal, fitte
     }
 
 
-def _atomic_torch_save(path, obj):
-    """torch.save through a temporary file, then rename; an interrupt while writing
-    (Ctrl-C) removes the half-written file and leaves the previous checkpoint whole."""
-    tmp = Path(str(path) + '.tmp')
-    try:
-        torch.save(obj, tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+def _load_checkpoint(path):
+    """The checkpoint's state, its keys checked (CheckpointError names what is missing)."""
+    saved = checkpoints.load(path)
+    need = ('stream', 'per_frame', 'done', 'skipped')
+    if not isinstance(saved, dict) or any(k not in saved for k in need):
+        raise checkpoints.CheckpointError(
+            f'{path}: checkpoint lacks {[k for k in need if k not in (saved or {})]}; '
+            'delete it or run without --resume')
+    return saved

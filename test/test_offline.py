@@ -1,6 +1,7 @@
 """`mirror-pose fit / export-dataset / render` on synthetic clips written by the generator."""
 
 import json
+import shutil
 import signal
 import subprocess
 import sys
@@ -16,6 +17,7 @@ from mirror_pose_ros.body import keypoints as kpfmt
 from mirror_pose_ros.eval import metrics
 from mirror_pose_ros.eval.bench import normal_prior_for, run_method
 from mirror_pose_ros.export import export_dataset
+from mirror_pose_ros.fitting import checkpoint as checkpoints
 from mirror_pose_ros.io.results import params_from_easymocap
 from mirror_pose_ros.offline import fit_folder, FitOptions
 from mirror_pose_ros.render.run import render_run
@@ -157,7 +159,7 @@ def test_interrupt_and_resume_give_the_same_outputs(clip, tmp_path):
     # but the last (the signal may land between a frame's files and its checkpoint: the
     # resumed run fits that frame again).
     assert proc.returncode == 130, 'the run should have been interrupted part-way'
-    saved = torch.load(out / '.checkpoint.pt', weights_only=False)
+    saved = checkpoints.load(out / '.checkpoint.pt')
     assert 3 <= len(saved['done']) + len(saved['done_back']) < 2 * FRAMES
     assert not list(out.rglob('*.tmp'))  # no half-written file
     subprocess.run(cmd + ['--resume'], check=True, capture_output=True, timeout=300)
@@ -221,7 +223,7 @@ def test_resume_inside_the_reverse_pass_gives_the_same_outputs(body_model, clip,
     out = tmp_path / 'resumed'
     with pytest.raises(KeyboardInterrupt):
         fit_folder(annots, out, body_model, FitOptions(), progress=False)
-    saved = torch.load(out / '.checkpoint.pt', weights_only=False)
+    saved = checkpoints.load(out / '.checkpoint.pt')
     assert saved['phase'] == 'backward' and len(saved['done_back']) == 3
     monkeypatch.setattr(fitter_mod.MirrorFitter, 'fit_frame', real_fit)
     summary = fit_folder(annots, out, body_model, FitOptions(resume=True), progress=False)
@@ -232,17 +234,80 @@ def test_resume_inside_the_reverse_pass_gives_the_same_outputs(body_model, clip,
 
 
 def test_checkpoint_write_interrupted_leaves_the_previous_one_whole(tmp_path, monkeypatch):
-    from mirror_pose_ros import offline
     path = tmp_path / '.checkpoint.pt'
-    offline._atomic_torch_save(path, {'done': ['000000']})
+    checkpoints.save(path, {'done': ['000000']})
     real_save = torch.save
 
     def interrupted(obj, f):
         open(f, 'wb').write(b'half')  # a partial write, then Ctrl-C
         raise KeyboardInterrupt
-    monkeypatch.setattr(offline.torch, 'save', interrupted)
+    monkeypatch.setattr(checkpoints.torch, 'save', interrupted)
     with pytest.raises(KeyboardInterrupt):
-        offline._atomic_torch_save(path, {'done': ['000000', '000001']})
-    monkeypatch.setattr(offline.torch, 'save', real_save)
+        checkpoints.save(path, {'done': ['000000', '000001']})
+    monkeypatch.setattr(checkpoints.torch, 'save', real_save)
     assert not list(tmp_path.glob('*.tmp'))
-    assert torch.load(path, weights_only=False) == {'done': ['000000']}
+    assert checkpoints.load(path) == {'done': ['000000']}
+
+
+class _RunsCode:
+    def __init__(self, path):
+        self.path = path
+
+    def __reduce__(self):
+        import os
+        return os.system, (f'touch {self.path}',)
+
+
+@pytest.mark.parametrize('content', ['crafted', 'truncated', 'garbage', 'foreign', 'keys'])
+def test_resume_refuses_a_bad_checkpoint_in_one_line(clip, run, tmp_path, content):
+    """A crafted checkpoint (torch.save of an object whose unpickling runs a command) is
+    refused and runs nothing; corrupt or foreign ones are one line naming the file, exit 2
+    (they were an UnpicklingError / EOFError / KeyError traceback)."""
+    _, annots = clip
+    out_ref, _ = run
+    out = tmp_path / 'out'
+    shutil.copytree(out_ref, out)
+    ckpt, marker = out / '.checkpoint.pt', tmp_path / 'ran'
+    if content == 'crafted':
+        torch.save({'stream': _RunsCode(marker)}, ckpt)
+    elif content == 'truncated':
+        ckpt.write_bytes((out_ref / '.checkpoint.pt').read_bytes()[:100])
+    elif content == 'garbage':
+        ckpt.write_bytes(b'\x00' * 64)
+    elif content == 'foreign':
+        torch.save({'weights': torch.zeros(3)}, ckpt)
+    else:
+        checkpoints.save(ckpt, {'done': []})
+    cmd = [sys.executable, '-m', 'mirror_pose_ros.cli', 'fit', str(annots), '--out', str(out),
+           '--resume', '--quiet']
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 2 and not marker.exists()
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and 'Traceback' not in res.stderr, res.stderr
+    assert str(ckpt) in lines[0] and 'without --resume' in lines[0]
+
+
+def test_fit_skips_malformed_files_names_them_and_goes_on(clip, tmp_path):
+    """Malformed files among good ones: each skipped with its file and field in the
+    summary, the rest fitted (each once ended the run in a traceback)."""
+    _, annots = clip
+    folder = tmp_path / 'annots'
+    shutil.copytree(annots, folder)
+    names = sorted(p.name for p in folder.glob('*.json'))
+    bad = {names[2]: '{"annots": 5}',
+           names[5]: '{"width": null, "height": 1080, "annots": []}',
+           names[7]: json.dumps({'annots': [{'personID': 0, 'keypoints': [['1', 2, 0.5]] * 25}]})}
+    for name, text in bad.items():
+        (folder / name).write_text(text)
+    out = tmp_path / 'out'
+    res = subprocess.run([sys.executable, '-m', 'mirror_pose_ros.cli', 'fit', str(folder),
+                          '--out', str(out), '--quiet', '--forward-only'],
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    summary = json.load(open(out / 'summary.json'))
+    assert summary['frames_fitted'] == FRAMES - 3 and summary['frames_total'] == FRAMES
+    reasons = {s['frame']: s['reason'] for s in summary['skipped']}
+    assert set(reasons) == {Path(n).stem for n in bad}
+    assert 'annots: expected a list' in reasons[Path(names[2]).stem]
+    assert 'width: expected an integer' in reasons[Path(names[5]).stem]
+    assert "keypoints: expected numbers, found str '1'" in reasons[Path(names[7]).stem]

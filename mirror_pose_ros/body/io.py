@@ -8,6 +8,7 @@
 * the embedded Anny-derived model (``data/anny_smpl.npz``, see NOTICE).
 """
 
+import _compat_pickle
 import io as _io
 import os
 import pickle
@@ -77,14 +78,36 @@ def _stub_to_array(obj):
     return obj
 
 
+# What an SMPL pickle may name besides chumpy and scipy.sparse (stubbed): numpy arrays,
+# dtypes and scalars, and the reconstructor Python 2 pickles use for new-style objects.
+_ALLOWED = {
+    ('numpy.core.multiarray', '_reconstruct'), ('numpy._core.multiarray', '_reconstruct'),
+    ('numpy.core.multiarray', 'scalar'), ('numpy._core.multiarray', 'scalar'),
+    ('numpy', 'ndarray'), ('numpy', 'dtype'), ('copyreg', '_reconstructor'),
+    ('builtins', 'object'), ('builtins', 'set'), ('builtins', 'frozenset'),
+    ('_codecs', 'encode'),  # protocol-2 bytes: encode(str, latin1)
+}
+
+
 class _SMPLUnpickler(pickle.Unpickler):
+    """An allow-list unpickler: chumpy and scipy.sparse objects become inert stubs, numpy
+    arrays load as usual, and every other class or function a pickle names is refused
+    (a crafted file cannot run code: pickle calls what find_class returns)."""
+
     def find_class(self, module, name):
-        if module.startswith('chumpy'):
+        if module == 'chumpy' or module.startswith('chumpy.'):
             return type('Ch', (_Stub,), {'kind': 'ch'})
         if module.startswith('scipy.sparse'):
             kind = 'csc' if 'csc' in name else 'csr' if 'csr' in name else name
             return type(name, (_Stub,), {'kind': kind})
-        return super().find_class(module, name)
+        # Python 2 names (copy_reg, __builtin__) as the default find_class maps them
+        key = _compat_pickle.NAME_MAPPING.get((module, name))
+        module, name = key if key else (_compat_pickle.IMPORT_MAPPING.get(module, module),
+                                        name)
+        if (module, name) in _ALLOWED:
+            return super().find_class(module, name)
+        raise pickle.UnpicklingError(f'refused to load {module}.{name} (not part of an '
+                                     'SMPL model file)')
 
 
 def read_smpl_file(path):

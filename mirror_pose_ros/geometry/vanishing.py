@@ -172,15 +172,17 @@ def estimate_vanishing_point(a, b, weights=None, threshold_px=6.0, iterations=50
                              .sum(1) for part in np.array_split(hyp, -(-len(hyp) // 64))])
     best_v = hyp[int(np.argmax(scores))]  # the first best, as the scan in order would
     inl = segment_errors(au, bu, best_v) < threshold_px
-    if inl.sum() >= 2:
-        v = _weighted_vp(au[inl], bu[inl], wu[inl])
-        v = refine(au[inl], bu[inl], wu[inl], v)
-    else:
-        v = best_v
+    if inl.sum() < 2:
+        # (the two segments that made best_v are not within threshold_px of it: nearly
+        # parallel segments whose meeting point is far off and ill-conditioned)
+        raise ValueError(f'no two of the {n} segments agree on a vanishing point within '
+                         f'{threshold_px:g} px')
+    v = refine(au[inl], bu[inl], wu[inl], _weighted_vp(au[inl], bu[inl], wu[inl]))
     for _ in range(2):  # re-select inliers around the refined point
-        inl = segment_errors(au, bu, v) < threshold_px
-        if inl.sum() < 2:
+        again = segment_errors(au, bu, v) < threshold_px
+        if again.sum() < 2:  # the refined point lost its support: keep the last set
             break
+        inl = again
         v = refine(au[inl], bu[inl], wu[inl], _weighted_vp(au[inl], bu[inl], wu[inl]))
     err = segment_errors(au, bu, v)
     inliers = np.zeros(len(a), dtype=bool)

@@ -20,6 +20,7 @@ from typing import List, Optional
 import numpy as np
 
 from mirror_pose_ros.body import keypoints as kpfmt
+from mirror_pose_ros.validation import check_camera, check_keypoints, InputError
 
 # OpenPose COCO-18 order -> BODY_25 names.
 COCO18 = ['nose', 'neck', 'right_shoulder', 'right_elbow', 'right_wrist', 'left_shoulder',
@@ -53,9 +54,56 @@ class Frame:
     extras: dict = field(default_factory=dict)
 
 
+def _numbers(value, where):
+    """A float64 array of a JSON value that must hold numbers only (nested lists of them):
+    strings, booleans, objects and nulls are refused, naming ``where``."""
+    stack = [value]
+    while stack:
+        v = stack.pop()
+        if isinstance(v, list):
+            stack.extend(v)
+        elif isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise AnnotationError(f'{where}: expected numbers, found {type(v).__name__} '
+                                  f'{str(v)[:20]!r}')
+    try:
+        return np.asarray(value, dtype=np.float64)
+    except ValueError as exc:  # ragged lists
+        raise AnnotationError(f'{where}: not a regular array of numbers ({exc})') from None
+
+
+def _integer(value, where, minimum=None):
+    """A JSON integer (1.0 is accepted, "1" and true are not), at least ``minimum``."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or \
+            not float(value).is_integer():
+        raise AnnotationError(f'{where}: expected an integer, found '
+                              f'{type(value).__name__} {str(value)[:20]!r}')
+    if minimum is not None and value < minimum:
+        raise AnnotationError(f'{where}: {int(value)} is below {minimum}')
+    return int(value)
+
+
+def _person_id(value, where):
+    """personID: an integer (negative or null: no id)."""
+    if value is None:
+        return None
+    if isinstance(value, list) and len(value) <= 1:  # OpenPose writes [id] or [-1]
+        return _person_id(value[0], where) if value else None
+    pid = _integer(value, where)
+    return None if pid < 0 else pid
+
+
+def _list(value, where):
+    if value is None:
+        return []
+    if not isinstance(value, list):
+        raise AnnotationError(f'{where}: expected a list, found {type(value).__name__}')
+    return value
+
+
 def to_body25(flat_or_array, where):
     """BODY_25 (25, 3) from BODY_25, COCO-18 or COCO-17 keypoints (flat or (K, 3))."""
-    arr = np.asarray(flat_or_array, dtype=np.float64)
+    arr = flat_or_array if isinstance(flat_or_array, np.ndarray) else \
+        _numbers(flat_or_array, f'{where} keypoints')
     if arr.ndim == 1:
         if arr.size % 3:
             raise AnnotationError(f'{where}: keypoint list length {arr.size} is not a '
@@ -63,8 +111,10 @@ def to_body25(flat_or_array, where):
         arr = arr.reshape(-1, 3)
     if arr.ndim != 2 or arr.shape[1] != 3:
         raise AnnotationError(f'{where}: keypoints must be (K, 3), got {arr.shape}')
-    if not np.all(np.isfinite(arr)):
-        raise AnnotationError(f'{where}: keypoints contain NaN or inf')
+    try:
+        check_keypoints(arr)
+    except InputError as exc:
+        raise AnnotationError(f'{where} {exc}') from None
     k = arr.shape[0]
     if k == 25:
         return arr
@@ -99,39 +149,43 @@ def read_frame(path):
         raise AnnotationError(f'{path}: expected a JSON object')
     people = []
     if 'annots' in data:
-        for i, ann in enumerate(data['annots'] or []):
-            if 'keypoints' not in ann:
-                raise AnnotationError(f'{path}: annots[{i}] has no keypoints')
-            pid = ann.get('personID', ann.get('id'))
-            people.append(Person(to_body25(ann['keypoints'], f'{path} annots[{i}]'),
-                                 None if pid is None or int(pid) < 0 else int(pid)))
+        key, kp_key, id_keys = 'annots', 'keypoints', ('personID', 'id')
     elif 'people' in data:
-        for i, p in enumerate(data['people'] or []):
-            if 'pose_keypoints_2d' not in p:
-                raise AnnotationError(f'{path}: people[{i}] has no pose_keypoints_2d')
-            pid = p.get('person_id')
-            if isinstance(pid, list):
-                pid = pid[0] if pid else None
-            people.append(Person(to_body25(p['pose_keypoints_2d'], f'{path} people[{i}]'),
-                                 None if pid is None or int(pid) < 0 else int(pid)))
+        key, kp_key, id_keys = 'people', 'pose_keypoints_2d', ('person_id',)
     else:
         raise AnnotationError(f'{path}: neither EasyMocap "annots" nor OpenPose "people"')
+    for i, ann in enumerate(_list(data[key], f'{path}: {key}')):
+        where = f'{path}: {key}[{i}]'
+        if not isinstance(ann, dict) or kp_key not in ann:
+            raise AnnotationError(f'{where} has no {kp_key}')
+        pid = _person_id(next((ann[k] for k in id_keys if k in ann), None),
+                         f'{where} {id_keys[0]}')
+        people.append(Person(to_body25(ann[kp_key], where), pid))
     size = None
-    if 'width' in data and 'height' in data:
-        size = (int(data['width']), int(data['height']))
-    K = np.asarray(data['K'], dtype=np.float64) if data.get('K') is not None else None
+    if 'width' in data or 'height' in data:
+        size = (_integer(data.get('width'), f'{path}: width', 1),
+                _integer(data.get('height'), f'{path}: height', 1))
+    K = _numbers(data['K'], f'{path}: K') if data.get('K') is not None else None
     if K is not None and K.shape != (3, 3):
         raise AnnotationError(f'{path}: K must be 3 x 3, got {K.shape}')
+    if K is not None and size is not None:
+        try:
+            check_camera(K, size, 'K')
+        except InputError as exc:
+            raise AnnotationError(f'{path}: {exc}') from None
     lines = data.get('vanish_line')
     if lines is not None:
         try:
-            lines = [np.asarray(group, dtype=np.float64).reshape(-1, 2, 3) if len(group) else
-                     np.zeros((0, 2, 3)) for group in lines]
+            lines = [_numbers(group, f'{path}: vanish_line').reshape(-1, 2, 3) if len(group)
+                     else np.zeros((0, 2, 3)) for group in _list(lines, f'{path}: vanish_line')]
         except (ValueError, TypeError) as exc:
+            if isinstance(exc, AnnotationError):
+                raise
             raise AnnotationError(f'{path}: vanish_line must be lists of [[x, y, c], '
                                   f'[x, y, c]] segments ({exc})') from exc
+    image = data.get('filename')
     return Frame(name=path.stem, path=str(path), image_size=size, people=people,
-                 image=data.get('filename'), K=K, vanish_lines=lines)
+                 image=image if isinstance(image, str) else None, K=K, vanish_lines=lines)
 
 
 def list_annotation_files(folder):

@@ -169,3 +169,32 @@ def test_embedded_model_loads_in_smplx_unchanged(tmp_path, body_model):
         out = body_model(**p, return_vertices=True)
     assert (out.vertices - ref_v).abs().max() < 1e-5
     assert (out.joints - ref_j).abs().max() < 1e-5
+
+
+class _RunsCode:
+    """A pickle payload that calls a function on load (pickle's classic code execution)."""
+
+    def __init__(self, func, arg):
+        self.func, self.arg = func, arg
+
+    def __reduce__(self):
+        return self.func, (self.arg,)
+
+
+@pytest.mark.parametrize('payload', ['os.system', 'builtins.exec', 'nested'])
+def test_a_crafted_model_pickle_is_refused_and_runs_no_code(tmp_path, arrays, payload):
+    import os
+
+    marker = tmp_path / 'ran'
+    if payload == 'os.system':
+        evil = _RunsCode(os.system, f'touch {marker}')
+    elif payload == 'builtins.exec':
+        evil = _RunsCode(exec, f'open({str(marker)!r}, "w").close()')
+    else:  # hidden among real arrays, as one more key of a valid model
+        evil = dict(arrays, extra=_RunsCode(os.system, f'touch {marker}'))
+    path = tmp_path / 'SMPL_EVIL.pkl'
+    with open(path, 'wb') as fh:
+        pickle.dump(evil, fh, protocol=2)
+    with pytest.raises(ModelFileError, match='refused to load'):
+        read_smpl_file(path)
+    assert not marker.exists()

@@ -94,3 +94,20 @@ def test_calibrate_cli_writes_the_documented_json(clip, tmp_path):
         assert key in data
     assert len(data['v0']) == 3 and np.array(data['K']).shape == (3, 3)
     assert set(data['roles']['000000']) >= {'real', 'mirror'}
+
+
+def test_calibrate_the_seed_3_squat_clip(body_model, tmp_path):
+    """`mirror-pose synth DIR --seed 3 --frames 30 --motion squat` then `calibrate`/`fit`
+    once died with ZeroDivisionError: a vanishing point's refinement left no inlier. Its
+    edges give the focal within 2% (1427 vs 1445 px when written)."""
+    from mirror_pose_ros.io.annotations import read_folder
+    from mirror_pose_ros.synth.scene import make_scene, NoiseConfig
+    from mirror_pose_ros.synth.write import write_scene
+
+    rng = np.random.default_rng(3)
+    scene = make_scene(body_model, rng, frames=30, motion='squat',
+                       noise=NoiseConfig().scaled(1.0))
+    frames, _ = read_folder(write_scene(scene, tmp_path))
+    cal = calibrate(frames, scene.image_size)
+    assert cal.v0 is not None and cal.focal_source == 'edges'
+    assert abs(cal.focal_px - scene.K[0, 0]) < 0.02 * scene.K[0, 0]

@@ -9,13 +9,14 @@ from mirror_pose_ros.io.annotations import AnnotationError, read_folder, read_fr
 
 
 def test_easymocap_roundtrip(tmp_path):
-    kp = np.random.default_rng(0).uniform(0, 500, (25, 3))
+    kp = np.random.default_rng(0).uniform(0, 1, (25, 3)) * [500, 400, 0.5]
+    K = np.array([[700.0, 0, 320], [0, 700, 240], [0, 0, 1]])
     write_easymocap_frame(tmp_path / '000003.json', 'images/000003.jpg', (640, 480),
-                          [(0, kp), (1, kp + 1)], K=np.eye(3))
+                          [(0, kp), (1, kp + 0.1)], K=K)
     fr = read_frame(tmp_path / '000003.json')
     assert fr.name == '000003' and fr.image_size == (640, 480) and fr.image.endswith('.jpg')
     assert [p.person_id for p in fr.people] == [0, 1]
-    assert np.allclose(fr.people[0].keypoints, kp, atol=1e-3) and np.allclose(fr.K, np.eye(3))
+    assert np.allclose(fr.people[0].keypoints, kp, atol=1e-3) and np.allclose(fr.K, K)
     assert not list(tmp_path.glob('*.tmp'))  # atomic write left nothing behind
 
 
@@ -40,7 +41,24 @@ def test_openpose_coco18_and_coco17_are_converted(tmp_path):
     ('{"foo": 1}', 'neither EasyMocap'),
     ('{"annots": [{"personID": 0}]}', 'has no keypoints'),
     ('{"people": [{"pose_keypoints_2d": [1, 2, 3, 4]}]}', 'not a multiple of 3'),
-    ('{"people": [{"pose_keypoints_2d": [1, 2, 3]}]}', '1 keypoints per person'),
+    ('{"people": [{"pose_keypoints_2d": [1, 2, 0.3]}]}', '1 keypoints per person'),
+    # each once a traceback or an unnamed 'could not convert string to float'
+    ('{"annots": 5}', 'annots: expected a list, found int'),
+    ('{"annots": [5]}', r'annots\[0\] has no keypoints'),
+    ('{"width": null, "height": 10, "annots": []}', 'width: expected an integer'),
+    ('{"width": 0, "height": 10, "annots": []}', 'width: 0 is below 1'),
+    ('{"annots": [{"keypoints": "1, 2, 3"}]}', r'annots\[0\] keypoints: expected numbers'),
+    ('{"annots": [{"keypoints": [["1", 2, 0.5]]}]}', "found str '1'"),
+    ('{"annots": [{"keypoints": [[1, 2, 0.5], [1, 2]]}]}', 'not a regular array'),
+    ('{"annots": [{"keypoints": [[1, 2, 7.0]]}]}', 'confidence: values in'),
+    ('{"annots": [{"personID": "zero", "keypoints": [[1, 2, 0.5]]}]}',
+     r'annots\[0\] personID: expected an integer, found str'),
+    ('{"annots": [{"personID": true, "keypoints": [[1, 2, 0.5]]}]}', 'found bool'),
+    ('{"annots": [], "K": [["a", 0, 0], [0, 1, 0], [0, 0, 1]]}', 'K: expected numbers'),
+    ('{"annots": [], "K": [1, 2, 3]}', r'K must be 3 x 3'),
+    ('{"annots": [], "width": 640, "height": 480, "K": [[1, 0, 0], [0, 1, 0], [0, 0, 1]]}',
+     'K fx: focal 1 px outside'),
+    ('{"annots": [], "vanish_line": 3}', 'vanish_line: expected a list'),
 ])
 def test_bad_files_name_the_file_and_the_problem(tmp_path, content, message):
     path = tmp_path / 'bad.json'
@@ -53,8 +71,10 @@ def test_bad_files_name_the_file_and_the_problem(tmp_path, content, message):
 def test_folder_reader_skips_bad_files_and_counts_them(tmp_path):
     write_easymocap_frame(tmp_path / '000000.json', 'x.jpg', (10, 10), [(0, np.ones((25, 3)))])
     (tmp_path / '000001.json').write_text('{broken')
+    (tmp_path / '000002.json').write_text('{"annots": [{"keypoints": "x"}]}')
     frames, errors = read_folder(tmp_path)
-    assert len(frames) == 1 and len(errors) == 1 and errors[0]['frame'] == '000001'
+    assert len(frames) == 1 and [e['frame'] for e in errors] == ['000001', '000002']
+    assert 'keypoints: expected numbers' in errors[1]['reason']
     with pytest.raises(AnnotationError, match='no .json'):
         read_folder(_empty(tmp_path))
 
