@@ -27,8 +27,6 @@ SIZE = (1920, 1080)
 def _kinds(rng, scene):
     """name -> (topic, builder(stamp) -> message)."""
     from geometry_msgs.msg import Point32, Polygon, PolygonStamped
-    from sensor_msgs.msg import CameraInfo
-
     from mirror_pose_ros.ros import convert
     from mirror_pose_ros.types import Camera
 

@@ -71,7 +71,7 @@ def run_method(model, scene, row, normal_prior):
 
 def summarize(row, per_scene):
     """Metrics of one row over all scenes: per_scene = [(scene, results, seconds)]."""
-    errs = {k: [] for k in ('mpjpe', 'pa', 'mrpe', 'mrpe_s', 'reproj')}
+    errs = {k: [] for k in ('mpjpe', 'pa', 'n', 'mrpe', 'mrpe_s', 'reproj')}
     normals, frames, seconds, skipped, warm_ms = [], 0, 0.0, 0, []
     for scene, results, secs in per_scene:
         ok = [i for i, r in enumerate(results) if r is not None]
@@ -85,6 +85,7 @@ def summarize(row, per_scene):
         gt = scene.kp3d[ok]
         errs['mpjpe'].append(metrics.mpjpe(pred, gt))
         errs['pa'].append(metrics.pa_mpjpe(pred, gt))
+        errs['n'].append(metrics.n_mpjpe(pred, gt))  # one scale per sequence
         errs['mrpe'].append(metrics.mrpe(pred, gt))
         errs['mrpe_s'].append(metrics.scale_aligned_mrpe(pred, gt))  # one scale per sequence
         errs['reproj'].append([results[i].reproj_px_real for i in ok])
@@ -96,7 +97,8 @@ def summarize(row, per_scene):
         return float(np.mean(np.concatenate(errs[key]))) if errs[key] else float('nan')
 
     return {'method': row, 'frames': frames, 'frames_skipped': skipped,
-            'mpjpe_mm': mean('mpjpe'), 'pa_mpjpe_mm': mean('pa'), 'mrpe_mm': mean('mrpe'),
+            'mpjpe_mm': mean('mpjpe'), 'pa_mpjpe_mm': mean('pa'), 'n_mpjpe_mm': mean('n'),
+            'mrpe_mm': mean('mrpe'),
             'mrpe_scaled_mm': mean('mrpe_s'),
             'normal_err_deg': float(np.mean(normals)) if normals else None,
             'reproj_px': float(np.median(np.concatenate(errs['reproj']))) if errs['reproj']
@@ -142,13 +144,13 @@ def format_table(report):
     def f(x, fmt='{:8.1f}'):
         return '     n/a' if x is None or (isinstance(x, float) and np.isnan(x)) else \
             fmt.format(x)
-    lines = [f'{"method":<20}{"frames":>7}{"MPJPE":>8}{"PA-MPJPE":>9}{"MRPE":>8}'
+    lines = [f'{"method":<20}{"frames":>7}{"MPJPE":>8}{"PA-MPJPE":>9}{"N-MPJPE":>8}{"MRPE":>8}'
              f'{"MRPE-s":>8}{"normal":>8}{"reproj":>8}{"ms/frame":>9}{"warm ms":>9}',
-             f'{"":<20}{"":>7}{"mm":>8}{"mm":>9}{"mm":>8}{"mm":>8}{"deg":>8}{"px":>8}{"":>9}'
-             f'{"":>9}']
+             f'{"":<20}{"":>7}{"mm":>8}{"mm":>9}{"mm":>8}{"mm":>8}{"mm":>8}{"deg":>8}{"px":>8}'
+             f'{"":>9}{"":>9}']
     for r in report['rows']:
         lines.append(f'{r["method"]:<20}{r["frames"]:>7d}{f(r["mpjpe_mm"])}'
-                     f'{f(r["pa_mpjpe_mm"], "{:9.1f}")}{f(r["mrpe_mm"])}'
+                     f'{f(r["pa_mpjpe_mm"], "{:9.1f}")}{f(r["n_mpjpe_mm"])}{f(r["mrpe_mm"])}'
                      f'{f(r["mrpe_scaled_mm"])}{f(r["normal_err_deg"], "{:8.2f}")}'
                      f'{f(r["reproj_px"])}{f(r["ms_per_frame"], "{:9.1f}")}'
                      f'{f(r["ms_per_frame_after_first"], "{:9.1f}")}')

@@ -36,6 +36,20 @@ def mpjpe(pred, gt):
     return 1000.0 * np.linalg.norm(p - g, axis=-1).mean(-1)
 
 
+def n_mpjpe(pred, gt):
+    """MPJPE after one least-squares scale of the root-aligned joints for the whole sequence.
+
+    Stature is not observable from the images, so a wrong guess scales every joint offset
+    of a clip alike; one scale per sequence (not per frame, unlike PA-MPJPE's) removes that
+    and keeps everything else. (T, 25, 3) -> (T,) mm.
+    """
+    pred, gt = _check(pred, gt)
+    p = body15(pred) - root_of(pred)[..., None, :]
+    g = body15(gt) - root_of(gt)[..., None, :]
+    s = float((p * g).sum() / max((p * p).sum(), 1e-12))
+    return 1000.0 * np.linalg.norm(s * p - g, axis=-1).mean(-1)
+
+
 def procrustes_align(pred, gt):
     """Similarity transform (s, R, t) of pred onto gt, applied. (N, 3) x2 -> (N, 3)."""
     mp, mg = pred.mean(0), gt.mean(0)

@@ -42,6 +42,22 @@ def test_scale_aligned_mrpe_removes_one_global_scale():
     assert np.allclose(metrics.scale_aligned_mrpe(pred, gt), 0.0, atol=1e-9)
 
 
+def test_n_mpjpe_removes_one_scale_per_sequence_not_per_frame():
+    gt = _pose(4, frames=4)
+    pred = 0.9 * gt + [0.1, 0.0, 0.2]  # a short stature guess: every offset 10% shorter
+    assert metrics.mpjpe(pred, gt).mean() > 20.0
+    assert np.allclose(metrics.n_mpjpe(pred, gt), 0.0, atol=1e-9)
+    # Two frames at different scales: one scale cannot fit both. By hand: root-aligned
+    # offsets p and 2p against g = p give s = (1 + 2) / (1 + 4) = 0.6: errors 0.4 and 0.2
+    # of the mean offset length.
+    one = gt[:1]
+    pred2 = np.concatenate([one, 2.0 * one - metrics.root_of(one)[:, None, :]])
+    gt2 = np.concatenate([one, one])
+    lengths = 1000.0 * np.linalg.norm(metrics.body15(one) - metrics.root_of(one)[:, None, :],
+                                      axis=-1).mean()
+    assert np.allclose(metrics.n_mpjpe(pred2, gt2), [0.4 * lengths, 0.2 * lengths])
+
+
 def test_normal_angle_and_offset():
     assert metrics.normal_angle_deg([1, 0, 0], [0, 1, 0]) == pytest.approx(90.0)
     assert metrics.normal_angle_deg([1, 0, 0], [-1, 0, 0]) == pytest.approx(0.0)

@@ -1,0 +1,55 @@
+"""``mirror-pose``: the command line of mirror_pose_ros.
+
+Thin: one module per subcommand (``NAME``, ``PARSER`` (help, description),
+``add_arguments(parser)``, ``run(args)`` -> exit code), each parsing its arguments,
+calling the ROS-free core (or the ROS layer) and printing. Exit codes: 0 done, 1 nothing
+usable came out, 2 bad input (one line on stderr), 130 interrupted (docs/cli.md).
+"""
+
+import argparse
+import logging
+import sys
+
+from mirror_pose_ros.ros.env import apply_ros_safety
+
+LOG = logging.getLogger('mirror_pose_ros')
+COMMANDS = ('model_info', 'bench', 'synth', 'calibrate', 'demo', 'pipeline', 'fit',
+            'export_dataset', 'render')
+
+
+def build_parser():
+    import importlib
+
+    parser = argparse.ArgumentParser(
+        prog='mirror-pose',
+        description='3D human pose from a person and their mirror reflection '
+                    '(Fang et al., CVPR 2021), offline and on ROS 2.')
+    parser.add_argument('-v', '--verbose', action='store_true', help='debug logging')
+    sub = parser.add_subparsers(dest='command', metavar='COMMAND')
+    sub.required = True
+    for name in COMMANDS:
+        module = importlib.import_module(f'mirror_pose_ros.cli.{name}')
+        p = sub.add_parser(module.NAME, **module.PARSER)
+        module.add_arguments(p)
+        p.set_defaults(func=module.run)
+    return parser
+
+
+def main(argv=None):
+    apply_ros_safety()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ['pipeline']:  # its own options, --help included (argparse would eat them)
+        from mirror_pose_ros.cli import pipeline
+        return pipeline.run(argparse.Namespace(rest=argv[1:]))
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+                        format='%(levelname)s %(name)s: %(message)s')
+    try:
+        return args.func(args)
+    except KeyboardInterrupt:
+        print('interrupted', file=sys.stderr)
+        return 130
+    except (ValueError, OSError) as exc:
+        print(f'mirror-pose {args.command}: error: {exc}', file=sys.stderr)
+        return 2

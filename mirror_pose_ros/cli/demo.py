@@ -1,0 +1,43 @@
+"""`mirror-pose demo`: the live ROS 2 pipeline end to end on a synthetic clip."""
+
+import json
+import time
+
+NAME = 'demo'
+PARSER = dict(help='the live ROS 2 pipeline on a synthetic clip',
+              description='Write a synthetic clip (or take --annots), run ingestion, '
+                          'calibration, fitting and the MCAP recorder as separate '
+                          'processes over DDS on loopback at 30 fps, then print '
+                          'accuracy, output rate, latency and the MCAP path.')
+
+
+def add_arguments(p):
+    p.add_argument('--annots', default=None, help='annotation folder instead of a synthetic '
+                   'clip')
+    p.add_argument('--out', default=None, help='output folder (default: a temp folder)')
+    p.add_argument('--seed', type=int, default=0)
+    p.add_argument('--frames', type=int, default=300,
+                   help='frames of the synthetic clip (default 300: 10 s at 30 fps)')
+    p.add_argument('--rate', type=float, default=30.0, help='frames per second streamed')
+    p.add_argument('--no-offline', action='store_true', help='skip the offline reference '
+                   '(the same synthetic clip fitted as the bench\'s reflect-seq, ~4 s)')
+    p.add_argument('--no-refit', action='store_true', help='skip refitting the capture '
+                   'offline (mirror-pose fit capture.mcap on the recorded observations and '
+                   'camera, scored against the synthetic clip\'s ground truth, ~6 s)')
+    p.add_argument('--json', metavar='PATH', help='write the figures as JSON')
+
+
+def run(args):
+    from mirror_pose_ros.ros.demo import format_report, run_demo
+
+    t0 = time.perf_counter()
+    report = run_demo(args.out, args.annots, seed=args.seed, frames=args.frames,
+                      rate=args.rate, log=lambda m: print(m, flush=True),
+                      offline=not args.no_offline, refit=not args.no_refit)
+    print(format_report(report))
+    print(f'demo finished in {time.perf_counter() - t0:.0f} s')
+    if args.json:
+        with open(args.json, 'w') as fh:
+            json.dump(report, fh, indent=2)
+        print(f'wrote {args.json}')
+    return 0 if report['frames_out'] else 1
