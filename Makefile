@@ -13,7 +13,7 @@ export ANNY_CACHE_DIR ?= $(abspath $(VENV))/anny_cache
 
 all: test
 
-$(STAMP): requirements.txt requirements-dev.txt requirements-build.txt setup.py
+$(STAMP): requirements.txt requirements-dev.txt requirements-build.txt setup.py pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PIP) install -q --upgrade pip
 	# torch first and alone: the CPU build on local disk (any other spec pulls CUDA).
@@ -28,7 +28,7 @@ demo: $(STAMP)
 	$(ROS_SAFE) $(VENV)/bin/mirror-pose demo
 
 lint: $(STAMP)
-	$(PY) -m flake8 mirror_pose_ros test tools setup.py
+	$(VENV)/bin/ruff check mirror_pose_ros test tools launch setup.py
 
 test: $(STAMP) lint
 	$(ROS_SAFE) $(PY) -m pytest -q test

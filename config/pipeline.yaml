@@ -26,14 +26,16 @@ pose_fitting:
     mesh_every: 30
     mesh_faces: 4000
     frame_id: camera_optical
-    shape_windows: true      # estimate beta over multi-frame windows (false: per frame)
-    shape_lock_frames: 15    # then fix it from the first this many frames (0: windows all along)
-    shape_worker: true       # ... by the offline shape pass over them, in a worker process
-    shape_lock_delay_s: 0.3  # its beta applies this long (stamps) after the last of them, or later when done
+    shape: worker            # the stream's beta: worker | windows | running | per_frame
+                             # (docs/live_pipeline.md, `ros2 param describe`)
+    shape_frames: 15         # observations the shape pass (worker) or the lock (windows) takes
+    shape_delay_s: 0.3       # worker: its beta applies this long (stamps) after the last of them
     calibration_delay_s: 0.2 # a calibration stamped t applies from the frame stamped t + this
     queue_depth: 30           # observations queued while a fit runs (older ones dropped)
     skip_stale: true          # skip frames stale_frames intervals late (catch up)
     stale_frames: 1.5
+    max_ahead_s: 5.0          # refuse stamps this far ahead of the clock
+    rewind_after: 5           # this many stamps before the latest in a row: a new timeline
 mcap_recorder:
   ros__parameters:
     output: capture.mcap

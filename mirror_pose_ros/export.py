@@ -27,7 +27,7 @@ def export_dataset(run_dirs, out, model, min_quality=0.5, annots=None):
         kept = dropped = 0
         reasons = {}
         source = summary.get('input')
-        for name, image, real, mirror, plane in frames:
+        for name, image, real, _mirror, _plane in frames:
             q = quality.get(name, 0.0)
             if q < min_quality:
                 dropped += 1
@@ -74,6 +74,7 @@ def export_dataset(run_dirs, out, model, min_quality=0.5, annots=None):
 
 
 def format_export_table(report):
+    """The kept/dropped table of an export as text."""
     lines = [f'{"clip":<40}{"kept":>7}{"dropped":>9}  why']
     for c in report['clips']:
         why = ', '.join(f'{k}: {v}' for k, v in c['reasons'].items()) or '-'

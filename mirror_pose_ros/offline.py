@@ -17,7 +17,8 @@ import numpy as np
 import torch
 
 from mirror_pose_ros.fitting import checkpoint as checkpoints
-from mirror_pose_ros.fitting.fitter import MirrorFitter, prefers_reverse
+from mirror_pose_ros.fitting.fitter import MirrorFitter
+from mirror_pose_ros.fitting.sequence import SequenceRun
 from mirror_pose_ros.geometry import intrinsics as intr
 from mirror_pose_ros.geometry.calibration import calibrate, pairs_from_frames
 from mirror_pose_ros.io.annotations import atomic_write_json, read_folder
@@ -31,6 +32,7 @@ CHECKPOINT = '.checkpoint.pt'
 
 @dataclass
 class FitOptions:
+    """How ``fit`` fits a folder (the CLI flags of the same names)."""
     mode: str = 'reflect'
     independent: bool = False
     resume: bool = False
@@ -83,23 +85,15 @@ def _camera(frames, size, pairs, opts, model, calib_frames):
     return Camera.from_focal(focal, size, 'default'), cal
 
 
-def fit_folder(input_dir, out_dir, model, opts, progress=True):
-    """Fit every frame of an annotation folder. Returns the summary dict (also written)."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    t_start = time.perf_counter()
+def _clip(input_dir, opts):
+    """Read and pair a folder: (frames, read_errors, size, by_name {frame: (real, mirror)},
+    roles, skipped [{frame, reason}], kept frames)."""
     frames, read_errors = read_folder(input_dir)
     skipped = [{'frame': e['frame'], 'reason': e['reason']} for e in read_errors]
     for e in read_errors:
         LOG.warning('skipped %s: %s', e['file'], e['reason'])
     if not frames:
-        summary = {'input': str(Path(input_dir).resolve()), 'frames_total': len(read_errors),
-                   'frames_fitted': 0, 'frames_skipped': len(skipped), 'skipped': skipped,
-                   'reproj_px_median_real': None, 'reproj_px_median_mirror': None,
-                   'focal_px': None, 'focal_source': None, 'mirror_normal': None,
-                   'fps': None, 'per_frame': []}
-        atomic_write_json(out / 'summary.json', summary)
-        return summary
+        return frames, read_errors, None, {}, {}, skipped, []
     sizes = [fr.image_size for fr in frames if fr.image_size]
     size = tuple(opts.image_size) if opts.image_size else \
         max(set(sizes), key=sizes.count) if sizes else None
@@ -118,173 +112,127 @@ def fit_folder(input_dir, out_dir, model, opts, progress=True):
         else:
             kept.append(fr)
     pairs, roles, pair_errors = pairs_from_frames(kept)
-    single = opts.mode == 'single'
     by_name = {name: (real, mirror) for name, real, mirror in pairs}
-    if single:  # the real person alone is enough
+    if opts.mode == 'single':  # the real person alone is enough
         for fr in kept:
             if fr.name not in by_name and fr.people:
                 by_name[fr.name] = (fr.people[0].keypoints, None)
     else:
         skipped += [{'frame': e['frame'], 'reason': e['reason']} for e in pair_errors]
-    camera, cal = _camera(kept, size, pairs, opts, model, kept)
+    return frames, read_errors, size, by_name, roles, skipped, kept
+
+
+def fit_folder(input_dir, out_dir, model, opts, progress=True):
+    """Fit every frame of an annotation folder. Returns the summary dict (also written).
+
+    A sequence is fitted as :meth:`MirrorFitter.fit_sequence` fits it (the bench's
+    reflect-seq: a shape pass over the first frames, the clip forwards, then backwards),
+    through the same :class:`~mirror_pose_ros.fitting.sequence.SequenceRun`, checkpointed
+    after every frame so that ``opts.resume`` continues exactly.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    t_start = time.perf_counter()
+    frames, read_errors, size, by_name, roles, skipped, kept = _clip(input_dir, opts)
+    if not frames:
+        summary = {'input': str(Path(input_dir).resolve()), 'frames_total': len(read_errors),
+                   'frames_fitted': 0, 'frames_skipped': len(skipped), 'skipped': skipped,
+                   'reproj_px_median_real': None, 'reproj_px_median_mirror': None,
+                   'focal_px': None, 'focal_source': None, 'mirror_normal': None,
+                   'fps': None, 'per_frame': []}
+        atomic_write_json(out / 'summary.json', summary)
+        return summary
+    camera, cal = _camera(kept, size, None, opts, model, kept)
     if cal is None:
         cal = calibrate(kept, size, K=camera.K)
     normal_prior = None if cal.v0 is None else intr.normal_from_vp(cal.v0, camera.K)
-
     fitter = MirrorFitter(model, camera, MODES[opts.mode], normal_prior=normal_prior,
                           height=opts.height)
-    ckpt = out / CHECKPOINT
-    # Sequences are fitted as MirrorFitter.fit_sequence fits them (the bench's reflect-seq):
-    # a first pass over `shape_first` frames for beta (reflect), every frame with that beta
-    # fixed, then (config `sequence_backward`) a reverse pass from the last frame that
-    # replaces a frame's fit where its cost is lower. Each phase is checkpointed per frame.
-    sequence = not opts.independent
-    shape_first = int(fitter.config.get('shape_first', 0)) if sequence and \
-        fitter._window_config() is not None else 0
-    backward = sequence and not opts.forward_only and \
-        bool(fitter.config.get('sequence_backward', False))
-    per_frame, done, done_back, phase, betas = {}, set(), set(), 'forward', None
-    # reverse pass: each pass's cost per frame, and the reverse fits still waiting for their
-    # window of costs (config sequence_backward_window: the same rule as fit_sequence)
-    half = int(fitter.config.get('sequence_backward_window', 0))
-    cost = {'forward': {}, 'backward': {}}
-    pending = {}
+    order = [fr for fr in kept if fr.name in by_name]
+    run = SequenceRun(fitter, [Observation(real=by_name[fr.name][0], mirror=by_name[fr.name][1],
+                                           image_size=size, frame=fr.name) for fr in order],
+                      independent=opts.independent, backward=False if opts.forward_only
+                      else None)
+    by_frame = {fr.name: fr for fr in order}
+    per_frame, ckpt = {}, out / CHECKPOINT
     if opts.resume and ckpt.is_file():
         saved = _load_checkpoint(ckpt)
-        betas, phase = saved.get('betas'), saved.get('phase', 'forward')
-        if betas is not None:
-            fitter.set_shape(betas)
-        fitter.restore_stream_state(saved['stream'])
+        run.load_state_dict(saved)
         per_frame = {p['frame']: p for p in saved['per_frame']}
-        done, done_back = set(saved['done']), set(saved.get('done_back', []))
-        cost, pending = saved.get('cost', cost), saved.get('pending', {})
-        skipped = [s for s in skipped if s['frame'] not in done] + [
+        skipped = [s for s in skipped if s['frame'] not in run.done] + [
             s for s in saved['skipped'] if s not in skipped]
-    order = [fr for fr in kept if fr.name in by_name]
-
-    def observation(fr):
-        real, mirror = by_name[fr.name]
-        return Observation(real=real, mirror=mirror, image_size=size, frame=fr.name)
-
-    if shape_first and betas is None and len(order) > 1:
-        betas = fitter.estimate_shape([observation(fr) for fr in order[:shape_first]])
-        fitter.set_shape(betas)
-        fitter.reset()
-    todo = [fr for fr in order if fr.name not in done]
-    todo_back = [fr for fr in order[::-1] if fr.name not in done_back] if backward else []
     bar = None
     if progress:
         from tqdm import tqdm
-        total = len(order) * (2 if backward else 1)
-        bar = tqdm(total=total, initial=total - len(todo) - len(todo_back), unit='frame',
-                   desc='fit', dynamic_ncols=True)
-    rest_root = {}
+        bar = tqdm(total=run.steps_total, initial=run.steps_done, unit='frame', desc='fit',
+                   dynamic_ncols=True)
+    writer = _FrameWriter(out, model, by_frame, by_name, per_frame)
 
-    def root_for(betas):
-        key = tuple(np.round(betas, 9))
-        if key not in rest_root:
-            with torch.no_grad():
-                rest_root[key] = model(betas=torch.as_tensor(
-                    betas, dtype=torch.float32)[None]).rest_root[0].numpy().astype(np.float64)
-        return rest_root[key]
+    def keep(obs, res):
+        writer.keep(obs.frame, res)
+        skipped[:] = [s for s in skipped if s['frame'] != obs.frame]
 
-    def keep(fr, res):
-        real, mirror = by_name[fr.name]
-        write_frame_results(out, fr.name, res, root_for(res.real.betas))
-        per_frame[fr.name] = {'frame': fr.name, 'reproj_px_real': res.reproj_px_real,
-                              'reproj_px_mirror': res.reproj_px_mirror,
-                              'quality': quality_score(res, real, mirror), 'ms': res.time_ms,
-                              'image': fr.image, 'cost': res.extras.get('cost'),
-                              'pass': phase}
+    def step():
+        checkpoints.save(ckpt, {**run.state_dict(), 'per_frame': list(per_frame.values()),
+                                'skipped': skipped})
+        if bar and run.steps_done > bar.n:
+            bar.update(run.steps_done - bar.n)
 
-    def checkpoint():
-        checkpoints.save(ckpt, {'stream': fitter.stream_state(),
-                                'per_frame': list(per_frame.values()), 'done': sorted(done),
-                                'done_back': sorted(done_back), 'skipped': skipped,
-                                'phase': phase, 'betas': betas, 'cost': cost,
-                                'pending': pending})
-
-    index = {fr.name: i for i, fr in enumerate(order)}
-
-    def decide(i):
-        """Keep frame i's reverse fit where the reverse pass's cost, summed over the frames
-        within `half` of it, is lower (or the forward pass has no fit of it)."""
-        fr = order[i]
-        res = pending.pop(fr.name, None)
-        if res is None:
-            return
-        lo = max(i - half, 0)
-        names = [f.name for f in order[lo:i + half + 1]]  # (only the window: long clips)
-        if prefers_reverse([cost['forward'].get(n) for n in names],
-                           [cost['backward'].get(n) for n in names], i - lo, half):
-            keep(fr, res)
-            skipped[:] = [s for s in skipped if s['frame'] != fr.name]
+    def skip(obs, reason):
+        skipped.append({'frame': obs.frame, 'reason': reason})
 
     t_fit = time.perf_counter()
-    fitted_now = 0  # frames fitted by this run (a frame fitted in both passes counts once)
-    forward_now = set() if phase != 'forward' else {fr.name for fr in todo}
     try:
-        if phase == 'forward':
-            for fr in todo:
-                prev = None if opts.independent else fitter.previous_state
-                try:
-                    res = fitter.fit_frame(observation(fr), prev)
-                except ValueError as exc:
-                    skipped.append({'frame': fr.name, 'reason': str(exc)})
-                    LOG.warning('frame %s skipped: %s', fr.name, exc)
-                    fitter.previous_state = None
-                else:
-                    keep(fr, res)
-                    cost['forward'][fr.name] = res.extras['cost']
-                    fitted_now += 1
-                if opts.independent:
-                    fitter.reset()
-                done.add(fr.name)
-                checkpoint()
-                if bar:
-                    bar.update(1)
-            if backward:
-                phase = 'backward'
-                fitter.reset()  # (keeps the fixed beta)
-                checkpoint()
-        for fr in todo_back:
-            try:
-                res = fitter.fit_frame(observation(fr), fitter.previous_state)
-            except ValueError:
-                fitter.previous_state = None  # the forward pass's outcome stands
-            else:
-                fitted_now += int(fr.name not in forward_now)  # (a resumed reverse pass)
-                cost['backward'][fr.name] = res.extras['cost']
-                pending[fr.name] = res
-            i = index[fr.name]
-            if i + half < len(order):  # its window's last reverse cost is in
-                decide(i + half)
-            if i == 0:  # the pass is over: the frames whose windows reach below 0
-                for j in range(min(half, len(order))):
-                    decide(j)
-            done_back.add(fr.name)
-            checkpoint()
-            if bar:
-                bar.update(1)
+        run.run(keep, skip=skip, step=step)
     finally:
         if bar:
             bar.close()
-        elapsed = time.perf_counter() - t_fit
         rows = [per_frame[fr.name] for fr in order if fr.name in per_frame]
         summary = _summary(frames, read_errors, rows, skipped, camera, fitter, cal,
-                           fitted_now, elapsed, roles, time.perf_counter() - t_start)
+                           run.fitted_now, time.perf_counter() - t_fit, roles,
+                           time.perf_counter() - t_start)
         summary['input'] = str(Path(frames[0].path).parent.resolve()) if frames else None
-        atomic_write_json(out / 'summary.json', summary)
-        atomic_write_json(out / 'camera.json', {'K': camera.K.tolist(), 'source':
-                                                camera.source, 'image_size': list(size)})
-        plane = _plane_of(fitter)
-        atomic_write_json(out / 'mirror.json', {
-            'normal': None if plane is None else plane[0], 'offset': None if plane is None
-            else plane[1], 'source': 'fit (reflect plane, sequence mean)' if plane else
-            'none', 'v0': None if cal.v0 is None else cal.v0.tolist(),
-            'normal_from_vanishing_point': None if normal_prior is None
-            else normal_prior.tolist()})
+        _write_run_files(out, summary, camera, size, fitter, cal, normal_prior)
     return summary
+
+
+class _FrameWriter:
+    """A kept fit to its files (smpl/, keypoints3d/) and its summary row."""
+
+    def __init__(self, out, model, frames, keypoints, per_frame):
+        self.out, self.model, self.frames, self.per_frame = out, model, frames, per_frame
+        self.keypoints = keypoints  # frame -> (real (25, 3), mirror (25, 3) or None)
+        self.rest_root = {}
+
+    def _root_for(self, betas):
+        key = tuple(np.round(betas, 9))
+        if key not in self.rest_root:
+            with torch.no_grad():
+                self.rest_root[key] = self.model(betas=torch.as_tensor(
+                    betas, dtype=torch.float32)[None]).rest_root[0].numpy().astype(np.float64)
+        return self.rest_root[key]
+
+    def keep(self, name, res):
+        fr = self.frames[name]
+        write_frame_results(self.out, name, res, self._root_for(res.real.betas))
+        self.per_frame[name] = {
+            'frame': name, 'reproj_px_real': res.reproj_px_real,
+            'reproj_px_mirror': res.reproj_px_mirror,
+            'quality': quality_score(res, *self.keypoints[name]), 'ms': res.time_ms,
+            'image': fr.image, 'cost': res.extras.get('cost'), 'pass': res.extras['pass']}
+
+
+def _write_run_files(out, summary, camera, size, fitter, cal, normal_prior):
+    atomic_write_json(out / 'summary.json', summary)
+    atomic_write_json(out / 'camera.json', {'K': camera.K.tolist(), 'source': camera.source,
+                                            'image_size': list(size)})
+    plane = _plane_of(fitter)
+    atomic_write_json(out / 'mirror.json', {
+        'normal': None if plane is None else plane[0], 'offset': None if plane is None
+        else plane[1], 'source': 'fit (reflect plane, sequence mean)' if plane else 'none',
+        'v0': None if cal.v0 is None else cal.v0.tolist(),
+        'normal_from_vanishing_point': None if normal_prior is None
+        else normal_prior.tolist()})
 
 
 def _plane_of(fitter):

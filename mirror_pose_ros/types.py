@@ -58,10 +58,12 @@ class Camera:
 
     @property
     def focal(self):
+        """Mean of fx and fy (px)."""
         return float(0.5 * (self.K[0, 0] + self.K[1, 1]))
 
     @staticmethod
     def from_focal(focal, image_size, source='given'):
+        """A Camera of focal ``focal`` px, principal point at the image centre."""
         w, h = image_size
         return Camera(np.array([[focal, 0.0, w / 2.0], [0.0, focal, h / 2.0],
                                 [0.0, 0.0, 1.0]]), source)

@@ -38,7 +38,7 @@ def main(argv=None):
     for batch in (1, 2):
         params = [torch.zeros(batch, n, requires_grad=True) for n in (10, 69, 3, 3)]
 
-        def run(full, backward):
+        def run(full, backward, params=params):
             out = model(*params, return_vertices=full)
             if backward:
                 out.keypoints.square().sum().backward()
@@ -46,8 +46,8 @@ def main(argv=None):
         rows = {}
         for full, label in ((False, 'keypoints'), (True, 'full mesh')):
             with torch.no_grad():
-                fwd = time_call(lambda: run(full, False), args.repeats)
-            fb = time_call(lambda: run(full, True), args.repeats)
+                fwd = time_call(lambda full=full: run(full, False), args.repeats)
+            fb = time_call(lambda full=full: run(full, True), args.repeats)
             rows[label] = fb
             print(f'{batch:>5} {label:>14} {fwd:>9.2f} {fb:>11.2f}')
         ratio = rows['full mesh'] / rows['keypoints']

@@ -16,7 +16,9 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -25,7 +27,7 @@ SIZE = (1920, 1080)
 
 
 def _kinds(rng, scene):
-    """name -> (topic, builder(stamp) -> message)."""
+    """Message kinds: name -> (topic, builder(stamp) -> message)."""
     from geometry_msgs.msg import Point32, Polygon, PolygonStamped
     from mirror_pose_ros.ros import convert
     from mirror_pose_ros.types import Camera
@@ -129,8 +131,10 @@ def fuzz(count=10000, seed=0, rate=400.0, after=30, after_rate=5.0, log=print):
     kinds = _kinds(rng, scene)
     names = list(kinds)
     env = dict(os.environ)
+    logdir = Path(tempfile.mkdtemp(prefix='fuzz_nodes_'))
+    logs = {n: open(logdir / f'{n}.log', 'w') for n in NODES}
     procs = {n: subprocess.Popen([sys.executable, '-m', f'mirror_pose_ros.ros.{n}'], env=env,
-                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                                 stdout=logs[n], stderr=subprocess.STDOUT)
              for n in NODES}
     context = rclpy.Context()
     rclpy.init(context=context)
@@ -204,10 +208,12 @@ def fuzz(count=10000, seed=0, rate=400.0, after=30, after_rate=5.0, log=print):
                     p.wait(timeout=15)
                 except subprocess.TimeoutExpired:
                     p.kill()
+        for fh in logs.values():
+            fh.close()
         node.destroy_node()
         rclpy.try_shutdown(context=context)
-    return {'count': count, 'seed': seed, 'fuzz_s': round(fuzz_s, 1), 'sent': sent,
-            'exit_codes_after_fuzz': alive_after_fuzz, 'exit_codes_end': alive,
+    return {'logs': str(logdir), 'count': count, 'seed': seed, 'fuzz_s': round(fuzz_s, 1),
+            'sent': sent, 'exit_codes_after_fuzz': alive_after_fuzz, 'exit_codes_end': alive,
             'valid_in': after, 'valid_out': sum(s in out for s in stamps)}
 
 

@@ -1,0 +1,1 @@
+"""SMPL-format body models: loading, skinning, keypoints."""

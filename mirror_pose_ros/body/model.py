@@ -176,6 +176,7 @@ class BodyModel(nn.Module):
 
     @property
     def num_vertices(self):
+        """Vertices of the mesh."""
         return self.v_template.shape[0]
 
     def shaped_joints(self, betas):

@@ -18,6 +18,7 @@ COMMANDS = ('model_info', 'bench', 'synth', 'calibrate', 'demo', 'pipeline', 'fi
 
 
 def build_parser():
+    """The ``mirror-pose`` argument parser, one subparser per module of COMMANDS."""
     import importlib
 
     parser = argparse.ArgumentParser(
@@ -36,6 +37,7 @@ def build_parser():
 
 
 def main(argv=None):
+    """Run ``mirror-pose``; returns the exit code."""
     apply_ros_safety()
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv[:1] == ['pipeline']:  # its own options, --help included (argparse would eat them)

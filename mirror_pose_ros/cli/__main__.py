@@ -1,3 +1,5 @@
+"""``python -m mirror_pose_ros.cli``: the ``mirror-pose`` command."""
+
 import sys
 
 from mirror_pose_ros.cli import main

@@ -16,6 +16,7 @@ PARSER = dict(help='accuracy of every formulation on synthetic scenes',
 
 
 def add_arguments(p):
+    """The subcommand's flags."""
     add_model_arg(p)
     p.add_argument('--seed', type=int, default=0, help='scene generator seed (default 0)')
     p.add_argument('--sequences', type=int, default=None, help='sequences (default 4)')
@@ -38,6 +39,7 @@ def add_arguments(p):
 
 
 def run(args):
+    """Run the subcommand; returns its exit code."""
     import json as _json
 
     from mirror_pose_ros.body.io import load_body_model

@@ -14,6 +14,7 @@ PARSER = dict(help='mirror normal and focal length from annotations',
 
 
 def add_arguments(p):
+    """The subcommand's flags."""
     p.add_argument('annots', help='folder of EasyMocap or OpenPose annotation JSONs')
     add_camera_args(p)
     p.add_argument('--free-principal-point', action='store_true',
@@ -27,6 +28,7 @@ def add_arguments(p):
 
 
 def run(args):
+    """Run the subcommand; returns its exit code."""
     import numpy as np
 
     from mirror_pose_ros.geometry.calibration import calibrate, read_edges_file

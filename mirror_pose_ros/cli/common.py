@@ -4,6 +4,7 @@ import json
 
 
 def add_model_arg(parser):
+    """--model: the body model file (default: the embedded one)."""
     parser.add_argument('--model', metavar='PATH', default=None,
                         help='SMPL model file (.npz/.pkl) or folder with SMPL_NEUTRAL.*; '
                              'default: the embedded Anny-derived model '

@@ -12,6 +12,7 @@ PARSER = dict(help='the live ROS 2 pipeline on a synthetic clip',
 
 
 def add_arguments(p):
+    """The subcommand's flags."""
     p.add_argument('--annots', default=None, help='annotation folder instead of a synthetic '
                    'clip')
     p.add_argument('--out', default=None, help='output folder (default: a temp folder)')
@@ -28,6 +29,7 @@ def add_arguments(p):
 
 
 def run(args):
+    """Run the subcommand; returns its exit code."""
     from mirror_pose_ros.ros.demo import format_report, run_demo
 
     t0 = time.perf_counter()

@@ -10,6 +10,7 @@ PARSER = dict(help='collect fitted runs into one training file',
 
 
 def add_arguments(p):
+    """The subcommand's flags."""
     add_model_arg(p)
     p.add_argument('runs', nargs='+', help='fit output folders')
     p.add_argument('--out', required=True, help='output .npz')
@@ -18,6 +19,7 @@ def add_arguments(p):
 
 
 def run(args):
+    """Run the subcommand; returns its exit code."""
     from mirror_pose_ros.body.io import load_body_model
     from mirror_pose_ros.export import export_dataset, format_export_table
 

@@ -19,6 +19,7 @@ PARSER = dict(help='fit a folder of annotation JSONs (EasyMocap/OpenPose) '
 
 
 def add_arguments(p):
+    """The subcommand's flags."""
     add_model_arg(p)
     p.add_argument('input', help='folder of annotation JSONs (or holding annots/), or a '
                    'capture .mcap')
@@ -42,6 +43,7 @@ def add_arguments(p):
 
 
 def run(args):
+    """Run the subcommand; returns its exit code."""
     import torch
 
     from mirror_pose_ros.body.io import load_body_model

@@ -12,11 +12,13 @@ PARSER = dict(help='print the body model that would be used',
 
 
 def add_arguments(p):
+    """The subcommand's flags."""
     add_model_arg(p)
     p.add_argument('--json', action='store_true', help='print JSON instead of text')
 
 
 def run(args):
+    """Run the subcommand; returns its exit code."""
     import torch
 
     from mirror_pose_ros.body import keypoints as kpfmt

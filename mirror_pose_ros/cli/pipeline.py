@@ -9,10 +9,12 @@ PARSER = dict(add_help=False,
 
 
 def add_arguments(p):
+    """The subcommand's flags."""
     p.add_argument('rest', nargs=argparse.REMAINDER)
 
 
 def run(args):
+    """Run the subcommand; returns its exit code."""
     from mirror_pose_ros.ros.pipeline import main as pipeline_main
 
     return pipeline_main(args.rest, prog='mirror-pose pipeline')

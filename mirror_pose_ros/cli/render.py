@@ -10,6 +10,7 @@ PARSER = dict(help='draw a fitted run over its video or images',
 
 
 def add_arguments(p):
+    """The subcommand's flags."""
     add_model_arg(p)
     p.add_argument('run', help='fit output folder')
     p.add_argument('--video', default=None, help='the clip the annotations come from')
@@ -21,6 +22,7 @@ def add_arguments(p):
 
 
 def run(args):
+    """Run the subcommand; returns its exit code."""
     from mirror_pose_ros.body.io import load_body_model
     from mirror_pose_ros.render.run import render_run
 

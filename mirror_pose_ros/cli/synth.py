@@ -9,6 +9,7 @@ PARSER = dict(help='write a synthetic clip (EasyMocap layout + ground truth)',
 
 
 def add_arguments(p):
+    """The subcommand's flags."""
     add_model_arg(p)
     p.add_argument('out', help='output folder')
     p.add_argument('--seed', type=int, default=0)
@@ -21,6 +22,7 @@ def add_arguments(p):
 
 
 def run(args):
+    """Run the subcommand; returns its exit code."""
     import numpy as np
 
     from mirror_pose_ros.body.io import load_body_model

@@ -1,0 +1,1 @@
+"""Accuracy metrics and the synthetic benchmark."""

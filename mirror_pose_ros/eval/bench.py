@@ -23,6 +23,8 @@ ROWS = ('single', 'paper-nosym', 'paper-nonormal', 'paper', 'reflect-frame', 're
 
 @dataclass
 class BenchConfig:
+    """What the bench runs: scenes (seed, sequences, frames, noise), the normal prior and
+    the rows."""
     seed: int = 0
     sequences: int = 4
     frames: int = 30
@@ -34,6 +36,7 @@ class BenchConfig:
 
     @staticmethod
     def quick(seed=0):
+        """A small configuration (2 sequences x 8 frames) for tests."""
         return BenchConfig(seed=seed, sequences=2, frames=8, auto_focal=False)
 
 
@@ -242,6 +245,7 @@ def run_calibration_bench(scenes, seed=0, model=None):
 
 
 def format_calibration(cal):
+    """The calibration table as text."""
     def f(x, unit):
         return 'n/a' if x is None else f'{x:.2f}{unit}'
     sp = cal['spread_min_q1_q3_max']
@@ -288,6 +292,7 @@ def run_focal_sweep(model, scenes, scales=(0.7, 0.8, 0.9, 1.0, 1.1, 1.2, 1.3), n
 
 
 def format_focal_sweep(rows):
+    """The focal sweep as text."""
     base = next((r for r in rows if abs(r['focal_scale'] - 1.0) < 1e-9), rows[0])
     lines = ['focal sweep (reflect-seq, focal scaled):',
              f'{"scale":>7}{"MPJPE":>8}{"change":>8}{"PA-MPJPE":>9}{"MRPE-s":>8}{"normal":>8}']

@@ -1,0 +1,1 @@
+"""Fitting SMPL bodies to a person and their reflection."""

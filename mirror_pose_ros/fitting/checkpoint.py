@@ -24,9 +24,9 @@ class CheckpointError(ValueError):
 
 
 def _dataclasses():
-    from mirror_pose_ros.fitting.fitter import _Data
+    from mirror_pose_ros.fitting.state import Data
     from mirror_pose_ros.types import BodyParams, FitResult
-    return {c.__name__: c for c in (_Data, BodyParams, FitResult)}
+    return {c.__name__: c for c in (Data, BodyParams, FitResult)}
 
 
 def encode(obj, _classes=None):

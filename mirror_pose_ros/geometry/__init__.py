@@ -1,0 +1,1 @@
+"""Mirror and camera geometry: planes, vanishing points, intrinsics, roles."""

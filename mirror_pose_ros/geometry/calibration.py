@@ -45,6 +45,7 @@ class Calibration:
     errors: list = field(default_factory=list)
 
     def to_json(self):
+        """The calibration as JSON-ready values (calibrate --json)."""
         def arr(x):
             return None if x is None else np.asarray(x, dtype=np.float64).tolist()
         return {'v0': arr(self.v0), 'v1': arr(self.v1), 'v_vertical': arr(self.v_vertical),

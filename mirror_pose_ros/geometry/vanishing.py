@@ -23,6 +23,7 @@ class VanishingPoint:
 
     @property
     def count(self):
+        """Number of inlier segments."""
         return int(self.inliers.sum())
 
 
@@ -244,6 +245,7 @@ class IncrementalVanishingPoint:
         return self.update()
 
     def update(self):
+        """Re-estimate from everything added so far; returns whether the estimate changed."""
         if len(self.a) < 2:
             return False
         try:

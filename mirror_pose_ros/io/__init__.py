@@ -1,0 +1,1 @@
+"""Annotation folders, result files and recorded captures."""

@@ -53,5 +53,6 @@ def write_frame_results(out_dir, name, result, rest_root, rest_root_mirror=None)
 
 
 def read_json(path):
+    """A JSON file's content."""
     with open(path) as fh:
         return json.load(fh)

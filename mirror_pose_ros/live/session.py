@@ -1,138 +1,280 @@
-"""Timing decisions of a live stream, ROS-free: which observation is fitted, which is
-refused or skipped, when the stream restarts, and when a calibration update applies.
+"""A live stream's fitting, ROS-free: the pose_fitting node converts messages, calls
+:class:`LiveSession`, and publishes the :class:`Event` s it returns.
 
-Times are seconds on one clock: ``stamp`` (the image's time, from the sender), ``received``
-(when the middleware got the message) and ``now`` (when the decision is made), the latter
-two on the receiving node's clock.
+The session owns what happens between messages: the fitter (made when the first camera
+arrives, remade when the intrinsics change much), calibration updates applied at stamped
+frame boundaries (:class:`~.timing.CalibrationSchedule`), ordering, gaps and stale frames
+(:class:`~.timing.StreamTiming`), observations that arrive before any camera (held, then
+fitted), and the stream's shape policy (:data:`SHAPE_POLICIES`).
+
+Times are seconds: ``stamp`` (the image's), ``received`` and ``now`` (the node's clock).
+``tag`` is any value the caller attaches to an observation or a calibration (the message
+header's stamp, say); it comes back on the events that answer it.
 """
 
-import collections
-import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Any, List, Optional
 
 import numpy as np
 
+from mirror_pose_ros.fitting.fitter import MirrorFitter
+from mirror_pose_ros.fitting.stages import load_config
+from mirror_pose_ros.live.timing import CalibrationSchedule, StreamTiming
+from mirror_pose_ros.types import Camera, FitResult, Observation
+from mirror_pose_ros.validation import check_keypoints
+
+# The stream's beta (the images fix the body's proportions weakly and its scale not at all;
+# every change of beta rescales the scene, so a stream settles on one).
+SHAPE_POLICIES = {
+    'worker': 'the offline shape pass over the stream\'s first shape_frames observations, '
+              'run in a worker process; locked from the first observation stamped '
+              'shape_delay_s after the last of them, or once the pass is done (default; '
+              'the same stature whichever frames the stream had time to fit)',
+    'windows': 'the last shape window\'s beta, locked after shape_frames fitted frames',
+    'running': 'shape windows all stream long: beta keeps changing (each change rescales '
+               'the scene)',
+    'per_frame': 'no windows: beta refined per frame towards its running mean, which '
+                 'stays near the prior mean',
+}
+
 
 @dataclass
-class Verdict:
-    """What to do with one observation.
+class SessionParams:
+    """The session's settings (the pose_fitting parameters of the same names)."""
+    method: str = 'reflect'
+    height: float = 0.0               # the subject's stature (m); 0: unknown
+    reset_gap_s: float = 1.0
+    calibration_delay_s: float = 0.2
+    skip_stale: bool = True
+    stale_frames: float = 1.5
+    max_ahead_s: float = 5.0
+    rewind_after: int = 5
+    shape: str = 'worker'             # one of SHAPE_POLICIES
+    shape_frames: int = 15
+    shape_delay_s: float = 0.3
+    max_waiting: int = 30             # observations held before the first camera
+    big_focal_change: float = 0.05    # a larger relative change restarts the stream
 
-    fit: fit it (False: refused or skipped, ``reason`` says why). reset: the stream starts
-    anew with it (a gap in stamps, or a new timeline): forget the warm start. missing:
-    frames the stream's period says came between the previous observation and this one.
-    stale: skipped because newer frames are due (not an error of the input).
+    def __post_init__(self):
+        if self.shape not in SHAPE_POLICIES:
+            raise ValueError(f'shape policy {self.shape!r}: one of {sorted(SHAPE_POLICIES)}')
+        if self.shape in ('worker', 'windows') and self.shape_frames < 2:
+            raise ValueError(f'shape_frames: at least 2 for the {self.shape!r} policy')
+
+
+@dataclass
+class Event:
+    """One answer of the session.
+
+    kind: ``fitted`` (``result`` set), ``queued`` (held until a camera arrives), ``warn``
+    (an input refused, a frame skipped or not fitted, a shape pass that failed) or ``info``
+    (log only). ``counted``: a warn that drops a frame. ``throttle``: log it at most once a
+    second (stale frames).
     """
 
-    fit: bool
-    reason: str = ''
-    reset: bool = False
-    missing: int = 0
-    stale: bool = False
+    kind: str
+    message: str
+    tag: Any = None
+    values: dict = field(default_factory=dict)
+    result: Optional[FitResult] = None
+    counted: bool = True
+    throttle: bool = False
 
 
-class StreamTiming:
-    """Ordering, gaps and stale frames of one observation stream.
+class LiveSession:
+    """One observation stream's fitting state (see the module docstring).
 
-    * A stamp that is not finite, or more than ``max_ahead_s`` ahead of ``now``, is
-      refused: it would otherwise become the stream's latest and make every later frame
-      "not after the previous".
-    * A stamp not after the previous is refused; ``rewind_after`` such refusals in a row
-      start a new timeline (a sender restarted, a replay looped, one earlier stamp was
-      wrong): the stream resets there instead of refusing for ever.
-    * A gap longer than ``reset_gap_s`` resets the stream (track lost).
-    * The frame period is the median of the last ``period_window`` stamp gaps, forgotten on
-      every reset, so one odd gap (a 1 ms duplicate) does not become the stream's period.
-    * With ``skip_stale``, an observation is stale when its age exceeds the stream's usual
-      reception lag (the smallest of the last 60 frames: transport plus clock offset) by
-      more than ``stale_frames`` periods: a newer frame is due, so this one is skipped.
+    Args:
+        model: the body model.
+        params: :class:`SessionParams`.
+        worker: the ``worker`` policy's started shape worker
+            (:class:`~mirror_pose_ros.fitting.shape_worker.ShapeWorker`, or any object with
+            its interface; the caller starts it before loading its own model, so they load
+            side by side), or None: the stream then locks beta from the windows (the
+            ``windows`` policy), and ``worker_error`` says why in an info event.
     """
 
-    def __init__(self, reset_gap_s=1.0, stale_frames=1.5, skip_stale=True, max_ahead_s=5.0,
-                 rewind_after=5, period_window=30):
-        self.reset_gap_s, self.stale_frames, self.skip_stale = reset_gap_s, stale_frames, \
-            skip_stale
-        self.max_ahead_s, self.rewind_after = max_ahead_s, rewind_after
-        self.last = None
-        self.gaps = collections.deque(maxlen=period_window)
-        self.lags = collections.deque(maxlen=60)
-        self.backwards = 0
+    def __init__(self, model, params=None, worker=None, worker_error=None):
+        self.model, self.p = model, params or SessionParams()
+        p = self.p
+        self.timing = StreamTiming(p.reset_gap_s, p.stale_frames, p.skip_stale,
+                                   p.max_ahead_s, p.rewind_after)
+        self.schedule = CalibrationSchedule(p.calibration_delay_s)
+        self.fitter = self.camera = self.size = self.normal = None
+        self.frames = self.dropped = 0
+        self.waiting = []         # (people, stamp, received, tag, frame) before a camera
+        self.flush_at = None      # when the held ones are fitted without a plane
+        self.worker, self.shape = worker, None
+        self.startup = []         # events of the constructor (for the caller's log)
+        if p.shape == 'worker' and p.method == 'reflect' and worker is not None:
+            from mirror_pose_ros.fitting.shape_worker import LiveShape
+            self.shape = LiveShape(worker, p.shape_frames, p.shape_delay_s,
+                                   wait=not p.skip_stale)
+        elif p.shape == 'worker' and p.method == 'reflect':
+            self.startup.append(Event('info', f'no shape worker ({worker_error}): beta '
+                                      'locks from the shape windows instead'))
 
-    @property
-    def period(self):
-        """The stream's frame interval (s), or None before two frames."""
-        return float(np.median(self.gaps)) if self.gaps else None
+    # ------------------------------------------------------------------ calibration
+    def on_camera(self, camera: Camera, size, now: float, stamp: float,
+                  tag=None) -> List[Event]:
+        """New intrinsics (already validated: :func:`~mirror_pose_ros.validation.
+        check_camera`), stamped ``stamp``."""
+        return self._calibration(stamp, 'camera', (camera, tuple(size)), now)
 
-    def restart(self):
-        """Forget the stream's timing (its period and lag); the order is kept."""
-        self.gaps.clear()
-        self.lags.clear()
+    def on_plane(self, normal, now: float, stamp: float, tag=None) -> List[Event]:
+        """A new mirror normal prior (unit, camera frame), stamped ``stamp``."""
+        return self._calibration(stamp, 'plane', np.asarray(normal, dtype=np.float64), now)
 
-    def admit(self, stamp, received, now):
-        """Verdict on the observation stamped ``stamp``, received at ``received``."""
-        if not math.isfinite(stamp):
-            return Verdict(False, f'stamp {stamp} is not finite: frame dropped')
-        if stamp - now > self.max_ahead_s:
-            return Verdict(False, f'stamp {stamp:.3f} is {stamp - now:.1f} s ahead of the '
-                           f'clock (max_ahead_s {self.max_ahead_s:g}): frame dropped')
-        reset = False
-        if self.last is not None and stamp <= self.last:
-            self.backwards += 1
-            if self.backwards < self.rewind_after:
-                return Verdict(False, f'stamp {stamp:.3f} not after the previous '
-                               f'{self.last:.3f}: frame dropped')
-            reset = True  # a new timeline: start over from this frame
-        self.backwards = 0
-        missing = 0
-        if self.last is not None and not reset:
-            gap = stamp - self.last
-            if gap > self.reset_gap_s:
-                reset = True
-            else:
-                period = self.period
-                if period is not None and period > 0:
-                    missing = max(int(round(gap / period)) - 1, 0)
-                self.gaps.append(gap)
-        if reset:
-            self.restart()
-        self.last = stamp
-        self.lags.append(received - stamp)
-        if self._stale(stamp, now):
-            return Verdict(False, f'stale observation {stamp:.3f} skipped (a newer one is '
-                           'due)', reset=reset, missing=missing, stale=True)
-        return Verdict(True, reset=reset, missing=missing)
+    def _calibration(self, stamp, kind, value, now):
+        # Before the first fit every update applies at once: the mirror plane that follows
+        # the first camera_info must reach the first cold start.
+        if self.fitter is None or self.frames == 0:
+            return self._apply(kind, value, now)
+        self.schedule.add(stamp, kind, value)
+        return []
 
-    def _stale(self, stamp, now):
-        period = self.period
-        return bool(self.skip_stale and period is not None and
-                    (now - stamp) - min(self.lags) > self.stale_frames * period)
+    def _apply(self, kind, value, now):
+        if kind == 'plane':
+            self.normal = value
+            if self.fitter is None:
+                return []
+            self.fitter.normal_prior = value  # a new prior; the warm start stays
+            return self._flush_waiting(now) if self.waiting else []
+        camera, size = value
+        if self.camera is not None and self.size == size:
+            if np.allclose(camera.K, self.camera.K, rtol=1e-6):
+                return []
+            big = abs(camera.focal - self.camera.focal) > \
+                self.p.big_focal_change * self.camera.focal
+            self.camera = camera
+            if not big:  # a refined focal: keep the stream
+                self.fitter.set_camera(camera)
+                return []
+        self.camera, self.size = camera, size
+        return self._new_fitter(now)
 
+    def _new_fitter(self, now):
+        config = load_config()
+        window = config.get('shape_window') or {}
+        if self.p.shape == 'per_frame':
+            config['shape_window'] = {'frames': 0}
+        elif self.p.shape == 'windows' or (self.p.shape == 'worker' and self.shape is None):
+            config['shape_window'] = {**window, 'lock_after': self.p.shape_frames}
+        self.fitter = MirrorFitter(self.model, self.camera, self.p.method,
+                                   normal_prior=self.normal, height=self.p.height or None,
+                                   config=config)
+        if self.shape is not None:
+            self.shape.reset()  # a new stream (new intrinsics): its own first frames
+        normal = None if self.normal is None else np.round(self.normal, 3)
+        events = [Event('info', f'fitter ready: focal {self.camera.focal:.0f} px, normal '
+                                f'{normal}')]
+        if self.waiting and self.normal is not None:
+            events += self._flush_waiting(now)
+        elif self.waiting:
+            # Not yet: the calibration's mirror/plane comes right after its camera_info and
+            # flushes them; without one they are fitted 0.5 s later (tick) or with the next
+            # observation.
+            self.flush_at = now + 0.5
+        return events
 
-class CalibrationSchedule:
-    """Calibration updates applied at stamped frame boundaries, not on arrival.
+    def tick(self, now: float) -> List[Event]:
+        """Call now and then (the node's timer): fits the held observations once due."""
+        if self.flush_at is not None and now >= self.flush_at and self.fitter is not None:
+            return self._flush_waiting(now)
+        return []
 
-    An update stamped t (the observation that produced it) applies before the first
-    observation stamped t + ``delay_s`` or later, so the fitted outputs do not depend on
-    delivery timing and a replay of the recorded inputs reproduces them. Updates of one
-    kind with the same stamp replace each other (the later arrival wins); values are never
-    compared, so they may hold arrays.
-    """
+    def _flush_waiting(self, now):
+        self.flush_at = None
+        waiting, self.waiting = self.waiting, []
+        events = []
+        for people, stamp, received, tag, frame in waiting:
+            events += self._observe(people, stamp, received, now, tag, frame)
+        return events
 
-    def __init__(self, delay_s=0.2):
-        self.delay_s = delay_s
-        self.pending = []  # [(stamp, arrival order, kind, value)]
-        self._order = 0
+    # ------------------------------------------------------------------ observations
+    def on_observation(self, people, stamp: float, received: float, now: float, tag=None,
+                       frame: str = '') -> List[Event]:
+        """One paired observation: ``people`` [real (25, 3), reflection (25, 3)] pixels and
+        confidence (checked against the image size here)."""
+        if self.fitter is None:
+            if len(self.waiting) < self.p.max_waiting:
+                self.waiting.append((people, stamp, received, tag, frame))
+                return [Event('queued', 'queued: no camera_info yet', tag,
+                              self._counts(queued=len(self.waiting)), counted=False)]
+            return [self._warn(tag, 'no camera_info yet: frame dropped')]
+        events = self._flush_waiting(now) if self.waiting else []
+        return events + self._observe(people, stamp, received, now, tag, frame)
 
-    def add(self, stamp, kind, value):
-        self.pending = [u for u in self.pending if not (u[0] == stamp and u[2] == kind)]
-        self.pending.append((stamp, self._order, kind, value))
-        self._order += 1
+    def _observe(self, people, stamp, received, now, tag, frame):
+        try:
+            obs = self._observation(people, stamp, frame)
+        except ValueError as exc:
+            return [self._warn(tag, f'observation dropped: {exc}')]
+        verdict = self.timing.admit(stamp, received, now)
+        if not verdict.fit and not verdict.stale:
+            return [self._warn(tag, verdict.reason)]
+        if verdict.reset:
+            self.fitter.reset()  # track lost, or a new timeline: cold start
+            if self.shape is not None:
+                self.shape.reset()  # perhaps someone else: the shape is learnt again
+        self.dropped += verdict.missing  # frames the queue dropped while we fitted
+        events = []
+        for kind, value in self.schedule.due(stamp):
+            events += self._apply(kind, value, now)
+        if self.shape is not None:
+            events += self._shape_event(tag, self.shape.observe(self.fitter, obs))
+        if verdict.stale:
+            return events + [self._warn(tag, verdict.reason, throttle=True)]
+        try:
+            res = self.fitter.fit_frame(obs, self.fitter.previous_state)
+        except ValueError as exc:
+            self.fitter.previous_state = None
+            return events + [self._warn(tag, f'frame not fitted: {exc}')]
+        self.frames += 1
+        shape, stature = self.fitter.shape_status()
+        return events + [Event('fitted', 'fitted', tag, self._counts(
+            shape=shape, stature_m=f'{stature:.3f}',
+            residual_px_real=f'{res.reproj_px_real:.2f}',
+            residual_px_mirror=f'{res.reproj_px_mirror or 0:.2f}',
+            iterations=res.iterations, fit_ms=f'{res.time_ms:.1f}'), result=res)]
 
-    def due(self, stamp):
-        """The updates due before the observation stamped ``stamp``: [(kind, value)] in
-        stamp order (arrival order for equal stamps); they leave the schedule."""
-        due = [u for u in self.pending if u[0] + self.delay_s <= stamp]
-        self.pending = [u for u in self.pending if u[0] + self.delay_s > stamp]
-        return [(kind, value) for _, _, kind, value in sorted(due, key=lambda u: u[:2])]
+    def _observation(self, people, stamp, frame):
+        if len(people) != 2:
+            raise ValueError(f'an observation holds 2 people (real, reflection), got '
+                             f'{len(people)}')
+        real, mirror = (check_keypoints(kp, self.size) for kp in people)
+        return Observation(real=real, mirror=mirror, image_size=self.size, stamp=stamp,
+                           frame=frame)
 
-    def clear(self):
-        self.pending = []
+    def _shape_event(self, tag, event):
+        if event is None:
+            return []
+        kind, value = event
+        if kind == 'submitted':
+            return [Event('info', f'shape pass: the first {value} observations are with the '
+                                  'worker', tag)]
+        if kind in ('adopted', 'late'):
+            return [Event('info', f'beta locked: stature {value:.3f} m (shape pass)' +
+                          (' after its due frame' if kind == 'late' else ''), tag)]
+        locked = self.fitter.lock_windows_shape()  # as the 'windows' policy does
+        return [self._warn(tag, f'shape pass failed ({value}): beta ' + (
+            'locked from the shape windows' if locked else 'stays the shape windows\' '
+            'running estimate'), counted=False)]
+
+    def _counts(self, **values):
+        return {**values, 'frames': self.frames, 'frames_dropped': self.dropped}
+
+    def refuse(self, tag, text, counted=False):
+        """A warn event for an input refused before it reached the session (a message
+        that does not convert); ``counted``: it was a frame."""
+        return self._warn(tag, text, counted=counted)
+
+    def _warn(self, tag, text, throttle=False, counted=True):
+        self.dropped += int(counted)
+        return Event('warn', text, tag, self._counts(), counted=counted, throttle=throttle)
+
+    def close(self):
+        """Stop the shape worker, if any."""
+        if self.worker is not None:
+            self.worker.close()
+            self.worker = None

@@ -71,6 +71,7 @@ def plane_outline(normal, offset, near, up, width=1.6, height=2.0):
 
 
 def draw_plane(img, corners, K, colour=PLANE_BGR, thickness=2):
+    """Draw the mirror outline (corners (4, 3), camera frame) on img."""
     uv, depth = project(corners, K)
     if np.any(depth <= 0):
         return img

@@ -9,20 +9,29 @@ LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
 STREAM = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
 
 
-def declare(node, specs):
+def declare(node, specs, live=None, on_change=None):
     """Declare parameters: specs = {name: (default, description, validator or None)}.
 
-    Validators return an error string or None; a parameter callback refuses bad values.
+    Validators return an error string or None; bad values are refused at start-up
+    (ValueError) and on ``ros2 param set``. Parameters named in ``live`` apply when set:
+    the returned dict is updated and ``on_change(name, value)`` called; every other one is
+    read-only once the node runs (a set is refused, rather than accepted and ignored).
+    Without ``live`` (None) every parameter may be set, as before, and the dict updated.
     """
     validators = {}
     for name, (default, text, check) in specs.items():
-        node.declare_parameter(name, default, ParameterDescriptor(description=text))
+        read_only = live is not None and name not in live
+        node.declare_parameter(name, default, ParameterDescriptor(
+            description=text + (' (read-only once started)' if read_only else ''),
+            read_only=read_only))
         if check is not None:
             validators[name] = check
     for name, check in validators.items():
         error = check(node.get_parameter(name).value)
         if error:
             raise ValueError(f'parameter {name}: {error}')
+
+    values = {name: node.get_parameter(name).value for name in specs}
 
     def on_set(params):
         for p in params:
@@ -31,19 +40,30 @@ def declare(node, specs):
                 if error:
                     return SetParametersResult(successful=False, reason=f'{p.name}: {error}')
         return SetParametersResult(successful=True)
+
+    def after_set(params):
+        for p in params:
+            if p.name in values:
+                values[p.name] = p.value
+                if on_change is not None:
+                    on_change(p.name, p.value)
     node.add_on_set_parameters_callback(on_set)
-    return {name: node.get_parameter(name).value for name in specs}
+    node.add_post_set_parameters_callback(after_set)
+    return values
 
 
 def positive(value):
+    """Validator: > 0."""
     return None if value > 0 else 'must be > 0'
 
 
 def non_negative(value):
+    """Validator: >= 0."""
     return None if value >= 0 else 'must be >= 0'
 
 
 def one_of(*choices):
+    """Validator: one of ``choices``."""
     def check(value):
         return None if value in choices else f'must be one of {choices}'
     return check

@@ -25,6 +25,7 @@ BLOCK = {'body25': 25, 'coco17': 17}
 
 
 def stamp_to_sec(stamp):
+    """Seconds (float) of a builtin_interfaces/Time."""
     return stamp.sec + stamp.nanosec * 1e-9
 
 
@@ -59,10 +60,12 @@ def polygon_to_people(msg, fmt='body25', max_people=None, image_size=None):
 
 
 def observation_to_msg(obs, stamp, frame_id='camera_optical'):
+    """The observation topic's PolygonStamped of an Observation."""
     return people_to_polygon([obs.real, obs.mirror], stamp, frame_id)
 
 
 def msg_to_observation(msg, image_size):
+    """An Observation from the observation topic; ValueError naming the problem."""
     people = polygon_to_people(msg, image_size=image_size)
     if len(people) != 2:
         raise ValueError(f'an observation holds 2 people (real, reflection), got {len(people)}')
@@ -71,6 +74,7 @@ def msg_to_observation(msg, image_size):
 
 
 def camera_to_msg(camera, image_size, stamp, frame_id='camera_optical'):
+    """A CameraInfo of a Camera and its image size."""
     K = camera.K
     w, h = image_size
     return CameraInfo(header=Header(stamp=stamp, frame_id=frame_id), width=int(w), height=int(h),
@@ -127,6 +131,7 @@ SMPL_FIELDS = (('betas', 10), ('global_orient', 3), ('body_pose', 69), ('transl'
 
 
 def smpl_names(prefix=''):
+    """The JointState names of fit/smpl (``prefix``: '' or 'mirror/')."""
     names = []
     for field, size in SMPL_FIELDS:
         if size == 3 and field != 'body_pose':
@@ -137,6 +142,7 @@ def smpl_names(prefix=''):
 
 
 def smpl_to_msg(real, mirror, stamp, frame_id='camera_optical'):
+    """fit/smpl: the real body's (and the reflection's) SMPL parameters as a JointState."""
     names, values = [], []
     for prefix, params in (('', real), ('mirror/', mirror)):
         if params is None:
@@ -156,7 +162,7 @@ def msg_to_smpl(msg):
         if f'{prefix}betas_0' not in table:
             return None
         out = {}
-        for field, size in SMPL_FIELDS:
+        for field, _ in SMPL_FIELDS:
             out[field] = np.array([table[n] for n in smpl_names(prefix)
                                    if n.startswith(f'{prefix}{field}_')])
         return BodyParams(**out)
@@ -164,6 +170,7 @@ def msg_to_smpl(msg):
 
 
 def points_to_pose_array(points, stamp, frame_id='camera_optical'):
+    """A PoseArray of 3D points (N, 3), identity orientations."""
     return PoseArray(header=Header(stamp=stamp, frame_id=frame_id),
                      poses=[Pose(position=Point(x=float(x), y=float(y), z=float(z)),
                                  orientation=Quaternion(w=1.0)) for x, y, z in points])

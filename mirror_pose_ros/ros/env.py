@@ -44,6 +44,7 @@ def apply_ros_safety(environ=None):
 
 
 def main(argv=None):
+    """``python -m mirror_pose_ros.ros.env -- CMD``: run CMD under the ROS safety settings."""
     argv = list(sys.argv[1:] if argv is None else argv)
     env = apply_ros_safety(dict(os.environ))
     if argv[:1] == ['--export']:

@@ -11,12 +11,13 @@ from mirror_pose_ros.geometry.roles import assign_roles, mirror_in_detector_labe
 from mirror_pose_ros.geometry.vanishing import IncrementalVanishingPoint, \
     mirror_correspondences
 from mirror_pose_ros.io.annotations import read_folder
-from mirror_pose_ros.live.session import StreamTiming
+from mirror_pose_ros.live.timing import StreamTiming
 from mirror_pose_ros.ros import common, convert
 from mirror_pose_ros.body import keypoints as kpfmt
 
 
 class KeypointIngestion(Node):
+    """Detections (a topic or a folder) to paired observations."""
     def __init__(self, **kwargs):
         super().__init__('keypoint_ingestion', **kwargs)
         self.p = common.declare(self, {
@@ -95,6 +96,7 @@ class KeypointIngestion(Node):
             self.get_logger().info(f'finished: {self.published} observations published')
 
     def on_keypoints(self, msg):
+        """One keypoints message: refused, or paired and published."""
         stamp = convert.stamp_to_sec(msg.header.stamp)
         try:
             people = convert.polygon_to_people(msg, self.p['format'], self.p['max_people'])
@@ -132,6 +134,7 @@ class KeypointIngestion(Node):
 
 
 def main(args=None):
+    """Entry point: spin the node until Ctrl-C or SIGTERM."""
     common.spin_node(KeypointIngestion, args)
 
 

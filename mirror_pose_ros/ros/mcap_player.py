@@ -15,6 +15,7 @@ from mirror_pose_ros.ros.msgdefs import import_message
 
 
 class McapPlayer(Node):
+    """Plays an MCAP file's topics, timed or in lockstep with pose_fitting."""
     def __init__(self, **kwargs):
         super().__init__('mcap_player', **kwargs)
         self.p = common.declare(self, {
@@ -62,6 +63,7 @@ class McapPlayer(Node):
                                           f'{key[0]}.{key[1]:09d}: playing on')
 
     def play(self):
+        """Publish what is due."""
         wanted = {self.resolve_topic_name(t) for t in self.p['topics']}
         observation = self.resolve_topic_name('observation')
         with open(self.p['input'], 'rb') as fh:
@@ -101,6 +103,7 @@ class McapPlayer(Node):
 
 
 def main(args=None):
+    """Entry point: spin the node until Ctrl-C or SIGTERM."""
     common.spin_node(McapPlayer, args)
 
 

@@ -23,6 +23,7 @@ DEFAULT_TOPICS = ['observation', 'camera_info', 'mirror/plane', 'fit/smpl', 'fit
 
 
 class McapRecorder(Node):
+    """Records topics to an MCAP file, flushed every flush_period_s."""
     def __init__(self, **kwargs):
         super().__init__('mcap_recorder', **kwargs)
         self.p = common.declare(self, {
@@ -71,6 +72,7 @@ class McapRecorder(Node):
             self.timer.cancel()
 
     def write(self, topic, data):
+        """One serialized message of ``topic``."""
         if self.closed:
             return
         now = time.time_ns()
@@ -87,6 +89,7 @@ class McapRecorder(Node):
         self.flushes += 1
 
     def close(self):
+        """Finish the file (summary and index) and close it."""
         if not self.closed:
             self.closed = True
             self.writer.finish()
@@ -95,6 +98,7 @@ class McapRecorder(Node):
 
 
 def main(args=None):
+    """Entry point: spin the node until Ctrl-C or SIGTERM."""
     common.spin_node(McapRecorder, args)
 
 

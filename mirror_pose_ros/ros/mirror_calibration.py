@@ -17,6 +17,7 @@ from mirror_pose_ros.validation import check_camera, InputError
 
 
 class MirrorCalibration(Node):
+    """Camera intrinsics and the mirror normal from the observations (and mirror edges)."""
     def __init__(self, **kwargs):
         super().__init__('mirror_calibration', **kwargs)
         self.p = common.declare(self, {
@@ -65,6 +66,8 @@ class MirrorCalibration(Node):
         return Camera.from_focal(f, self.size, 'default'), 'default'
 
     def on_observation(self, msg):
+        """Accumulate one observation's correspondences; publish the calibration when it
+        changes."""
         try:
             obs = convert.msg_to_observation(msg, self.size)
         except ValueError as exc:
@@ -105,6 +108,7 @@ class MirrorCalibration(Node):
 
 
 def main(args=None):
+    """Entry point: spin the node until Ctrl-C or SIGTERM."""
     common.spin_node(MirrorCalibration, args)
 
 

@@ -10,6 +10,7 @@ from rclpy.parameter import Parameter
 
 
 def build_nodes(folder=None, focal=0.0, record=None, rate=30.0, image_size=(1920, 1080)):
+    """The nodes of the composed pipeline (and a recorder when ``record``)."""
     from mirror_pose_ros.ros.keypoint_ingestion import KeypointIngestion
     from mirror_pose_ros.ros.mcap_recorder import McapRecorder
     from mirror_pose_ros.ros.mirror_calibration import MirrorCalibration
@@ -32,6 +33,7 @@ def build_nodes(folder=None, focal=0.0, record=None, rate=30.0, image_size=(1920
 
 
 def main(args=None, prog='pipeline'):
+    """``mirror-pose pipeline``: the nodes in one process until Ctrl-C."""
     import rclpy
     from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 

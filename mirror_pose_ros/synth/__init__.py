@@ -1,0 +1,1 @@
+"""Synthetic gym-mirror scenes with ground truth."""

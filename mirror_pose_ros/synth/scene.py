@@ -31,6 +31,7 @@ SWAP_GROUPS = [['shoulder', 'elbow', 'wrist'], ['elbow', 'wrist'], ['hip', 'knee
 
 @dataclass
 class NoiseConfig:
+    """Detector errors of the synthetic keypoints (jitter, drops, outliers, swaps)."""
     sigma_px: float = 5.0        # at a person 540 px tall (half of 1080p)
     drop: float = 0.04           # base drop rate (self-occluded joints drop more)
     occluded_drop: float = 0.18  # extra drop for joints on the far side of the body
@@ -38,6 +39,7 @@ class NoiseConfig:
     swap: float = 0.03           # probability per person per frame of a left/right swap
 
     def scaled(self, factor):
+        """This noise with every rate and spread times ``factor``."""
         return NoiseConfig(self.sigma_px * factor, self.drop, self.occluded_drop,
                            self.outliers, self.swap)
 
@@ -80,6 +82,7 @@ class Scene:
 
     @property
     def frames(self):
+        """Number of frames."""
         return len(self.body_pose)
 
 

@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from mirror_pose_ros.fitting import losses
-from mirror_pose_ros.fitting.fitter import _normal_residuals, _reprojection, _symmetry_residuals
+from mirror_pose_ros.fitting import residuals
 from mirror_pose_ros.geometry.mirror import reflect_points
 
 
@@ -66,17 +66,17 @@ def test_mirror_normal_loss():
 def test_residual_forms_square_to_the_losses():
     joints, mirrored, n = _exact_reflection(2)
     mirrored = mirrored + 0.05 * torch.randn_like(mirrored)
-    r = _symmetry_residuals(joints, mirrored, 7.0)
+    r = residuals.mirror_symmetry(joints, mirrored, 7.0)
     expected = 7.0 * losses.mirror_symmetry_loss(joints, mirrored)
     assert (r ** 2).sum(1) == pytest.approx(expected, rel=1e-3)
-    r = _normal_residuals(n, joints, mirrored, 3.0)
+    r = residuals.mirror_normal(n, joints, mirrored, 3.0)
     expected = 3.0 * losses.mirror_normal_loss(n, joints, mirrored)
     assert (r ** 2).sum(1) == pytest.approx(expected, rel=1e-3)
     pred = torch.randn(2, 25, 2, dtype=torch.float64) * 50
     obs = torch.cat([torch.randn(2, 25, 2, dtype=torch.float64) * 50,
                      torch.rand(2, 25, 1, dtype=torch.float64)], -1)
     scale = torch.tensor([0.5, 2.0], dtype=torch.float64)
-    r = _reprojection(pred, obs, scale, 30.0)
+    r = residuals.reprojection(pred, obs, scale, 30.0)
     expected = losses.reprojection_loss(pred, obs, scale, 30.0)
     assert (r ** 2).sum(1) == pytest.approx(expected, rel=1e-9)
 

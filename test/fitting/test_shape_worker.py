@@ -120,7 +120,7 @@ def _stream(body_model, scene):
 
 
 def test_live_shape_adopts_the_beta_at_the_due_stamp(body_model, scene):
-    """frames 3, delay 0.1 s: the first 3 observations are sent at the third (stamp
+    """Frames 3, delay 0.1 s: the first 3 observations are sent at the third (stamp
     2/30 s); the beta is asked for at the first observation stamped 2/30 + 0.1 s or later
     (frame 5, exactly 0.1 s after: stamp round-off does not push it to frame 6), waited
     for there (wait: a replay locks at the same frame), and adopted."""
@@ -220,7 +220,9 @@ def test_streamed_pass_follows_the_streams_calibration(body_model, scene):
     """Frames sent one at a time (begin / add / end) are fitted as they come, and a new
     camera or normal prior on the stream's fitter between two frames reaches the worker
     before the next one: the answer equals the same pass run here with the same change
-    at the same frame (and differs from the pass without it)."""
+    at the same frame (and differs from the pass without it). The change comes at frame 1,
+    before the first shape window starts (frame 2, config first: 3): a window keeps the
+    calibration it started with."""
     obs = observations_from_scene(scene)[:8]
     K2 = scene.K.copy()
     K2[0, 0] *= 1.03
@@ -233,7 +235,7 @@ def test_streamed_pass_follows_the_streams_calibration(body_model, scene):
                          normal_prior=scene.plane_normal)
         f.reset()
         for t, o in enumerate(obs):
-            if change and t == 4:
+            if change and t == 1:
                 f.set_camera(Camera(K2))
                 f.normal_prior = tilted
             f.shape_pass_add(o)
@@ -244,7 +246,7 @@ def test_streamed_pass_follows_the_streams_calibration(body_model, scene):
     try:
         worker.begin(stream)
         for t, o in enumerate(obs):
-            if t == 4:
+            if t == 1:
                 stream.set_camera(Camera(K2))
                 stream.normal_prior = tilted
             worker.add(stream, o)

@@ -66,7 +66,7 @@ def test_incremental_estimate_converges_and_reports_material_changes():
     rng = np.random.default_rng(5)
     inc = IncrementalVanishingPoint(every=5)
     changes = []
-    for frame in range(40):
+    for _ in range(40):
         a, b = _segments_through(np.array([3000.0, 600.0]), 20, rng, length=(200, 600))
         changes.append(inc.add(a + rng.normal(0, 2.0, a.shape), b, np.ones(20)))
     v = inc.estimate.v[:2] / inc.estimate.v[2]

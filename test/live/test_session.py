@@ -1,108 +1,146 @@
-"""The live stream's timing decisions, without ROS: order, gaps, stale frames, stamped
-calibration updates."""
+"""The live session without ROS: held observations, stamped calibration, refusals, resets
+and the shape policies, as the pose_fitting node drives it."""
 
 import numpy as np
+import pytest
+import torch
 
-from mirror_pose_ros.live.session import CalibrationSchedule, StreamTiming
+from mirror_pose_ros.fitting.fitter import observations_from_scene
+from mirror_pose_ros.live.session import LiveSession, SessionParams
+from mirror_pose_ros.synth.scene import make_scene
+from mirror_pose_ros.types import Camera
 
 P = 1 / 30
 
 
-def feed(timing, stamps, lag=0.01):
-    """Verdicts for observations received ``lag`` s after their stamps, fitted at once."""
-    return [timing.admit(t, t + lag, t + lag) for t in stamps]
+@pytest.fixture(scope='module')
+def scene(body_model):
+    return make_scene(body_model, np.random.default_rng(21), frames=24, motion='squat')
 
 
-def test_a_stamp_far_ahead_is_refused_and_the_stream_goes_on():
-    timing = StreamTiming()
-    ok = feed(timing, [100 + i * P for i in range(10)])
-    assert all(v.fit for v in ok)
-    t = 100 + 10 * P
-    v = timing.admit(t + 3600.0, t, t)  # one frame stamped an hour ahead
-    assert not v.fit and 'ahead of the clock' in v.reason
-    later = feed(timing, [t + i * P for i in range(1, 11)])
-    assert all(v.fit for v in later)  # not 'not after the previous' for ever
+def stream(session, scene, frames, t0=100.0, start=0):
+    """Feed frames start.. as a live camera would (received and fitted 10 ms after their
+    stamps); returns the events per frame."""
+    out = []
+    for i in range(start, start + frames):
+        o = observations_from_scene(scene)[i % scene.frames]
+        t = t0 + i * P
+        out.append(session.on_observation([o.real, o.mirror], t, t + 0.01, t + 0.01, tag=i))
+    return out
 
 
-def test_a_new_timeline_after_a_few_backward_stamps():
-    timing = StreamTiming(rewind_after=5)
-    feed(timing, [50 + i * P for i in range(10)])
-    verdicts = feed(timing, [20 + i * P for i in range(8)])  # the sender restarted
-    assert [v.fit for v in verdicts] == [False] * 4 + [True] * 4
-    assert verdicts[4].reset and not verdicts[5].reset
-    assert 'not after the previous' in verdicts[0].reason
+def kinds(events):
+    return [e.kind for e in events if e.kind != 'info']
 
 
-def test_one_odd_gap_does_not_become_the_period():
-    """A duplicate 1 ms after a frame once made the smallest gap ever seen the period:
-    every later frame was 'stale' (0 of 709 fitted)."""
-    timing = StreamTiming()
-    stamps = [10 + i * P for i in range(10)]
-    stamps.insert(5, stamps[4] + 0.001)
-    verdicts = feed(timing, stamps + [10 + i * P for i in range(10, 40)], lag=0.012)
-    assert abs(timing.period - P) < 1e-3
-    assert sum(v.stale for v in verdicts) == 0
-    assert all(v.fit for v in verdicts)
+def test_observations_before_the_camera_are_held_then_fitted(body_model, scene):
+    s = LiveSession(body_model, SessionParams(shape='per_frame'))
+    held = stream(s, scene, 3)
+    assert [kinds(e) for e in held] == [['queued']] * 3
+    assert s.on_camera(Camera(scene.K), scene.image_size, now=100.2, stamp=100.0) == [] or \
+        s.waiting  # no plane yet: still held, fitted 0.5 s later (tick) or with the plane
+    assert s.tick(100.3) == [] and len(s.waiting) == 3
+    flushed = s.tick(100.8)
+    assert [e.tag for e in flushed if e.kind in ('fitted', 'warn')] == [0, 1, 2]
+    assert not s.waiting
 
 
-def test_the_period_is_forgotten_on_a_gap_reset():
-    timing = StreamTiming(reset_gap_s=1.0)
-    feed(timing, [i * 0.1 for i in range(10)])  # 10 fps
-    assert abs(timing.period - 0.1) < 1e-9
-    v = timing.admit(5.0, 5.01, 5.01)
-    assert v.fit and v.reset and timing.period is None
-    feed(timing, [5.0 + i * P for i in range(1, 6)])
-    assert abs(timing.period - P) < 1e-9
+def test_a_plane_applies_from_its_stamped_frame(body_model, scene):
+    s = LiveSession(body_model, SessionParams(shape='per_frame', skip_stale=False))
+    s.on_camera(Camera(scene.K), scene.image_size, now=99.0, stamp=99.0)
+    s.on_plane(scene.plane_normal, now=99.0, stamp=99.0)  # before any fit: at once
+    assert np.allclose(s.fitter.normal_prior, scene.plane_normal)
+    assert all(kinds(e) == ['fitted'] for e in stream(s, scene, 3))
+    tilted = scene.plane_normal + np.array([0.03, 0.0, 0.0])
+    tilted /= np.linalg.norm(tilted)
+    s.on_plane(tilted, now=100.1, stamp=100 + 2 * P)  # due at stamp >= 100.0667 + 0.2
+    stream(s, scene, 5, start=3)                       # frames 3-7: up to 100.233
+    assert np.allclose(s.fitter.normal_prior, scene.plane_normal)
+    stream(s, scene, 2, start=8)                       # frame 8 at 100.267: due
+    assert np.allclose(s.fitter.normal_prior, tilted)
 
 
-def test_missing_frames_are_counted_from_the_period():
-    timing = StreamTiming()
-    feed(timing, [i * P for i in range(10)])
-    v = timing.admit(13 * P, 13 * P + 0.01, 13 * P + 0.01)  # frames 10-12 never came
-    assert v.fit and v.missing == 3
+def test_refusals_name_the_field_and_the_stream_goes_on(body_model, scene):
+    s = LiveSession(body_model, SessionParams(shape='per_frame', skip_stale=False))
+    s.on_camera(Camera(scene.K), scene.image_size, now=99.0, stamp=99.0)
+    o = observations_from_scene(scene)[0]
+    bad = o.real.copy()
+    bad[3, 2] = 2.0
+    (e,) = s.on_observation([bad, o.mirror], 100.0, 100.01, 100.01, tag='x')
+    assert e.kind == 'warn' and e.tag == 'x' and \
+        e.message.startswith('observation dropped: keypoints confidence')
+    (e,) = s.on_observation([o.real], 100.01, 100.02, 100.02)
+    assert e.kind == 'warn' and 'holds 2 people' in e.message
+    assert kinds(stream(s, scene, 1, t0=100.05)[0]) == ['fitted']
+    assert s.dropped == 2 and s.frames == 1
 
 
-def test_stale_frames_by_the_streams_own_lag():
-    """Received 10 ms after their stamps is the usual; one 100 ms old when its fit would
-    start (90 ms over, > 1.5 x 33 ms) is stale, one 30 ms old is not; a replay of hour-old
-    stamps is judged by its own usual lag; skip_stale off never skips."""
-    timing = StreamTiming()
-    feed(timing, [i * P for i in range(5)])
-    t = 5 * P
-    assert timing.admit(t, t + 0.01, t + 0.03).fit
-    t += P
-    v = timing.admit(t, t + 0.01, t + 0.10)
-    assert v.stale and not v.fit and 'stale' in v.reason
-    replay = StreamTiming()
-    verdicts = [replay.admit(i * P, 3600 + i * P, 3600 + i * P) for i in range(10)]
-    assert all(v.fit for v in verdicts)
-    assert replay.admit(10 * P, 3600 + 10 * P, 3600 + 10 * P + 0.2).stale
-    lenient = StreamTiming(stale_frames=12.0)
-    [lenient.admit(i * P, 3600 + i * P, 3600 + i * P) for i in range(10)]
-    assert lenient.admit(10 * P, 3600 + 10 * P, 3600 + 10 * P + 0.2).fit
-    off = StreamTiming(skip_stale=False)
-    [off.admit(i * P, i * P, i * P) for i in range(10)]
-    assert off.admit(10 * P, 10 * P, 10 * P + 5.0).fit
+def test_a_gap_restarts_the_stream(body_model, scene):
+    s = LiveSession(body_model, SessionParams(shape='per_frame', skip_stale=False))
+    s.on_camera(Camera(scene.K), scene.image_size, now=99.0, stamp=99.0)
+    stream(s, scene, 4)
+    assert s.timing.period == pytest.approx(P)
+    stream(s, scene, 1, t0=103.0, start=4)  # 2.9 s later
+    assert s.timing.period is None and s.fitter.seq_count == 1  # a fresh stream
 
 
-def test_non_finite_stamps_are_refused():
-    timing = StreamTiming()
-    assert not timing.admit(float('nan'), 0.0, 0.0).fit
-    assert not timing.admit(float('inf'), 0.0, 0.0).fit
-    assert timing.admit(1.0, 1.0, 1.0).fit
+def test_windows_policy_locks_beta_after_its_frames(body_model, scene):
+    s = LiveSession(body_model, SessionParams(shape='windows', shape_frames=6,
+                                              skip_stale=False))
+    s.on_camera(Camera(scene.K), scene.image_size, now=99.0, stamp=99.0)
+    s.on_plane(scene.plane_normal, now=99.0, stamp=99.0)
+    states = [e[-1].values['shape'] for e in stream(s, scene, 12)]
+    assert states[0] == 'learning' and states[-1] == 'locked'
+    assert 'learning' not in states[states.index('locked'):]
 
 
-def test_calibration_updates_with_one_stamp_and_array_values():
-    """Two camera updates stamped alike (arrays inside) once crashed the node's
-    'u not in due' with 'truth value of an array is ambiguous'; the later one wins."""
-    schedule = CalibrationSchedule(delay_s=0.2)
-    schedule.add(1.0, 'camera', np.eye(3))
-    schedule.add(1.0, 'camera', 2 * np.eye(3))
-    schedule.add(1.0, 'plane', np.array([0.0, 0.0, 1.0]))
-    schedule.add(0.5, 'plane', np.array([0.0, 1.0, 0.0]))
-    first = schedule.due(1.1)  # only the update stamped 0.5 is due (0.5 + 0.2 <= 1.1)
-    assert [k for k, _ in first] == ['plane'] and np.array_equal(first[0][1], [0, 1, 0])
-    due = schedule.due(1.2)
-    assert [k for k, _ in due] == ['camera', 'plane']
-    assert np.array_equal(due[0][1], 2 * np.eye(3))
-    assert schedule.due(10.0) == []
+class FakeWorker:
+    """The shape worker's interface, answering a fixed beta at once."""
+
+    def __init__(self, betas):
+        self.betas, self.sent, self.cancelled = betas, 0, 0
+
+    def begin(self, fitter):
+        self.sent = 0
+
+    def add(self, fitter, obs):
+        self.sent += 1
+
+    def end(self):
+        pass
+
+    def result(self, timeout=0.0):
+        return self.betas
+
+    def cancel(self):
+        self.cancelled += 1
+
+    def close(self):
+        pass
+
+
+def test_worker_policy_adopts_the_workers_beta_at_its_due_frame(body_model, scene):
+    betas = np.zeros((1, 10))
+    betas[0, 0] = 1.5
+    worker = FakeWorker(betas)
+    s = LiveSession(body_model, SessionParams(shape='worker', shape_frames=4,
+                                              shape_delay_s=0.1, skip_stale=False),
+                    worker=worker)
+    s.on_camera(Camera(scene.K), scene.image_size, now=99.0, stamp=99.0)
+    s.on_plane(scene.plane_normal, now=99.0, stamp=99.0)
+    events = stream(s, scene, 10)
+    assert worker.sent == 4
+    # the 4th frame (stamp 100.1) + 0.1 s: the frame stamped 100.2 (frame 6) adopts it
+    shapes = [e[-1].values['shape'] for e in events]
+    assert shapes[:6] == ['learning'] * 6 and shapes[6:] == ['locked'] * 4
+    assert any('beta locked: stature' in e.message for e in events[6])
+    expect = float(s.fitter.stature(torch.as_tensor(betas))[0])
+    assert float(events[-1][-1].values['stature_m']) == pytest.approx(expect, abs=1e-3)
+
+
+def test_worker_policy_without_a_worker_falls_back_to_the_windows(body_model):
+    s = LiveSession(body_model, SessionParams(shape='worker'), worker=None,
+                    worker_error='no fork')
+    assert s.shape is None and 'no shape worker (no fork)' in s.startup[0].message
+    with pytest.raises(ValueError, match='shape policy'):
+        SessionParams(shape='sometimes')

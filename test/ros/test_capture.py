@@ -10,6 +10,8 @@ import pytest
 from mirror_pose_ros.io.annotations import read_folder
 from mirror_pose_ros.io.capture import capture_to_annotations, read_capture
 
+pytestmark = pytest.mark.ros
+
 
 def _write_capture(path, scene, extra=(), flush_every=None):
     """A rosbag2-style MCAP (ros2msg schemas, cdr) of a scene's observations and its camera,
@@ -112,7 +114,8 @@ def test_a_capture_cut_short_is_read_to_its_last_complete_chunk(tmp_path, scene)
 
     # Chunks of 5 observations: 10 of the 12 written when the recorder was killed.
     path, ends = _write_capture(tmp_path / 'killed.mcap', scene, flush_every=5)
-    with pytest.raises(Exception):
+    from mcap.exceptions import McapError
+    with pytest.raises(McapError):
         with open(path, 'rb') as fh:
             list(make_reader(fh).iter_messages())
     cap = read_capture(path)

@@ -8,6 +8,8 @@ from mirror_pose_ros.fitting.fitter import observations_from_scene
 from mirror_pose_ros.synth.scene import make_scene
 from mirror_pose_ros.types import Camera
 
+pytestmark = pytest.mark.ros
+
 SIZE = (1920, 1080)
 
 
@@ -32,7 +34,7 @@ def node(scene):
     context = rclpy.Context()
     rclpy.init(context=context)
     node = PoseFitting(context=context, parameter_overrides=[
-        Parameter('shape_worker', value=False), Parameter('mesh_every', value=0)])
+        Parameter('shape', value='windows'), Parameter('mesh_every', value=0)])
     node.diags = []
     node.pub['diag'].publish = lambda m: node.diags.extend(
         (s.level, s.message) for s in m.status)
@@ -76,11 +78,11 @@ def test_calibration_twice_with_one_stamp(node):
 
     assert node.stream.fitted(3) == 3
     stamp = node.stream.clock() - 0.3
-    cam = convert.camera_to_msg(Camera(np.array(node.camera.K)), SIZE,
+    cam = convert.camera_to_msg(Camera(np.array(node.session.camera.K)), SIZE,
                                 convert.sec_to_stamp(stamp))
     node.on_camera(cam)
     node.on_camera(cam)  # the same stamp again: both due at the next frame
-    plane = convert.plane_to_msg(node.normal, 0.0, convert.sec_to_stamp(stamp))
+    plane = convert.plane_to_msg(node.session.normal, 0.0, convert.sec_to_stamp(stamp))
     node.on_plane(plane)
     node.on_plane(plane)
     assert node.stream.fitted(2) == 2
@@ -113,14 +115,14 @@ def test_bad_camera_info_is_refused_and_the_last_good_one_kept(node, field, chan
     from mirror_pose_ros.ros import convert
 
     assert node.stream.fitted(2) == 2
-    K = np.array(node.camera.K)
+    K = np.array(node.session.camera.K)
     msg = convert.camera_to_msg(Camera(K), SIZE, convert.sec_to_stamp(node.stream.clock()))
     change(msg)
     node.on_camera(msg)
     warns = [m for level, m in node.diags if level == _warn_level()]
     assert warns and 'camera_info ignored: camera_info' in warns[-1], (field, warns)
     assert node.stream.fitted(3) == 3
-    assert np.allclose(node.camera.K, K)
+    assert np.allclose(node.session.camera.K, K)
 
 
 @pytest.mark.parametrize('quaternion', [(float('nan'), 0, 0, 1), (0, 0, 0, float('inf')),
@@ -128,7 +130,7 @@ def test_bad_camera_info_is_refused_and_the_last_good_one_kept(node, field, chan
 def test_bad_plane_quaternions_are_refused_with_a_warning(node, quaternion):
     from mirror_pose_ros.ros import convert
 
-    normal = np.array(node.normal)
+    normal = np.array(node.session.normal)
     msg = convert.plane_to_msg(normal, 0.0, convert.sec_to_stamp(node.stream.clock()))
     o = msg.pose.orientation
     o.x, o.y, o.z, o.w = (float(v) for v in quaternion)
@@ -136,7 +138,7 @@ def test_bad_plane_quaternions_are_refused_with_a_warning(node, quaternion):
     level, text = node.diags[-1]
     assert level == _warn_level()
     assert text.startswith('mirror/plane ignored: mirror/plane orientation')
-    assert np.allclose(node.normal, normal)
+    assert np.allclose(node.session.normal, normal)
 
 
 @pytest.mark.parametrize('what,edit', [

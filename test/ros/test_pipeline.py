@@ -10,6 +10,8 @@ import pytest
 
 from mirror_pose_ros.ros.demo import run_demo
 
+pytestmark = pytest.mark.ros
+
 
 @pytest.fixture(scope='module')
 def demo(tmp_path_factory):
@@ -372,21 +374,7 @@ def test_folder_source_keeps_its_schedule_when_the_timer_is_late(tmp_path):
         rclpy.try_shutdown(context=context)
 
 
-@pytest.fixture
-def fitting_node():
-    """A PoseFitting node in this process (no fitter yet: no camera_info)."""
-    import rclpy
-
-    from mirror_pose_ros.ros.pose_fitting import PoseFitting
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    node = PoseFitting(context=context)
-    yield node
-    node.destroy_node()
-    rclpy.try_shutdown(context=context)
-
-
-def test_fitting_mesh_marker_holds_the_model_triangles(body_model, fitting_node):
+def test_fitting_mesh_marker_holds_the_model_triangles(body_model):
     """The serialized mesh marker: one TRIANGLE_LIST whose corners are the body model's
     vertices at the published faces (a 4000-face subset), in order."""
     import torch
@@ -394,13 +382,15 @@ def test_fitting_mesh_marker_holds_the_model_triangles(body_model, fitting_node)
     from visualization_msgs.msg import Marker, MarkerArray
 
     from mirror_pose_ros.ros import convert
+    from mirror_pose_ros.ros.markers import MeshMarker
     from mirror_pose_ros.types import BodyParams
 
-    node = fitting_node
+    node = MeshMarker(body_model, 4000)
     params = BodyParams(betas=np.zeros(10), body_pose=np.full(69, 0.1),
                         global_orient=np.array([np.pi, 0, 0]),
                         transl=np.array([0.1, -0.2, 3.0]))
-    data = node._mesh(2, params, (0.2, 0.8, 0.2), convert.sec_to_stamp(4.0))
+    data = node.serialize(2, params, (0.2, 0.8, 0.2), convert.sec_to_stamp(4.0),
+                          'camera_optical')
     (m,) = deserialize_message(data, MarkerArray).markers
     with torch.no_grad():
         v = body_model(betas=torch.zeros(1, 10), body_pose=torch.full((1, 69), 0.1),

@@ -1,0 +1,215 @@
+"""Whole sequences: a shape-first pass for beta, the clip forwards, then backwards keeping
+each frame's lower-cost fit (:func:`prefers_reverse`). One runner, :class:`SequenceRun`,
+serves :meth:`Sequence.fit_sequence` (the bench, Python users) and ``mirror-pose fit``
+(folders and captures, resumable per frame through :meth:`SequenceRun.state_dict`)."""
+
+import logging
+
+LOG = logging.getLogger('mirror_pose_ros.fitting.fitter')
+
+
+class SequenceRun:
+    """One clip's fit, a frame at a time, resumable.
+
+    Args:
+        fitter: the :class:`~mirror_pose_ros.fitting.fitter.MirrorFitter` (its camera,
+            prior and formulation set).
+        observations: list of :class:`~mirror_pose_ros.types.Observation` in frame order,
+            with distinct ``frame`` names.
+        independent: every frame on its own (no warm start, no shape pass, no reverse).
+        shape_first: frames of the shape pass (default: config ``shape_first``; only when
+            the fitter learns beta, :meth:`ShapePolicy.learns_shape`).
+        backward: the reverse pass (default: config ``sequence_backward``; clips of 3+
+            frames), its choice over the frames within config ``sequence_backward_window``.
+
+    :meth:`run` calls ``keep(obs, result)`` for each frame's fit to keep
+    (``result.extras['pass']`` says which; a reverse fit may replace a forward one),
+    ``skip(obs, reason)`` for a frame the forward pass cannot fit, and ``step()`` after
+    every frame of either pass, with this run's state consistent for :meth:`state_dict`.
+    """
+
+    def __init__(self, fitter, observations, independent=False, shape_first=None,
+                 backward=None):
+        cfg = fitter.config
+        self.fitter, self.obs, self.independent = fitter, list(observations), independent
+        seq = not independent
+        self.shape_first = int(cfg.get('shape_first', 0) if shape_first is None
+                               else shape_first) if seq and fitter.learns_shape() else 0
+        back = bool(cfg.get('sequence_backward', False)) if backward is None else backward
+        self.backward = seq and back and len(self.obs) > 2
+        self.half = int(cfg.get('sequence_backward_window', 0))
+        self.index = {o.frame: i for i, o in enumerate(self.obs)}
+        if len(self.index) != len(self.obs):
+            raise ValueError('SequenceRun: observations need distinct frame names')
+        self.phase, self.betas = 'forward', None
+        self.done, self.done_back = set(), set()
+        self.cost = {'forward': {}, 'backward': {}}
+        self.pending = {}  # reverse fits waiting for their window of costs
+        self.fitted_now = 0  # frames fitted by this run (one that both passes fit: once)
+        self._forward_now = set()
+
+    @property
+    def steps_total(self):
+        """Frames of both passes (the progress bar's total)."""
+        return len(self.obs) * (2 if self.backward else 1)
+
+    @property
+    def steps_done(self):
+        """Frames of both passes done so far."""
+        return len(self.done) + len(self.done_back)
+
+    def state_dict(self):
+        """Everything needed to continue (with the fitter's stream state)."""
+        return {'stream': self.fitter.stream_state(), 'phase': self.phase,
+                'betas': self.betas, 'done': sorted(self.done),
+                'done_back': sorted(self.done_back), 'cost': self.cost,
+                'pending': self.pending}
+
+    def load_state_dict(self, saved):
+        """Continue from :meth:`state_dict` (the fitter gets its stream state back)."""
+        self.phase, self.betas = saved.get('phase', 'forward'), saved.get('betas')
+        if self.betas is not None:
+            self.fitter.set_shape(self.betas)
+        self.fitter.restore_stream_state(saved['stream'])
+        self.done, self.done_back = set(saved['done']), set(saved.get('done_back', []))
+        self.cost = saved.get('cost', self.cost)
+        self.pending = saved.get('pending', {})
+        self._resumed = True
+
+    def run(self, keep, skip=None, step=None):
+        """The shape pass (unless resumed past it), then the passes still to do."""
+        f = self.fitter
+        if self.shape_first and self.betas is None and len(self.obs) > 1:
+            self.betas = f.estimate_shape(self.obs[:self.shape_first])
+            f.set_shape(self.betas)
+            f.reset()
+        elif not getattr(self, '_resumed', False):
+            f.reset()
+        if self.phase == 'forward':
+            todo = [o for o in self.obs if o.frame not in self.done]
+            self._forward_now = {o.frame for o in todo}
+            for obs in todo:
+                self._forward_frame(obs, keep, skip)
+                if step:
+                    step()
+            if self.backward:
+                self.phase = 'backward'
+                f.reset()  # (keeps the fixed beta)
+                if step:
+                    step()
+        if self.phase == 'backward':
+            for obs in [o for o in self.obs[::-1] if o.frame not in self.done_back]:
+                self._backward_frame(obs, keep)
+                if step:
+                    step()
+
+    def _forward_frame(self, obs, keep, skip):
+        f = self.fitter
+        prev = None if self.independent else f.previous_state
+        try:
+            res = f.fit_frame(obs, prev)
+        except ValueError as exc:
+            LOG.warning('frame %s skipped: %s', obs.frame, exc)
+            f.previous_state = None
+            if skip:
+                skip(obs, str(exc))
+        else:
+            res.extras['pass'] = 'forward'
+            self.cost['forward'][obs.frame] = res.extras['cost']
+            self.fitted_now += 1
+            keep(obs, res)
+        if self.independent:
+            f.reset()
+        self.done.add(obs.frame)
+
+    def _backward_frame(self, obs, keep):
+        f = self.fitter
+        try:
+            res = f.fit_frame(obs, f.previous_state)
+        except ValueError:
+            f.previous_state = None  # the forward pass's outcome stands
+        else:
+            res.extras['pass'] = 'backward'
+            self.fitted_now += int(obs.frame not in self._forward_now)
+            self.cost['backward'][obs.frame] = res.extras['cost']
+            self.pending[obs.frame] = res
+        i = self.index[obs.frame]
+        if i + self.half < len(self.obs):  # its window's last reverse cost is in
+            self._decide(i + self.half, keep)
+        if i == 0:  # the pass is over: the frames whose windows reach below 0
+            for j in range(min(self.half, len(self.obs))):
+                self._decide(j, keep)
+        self.done_back.add(obs.frame)
+
+    def _decide(self, i, keep):
+        """Keep frame i's reverse fit where the reverse pass's cost, summed over the frames
+        within ``half`` of it, is lower (or the forward pass has no fit of it)."""
+        res = self.pending.pop(self.obs[i].frame, None)
+        if res is None:
+            return
+        lo = max(i - self.half, 0)
+        names = [o.frame for o in self.obs[lo:i + self.half + 1]]  # the window only
+        if prefers_reverse([self.cost['forward'].get(n) for n in names],
+                           [self.cost['backward'].get(n) for n in names], i - lo, self.half):
+            keep(self.obs[i], res)
+
+
+class Sequence:
+    """:meth:`fit_sequence`, mixed into :class:`~mirror_pose_ros.fitting.fitter.
+    MirrorFitter`."""
+
+    def fit_sequence(self, observations, independent=False, progress=None, shape_first=None,
+                     backward=None):
+        """Fit frames in order; warm-started unless ``independent``. Returns FitResults
+        (None for a frame that cannot be fitted: the warm start resets there).
+
+        ``shape_first`` (default: config ``shape_first``; reflect sequences only): a first
+        warm-started pass over that many frames estimates beta (the shape windows), then
+        the whole sequence is fitted with that one beta fixed. Live streams cannot look
+        ahead and refine beta as they go; each change of beta rescales the scene, so a
+        sequence fitted offline is more consistent with one shape throughout.
+        ``backward`` (default: config ``sequence_backward``; warm-started sequences of 3+
+        frames): also fit the frames in reverse order, warm-started from the end, and keep
+        for each frame the pass of lower cost (data and priors, no temporal terms) summed
+        over the frames within ``sequence_backward_window`` of it (0: that frame alone; a
+        window switches passes less often, so fewer seams). A warm start carries a wrong
+        early solution forward for many frames (a cold fit of an ambiguous first frame);
+        the reverse pass starts from frames where the track has settled. Doubles the
+        fitting time; ``extras['pass']`` says which pass a frame took.
+        """
+        if len({o.frame for o in observations}) != len(observations) or \
+                not all(o.frame for o in observations):
+            observations = [_named(o, i) for i, o in enumerate(observations)]
+        run = SequenceRun(self, observations, independent, shape_first, backward)
+        results = [None] * len(observations)
+        given = self.fixed_betas
+
+        def keep(obs, res):
+            results[run.index[obs.frame]] = res
+        try:
+            run.run(keep, step=progress if progress is None else
+                    (lambda: progress() if run.phase == 'forward' else None))
+        finally:
+            if run.betas is not None:
+                self.set_shape(given)
+        return results
+
+
+def _named(obs, i):
+    import dataclasses
+    return dataclasses.replace(obs, frame=f'{i:06d}')
+
+
+def prefers_reverse(forward, reverse, t, half):
+    """Whether frame t takes the reverse pass's fit: it has one, and the forward pass has
+    none or a higher cost summed over the frames within ``half`` of t. forward, reverse:
+    per-frame costs in frame order, None where a pass has no fit (counted as infinite)."""
+    if reverse[t] is None:
+        return False
+    if forward[t] is None:
+        return True
+    lo, hi = max(t - half, 0), t + half + 1
+
+    def total(costs):
+        return sum(float('inf') if c is None else c for c in costs[lo:hi])
+    return total(reverse) < total(forward)

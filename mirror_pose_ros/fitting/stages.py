@@ -1,0 +1,148 @@
+"""Stages and their runner, mixed into :class:`~mirror_pose_ros.fitting.fitter.MirrorFitter`.
+
+A stage (config ``stages``, read and checked once by :func:`load_config`) names the
+parameters it optimises and its Levenberg-Marquardt budget: ``{name, params: [...], iters,
+rel_tol?, broyden?, data3d?, torso_only?}``. A schedule is a list of stages; the fitter
+runs ``<family>`` from a cold start, ``<family>_warm`` (or ``_warm_shape``) from the
+previous frame, ``reflect_init`` and ``hypotheses`` inside the cold starts.
+"""
+
+import logging
+import math
+import os
+import sys
+from pathlib import Path
+
+import torch
+import yaml
+
+from mirror_pose_ros.fitting.formulations import prior_terms
+from mirror_pose_ros.fitting.solver import levenberg_marquardt, levenberg_marquardt_rows
+
+LOG = logging.getLogger('mirror_pose_ros.fitting.fitter')
+DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / 'config' / 'fitting.yaml'
+PARAMS = {'betas', 'global_orient', 'body_pose', 'transl', 'plane', 'mirror_orient',
+          'mirror_transl'}
+STAGE_KEYS = {'name', 'params', 'iters', 'rel_tol', 'broyden', 'data3d', 'torso_only'}
+SCHEDULES = ('reflect_init', 'reflect', 'paper', 'single', 'reflect_warm', 'paper_warm',
+             'single_warm', 'reflect_warm_shape', 'paper_warm_shape', 'single_warm_shape',
+             'hypotheses')
+
+
+def check_stages(stages):
+    """ValueError naming the schedule and stage when ``stages`` (config ``stages``) is not
+    {schedule: [stage, ...]} with every schedule the fitter runs and valid stages."""
+    if not isinstance(stages, dict):
+        raise ValueError('fitting config: stages must be a mapping of schedules')
+    for key in SCHEDULES:
+        if not isinstance(stages.get(key), list) or not stages[key]:
+            raise ValueError(f'fitting config: stages.{key} must be a non-empty list')
+        for i, st in enumerate(stages[key]):
+            where = f'fitting config: stages.{key}[{i}]'
+            if not isinstance(st, dict) or set(st) - STAGE_KEYS:
+                raise ValueError(f'{where}: keys must be among {sorted(STAGE_KEYS)}')
+            if not isinstance(st.get('params'), list) or set(st['params']) - PARAMS:
+                raise ValueError(f'{where}: params must be a list among {sorted(PARAMS)}')
+            if not isinstance(st.get('iters'), int) or st['iters'] < 1:
+                raise ValueError(f'{where}: iters must be an integer >= 1')
+
+
+def load_config(path=None):
+    """The fitting configuration (weights, stage schedules) as a dict, its stages checked
+    (:func:`check_stages`)."""
+    if path is None:
+        # The source tree, else the installed share folder (colcon / ament).
+        prefixes = [sys.prefix] + os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep)
+        candidates = [DEFAULT_CONFIG] + [Path(p) / 'share' / 'mirror_pose_ros' / 'config' /
+                                         'fitting.yaml' for p in prefixes if p]
+        path = next((c for c in candidates if c.is_file()), DEFAULT_CONFIG)
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f'fitting configuration {path} not found')
+    with open(path) as fh:
+        config = yaml.safe_load(fh)
+    check_stages(config.get('stages'))
+    return config
+
+
+class StageRunner:
+    """Runs stage schedules on a state: :meth:`_solve` (a frame), :meth:`_run_stage`."""
+
+    def _solve(self, obs, data, previous):
+        """Run the stages from a cold or warm start. Returns state, evaluations, and the
+        cost without temporal terms (comparable between cold and warm solutions)."""
+        iterations = 0
+        if previous is None:
+            state, iterations = self._cold_start(obs, data)
+            stages = self.config['stages'][self.form.family]
+        else:
+            state = {k: v.detach().clone() for k, v in previous.items()}
+            shape_frame = self.seq_count % int(self.config.get('shape_every', 1)) == 0 and \
+                self._window_config() is None
+            stages = self.config['stages'][self.form.family + ('_warm_shape' if shape_frame
+                                                               else '_warm')]
+        prev = None if previous is None else {k: v.detach() for k, v in previous.items()}
+        self._init_pose = state['body_pose'].detach().clone() if \
+            self.form.family == 'paper' and previous is None else None
+        for stage in stages:
+            iterations += self._run_stage(state, data, stage, prev)
+        with torch.no_grad():
+            cost, _ = self._objective(state, data, {}, None)
+        return state, iterations, float(cost[0])
+
+    def _run_stage(self, state, data, stage, prev, per_row=False, form=None):
+        """One stage: Levenberg-Marquardt over the stage's parameters (float64).
+
+        With ``per_row`` the batch rows of ``state`` are independent problems (hypotheses),
+        solved in lockstep (:func:`levenberg_marquardt_rows`: the same steps as one after
+        the other, in far fewer model calls).
+        """
+        names = [p for p in stage['params'] if p in state and not (
+            p == 'betas' and self.fixed_betas is not None)]
+        if not names:
+            return 0
+        fixed = {k: v.detach().double() for k, v in state.items()}
+        sizes = [fixed[k].shape[1] for k in names]
+        x0 = torch.cat([fixed[k] for k in names], dim=1)  # (R, P)
+
+        def residuals(x, rows=None):
+            """(N, P) -> (N, M); ``rows``: the problem (batch row of state) of each."""
+            st = {k: v.expand(x.shape[0], -1) if rows is None else v[rows]
+                  for k, v in fixed.items()}
+            for k, part in zip(names, torch.split(x, sizes, dim=1)):
+                st[k] = part
+            rows_data = data if rows is None else data.take(rows)
+            return torch.cat(list(self._residuals(st, rows_data, stage, prev, form).values()),
+                             dim=1)
+        if per_row:
+            x, costs, n = levenberg_marquardt_rows(residuals, x0, int(stage['iters']),
+                                                   rel_tol=float(stage.get('rel_tol', 1e-7)))
+            keep = torch.isfinite(costs)
+        else:
+            x, cost, n = levenberg_marquardt(residuals, x0[0], int(stage['iters']),
+                                             rel_tol=float(stage.get('rel_tol', 1e-7)),
+                                             broyden=bool(stage.get('broyden', False)))
+            x, keep = x[None], torch.tensor([math.isfinite(cost)])
+        if not keep.all():
+            LOG.warning('stage %s: non-finite cost, parameters kept', stage.get('name'))
+        for k, part in zip(names, torch.split(x, sizes, dim=1)):
+            state[k] = state[k].clone()
+            state[k][keep] = part[keep].to(state[k].dtype)
+        return n
+
+    def _objective(self, state, data, stage, prev, form=None):
+        """Total cost per batch row (B,) = sum of squared residuals, and the terms' costs."""
+        terms = self._residuals({k: v.double() for k, v in state.items()}, data, stage, prev,
+                                form)
+        costs = {k: (v ** 2).sum(-1) for k, v in terms.items()}
+        return sum(costs.values()), costs
+
+    def _residuals(self, state, data, stage, prev, form=None):
+        """Weighted residuals whose squares sum to the objective; name -> (B, M): the
+        formulation's data terms (``form``, default the fitter's), then the shared priors
+        (:func:`~mirror_pose_ros.fitting.formulations.prior_terms`)."""
+        form = form or self.form
+        res = form.data_terms(self, state, data, stage)
+        res.update(prior_terms(self, state, prev,
+                               self._init_pose if form.family == 'paper' else None))
+        return res

@@ -1,0 +1,45 @@
+"""Per-frame observation tensors of the fitter, and small helpers on keypoints."""
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+
+@dataclass
+class Data:
+    """Observation tensors of one frame (B = 1), or of one frame per batch row."""
+
+    real: torch.Tensor          # (B, 25, 3) pixels x, y and confidence
+    mirror: torch.Tensor        # (B, 25, 3) detector labels, or None
+    scale_real: torch.Tensor    # (B,) person height in px / 1000
+    scale_mirror: torch.Tensor  # (B,)
+    X3d: torch.Tensor = None    # (B, 25, 3) triangulated keypoints (reflect init), metres
+    w3d: torch.Tensor = None    # (B, 25) their weights
+
+    def take(self, rows):
+        """The observations of batch rows ``rows`` (N,) long, one per row (B = N)."""
+        def pick(t):
+            return None if t is None else t[rows] if t.shape[0] > 1 else t
+        return Data(pick(self.real), pick(self.mirror), pick(self.scale_real),
+                    pick(self.scale_mirror), pick(self.X3d), pick(self.w3d))
+
+    @classmethod
+    def of(cls, obs):
+        """From an :class:`~mirror_pose_ros.types.Observation` (float64, B = 1)."""
+        real = torch.as_tensor(obs.real, dtype=torch.float64)[None]
+        mirror = None if obs.mirror is None else torch.as_tensor(obs.mirror,
+                                                                 dtype=torch.float64)[None]
+        sm = person_scale(obs.mirror) if obs.mirror is not None else 1.0
+        return cls(real=real, mirror=mirror,
+                   scale_real=torch.tensor([person_scale(obs.real)], dtype=torch.float64),
+                   scale_mirror=torch.tensor([sm], dtype=torch.float64))
+
+
+def person_scale(kp):
+    """The person's apparent size (px / 1000): the larger extent of the visible keypoints
+    (at least 50 px); 0.3 with fewer than 2 visible. kp: (25, 3)."""
+    vis = kp[kp[:, 2] > 0]
+    if len(vis) < 2:
+        return 0.3
+    return max(np.ptp(vis[:, 1]), np.ptp(vis[:, 0]), 50.0) / 1000.0

@@ -1,0 +1,159 @@
+"""Keeping the track, mixed into :class:`~mirror_pose_ros.fitting.fitter.MirrorFitter`:
+detector left/right swaps undone before fitting, and a lost track (a cost spike, or a fit
+far from this frame's mirror triangulation) refitted from scratch."""
+
+import numpy as np
+import torch
+
+from mirror_pose_ros.fitting import init as finit
+from mirror_pose_ros.fitting.formulations import FLIP25, unit
+from mirror_pose_ros.fitting.state import person_scale
+from mirror_pose_ros.geometry.camera import project
+from mirror_pose_ros.geometry.vanishing import epipolar_distance
+from mirror_pose_ros.types import Observation
+
+FLIP25_PAIRS = [(i, j) for i, j in enumerate(FLIP25) if i < j]
+
+
+class Tracking:
+    """Swap correction and re-initialization (state: ``_recent_costs``,
+    ``_last_reinit_check``)."""
+
+    def _correct_swaps(self, obs, previous):
+        """Undo a detector's left/right swaps before fitting. Returns (observation, count).
+
+        Warm start: a left/right pair whose swapped labels land much nearer the previous
+        fit's projection is swapped back. Cold start (two views): a pair that is off the
+        mirror's epipolar lines as labelled but on them when swapped is swapped in one of
+        the views, and we cannot tell which: it is dropped from both.
+        """
+        if not self.form.needs_mirror and previous is None:
+            return obs, 0
+        real, mirror = obs.real.copy(), None if obs.mirror is None else obs.mirror.copy()
+        count = 0
+        if previous is not None:
+            pred_real, pred_mirror = self._predict_2d(previous)
+            views = [(real, pred_real, FLIP25_PAIRS)]
+            if mirror is not None and pred_mirror is not None:
+                views.append((mirror, pred_mirror, FLIP25_PAIRS))
+            for kp, pred, pairs in views:
+                margin = 60.0 * person_scale(kp)  # px: 60 per 1000 px of body height
+                for a, b in pairs:
+                    if kp[a, 2] <= 0 or kp[b, 2] <= 0:
+                        continue
+                    as_is = (np.linalg.norm(kp[a, :2] - pred[a]) +
+                             np.linalg.norm(kp[b, :2] - pred[b]))
+                    swapped = (np.linalg.norm(kp[b, :2] - pred[a]) +
+                               np.linalg.norm(kp[a, :2] - pred[b]))
+                    if swapped + margin < as_is and swapped < 0.5 * as_is:
+                        kp[[a, b]] = kp[[b, a]]
+                        count += 1
+        elif mirror is not None:
+            n = self._mirror_view_hint(obs)
+            v0 = self.camera.K @ n
+            mas = mirror[FLIP25]
+            gate = self.w.get('epipolar_gate', 40.0) * person_scale(mirror)
+            for a, b in FLIP25_PAIRS:
+                if min(real[a, 2], real[b, 2], mas[a, 2], mas[b, 2]) <= 0:
+                    continue
+                d = epipolar_distance(real[[a, b, a, b], :2], mas[[a, b, b, a], :2], v0)
+                if max(d[0], d[1]) > gate and max(d[2], d[3]) < gate:
+                    ma, mb = FLIP25[a], FLIP25[b]
+                    real[[a, b], 2] = 0.0
+                    mirror[[ma, mb], 2] = 0.0
+                    count += 1
+        if count == 0:
+            return obs, 0
+        return Observation(real=real, mirror=mirror, image_size=obs.image_size,
+                           stamp=obs.stamp, frame=obs.frame), count
+
+    def _predict_2d(self, state):
+        """Projected BODY_25 keypoints of a state: real (25, 2), mirror (25, 2) or None."""
+        with torch.no_grad():
+            kp = self.model(betas=state['betas'], body_pose=state['body_pose'],
+                            global_orient=state['global_orient'],
+                            transl=state['transl']).keypoints
+            real = project(kp, self.K)[0].numpy().astype(np.float64)
+            mirror = self.form.mirror_keypoints(self, state, kp)
+            if mirror is None:
+                return real, None
+        return real, project(mirror, self.K)[0].numpy().astype(np.float64)
+
+    def _maybe_reinitialize(self, obs, data, previous, state, cost):
+        """Refit from scratch when the warm-started fit looks lost; keep the better fit.
+
+        Two signs of a lost track: a cost spike (over 4x the stream's recent median), judged
+        on the frame alone; or (reflect) several keypoints far from this frame's mirror
+        triangulation -- a warm start can hold a wrong local minimum, e.g. an arm flipped
+        while one view did not see it -- judged with the temporal terms, so a refit must
+        also be plausible next to the previous frame.
+        """
+        spike = len(self._recent_costs) >= 3 and \
+            cost > float(self.config.get('spike_factor', 10.0)) * float(
+                np.median(self._recent_costs))
+        far = 0
+        if self.form.has_plane and self.seq_count - self._last_reinit_check >= \
+                int(self.config.get('reinit_every', 1)):
+            self._last_reinit_check = self.seq_count  # checked at most every N frames
+            far = self._far_from_triangulation(obs, state)
+        if not spike and far < 3:
+            return state, cost, False, 0
+        if spike:
+            cold, iters, cold_cost = self._solve(obs, self._data(obs), None)
+        else:
+            cold, iters, cold_cost = self._refit_from_triangulation(obs, state, previous)
+        if spike:
+            better = cold_cost < cost
+        else:
+            prev = {k: v.detach() for k, v in previous.items()}
+            with torch.no_grad():
+                full_warm = float(self._objective(state, data, {}, prev)[0][0])
+                full_cold = float(self._objective(cold, data, {}, prev)[0][0])
+            better = full_cold < full_warm and self._far_from_triangulation(obs, cold) < far
+        if better:
+            return cold, cold_cost, True, iters
+        return state, cost, False, iters
+
+    def _far_from_triangulation(self, obs, state, far_m=0.2):
+        """How many keypoints of the fit are far from this frame's mirror triangulation.
+
+        Triangulates the keypoints seen in both views with the fitted plane normal, aligns
+        the scale, and counts keypoints farther than ``far_m`` from the fit.
+        """
+        mirror_as_real = obs.mirror[FLIP25]
+        both = (obs.real[:, 2] > 0) & (mirror_as_real[:, 2] > 0)
+        n = unit(state['plane'][:, :3])[0].double().numpy()
+        dist = epipolar_distance(obs.real[:, :2], mirror_as_real[:, :2], self.camera.K @ n)
+        both &= dist < self.w.get('epipolar_gate', 40.0) * person_scale(obs.mirror)
+        if both.sum() < 6:
+            return 0
+        X, _, _ = finit.triangulate_with_mirror(obs.real[both, :2], mirror_as_real[both, :2],
+                                                self.camera.K, n)
+        with torch.no_grad():
+            kp = self.model(betas=state['betas'], body_pose=state['body_pose'],
+                            global_orient=state['global_orient'],
+                            transl=state['transl']).keypoints[0].numpy().astype(np.float64)
+        fit = kp[both]
+        scale = float((X * fit).sum() / max((X * X).sum(), 1e-12))
+        return int((np.linalg.norm(scale * X - fit, axis=1) > far_m).sum())
+
+    def _refit_from_triangulation(self, obs, state, previous):
+        """A cheaper re-initialization: inverse kinematics from the current fit towards this
+        frame's triangulated keypoints, then the warm stage. Returns (state, evals, cost)."""
+        data = self._data(obs)
+        n = unit(state['plane'][:, :3])[0].double().numpy()
+        with torch.no_grad():
+            ref = self.model(betas=state['betas'], body_pose=state['body_pose'],
+                             global_orient=state['global_orient'],
+                             transl=state['transl']).keypoints[0].numpy().astype(np.float64)
+        self._triangulate(obs, data, n, ref)  # scaled like the current fit
+        refit = {k: v.detach().clone() for k, v in state.items()}
+        evals = 0
+        for stage in self.config['stages']['reflect_init']:
+            evals += self._run_stage(refit, data, stage, None)
+        prev = {k: v.detach() for k, v in previous.items()}
+        for stage in self.config['stages']['reflect_warm']:
+            evals += self._run_stage(refit, data, stage, prev)
+        with torch.no_grad():
+            cost = float(self._objective(refit, data, {}, None)[0][0])
+        return refit, evals, cost

@@ -1,0 +1,141 @@
+"""Timing decisions of a live stream, ROS-free: which observation is fitted, which is
+refused or skipped, when the stream restarts, and when a calibration update applies.
+
+Times are seconds on one clock: ``stamp`` (the image's time, from the sender), ``received``
+(when the middleware got the message) and ``now`` (when the decision is made), the latter
+two on the receiving node's clock.
+"""
+
+import collections
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class Verdict:
+    """What to do with one observation.
+
+    fit: fit it (False: refused or skipped, ``reason`` says why). reset: the stream starts
+    anew with it (a gap in stamps, or a new timeline): forget the warm start. missing:
+    frames the stream's period says came between the previous observation and this one.
+    stale: skipped because newer frames are due (not an error of the input).
+    """
+
+    fit: bool
+    reason: str = ''
+    reset: bool = False
+    missing: int = 0
+    stale: bool = False
+
+
+class StreamTiming:
+    """Ordering, gaps and stale frames of one observation stream.
+
+    * A stamp that is not finite, or more than ``max_ahead_s`` ahead of ``now``, is
+      refused: it would otherwise become the stream's latest and make every later frame
+      "not after the previous".
+    * A stamp not after the previous is refused; ``rewind_after`` such refusals in a row
+      start a new timeline (a sender restarted, a replay looped, one earlier stamp was
+      wrong): the stream resets there instead of refusing for ever.
+    * A gap longer than ``reset_gap_s`` resets the stream (track lost).
+    * The frame period is the median of the last ``period_window`` stamp gaps, forgotten on
+      every reset, so one odd gap (a 1 ms duplicate) does not become the stream's period.
+    * With ``skip_stale``, an observation is stale when its age exceeds the stream's usual
+      reception lag (the smallest of the last 60 frames: transport plus clock offset) by
+      more than ``stale_frames`` periods: a newer frame is due, so this one is skipped.
+    """
+
+    def __init__(self, reset_gap_s=1.0, stale_frames=1.5, skip_stale=True, max_ahead_s=5.0,
+                 rewind_after=5, period_window=30):
+        self.reset_gap_s, self.stale_frames, self.skip_stale = reset_gap_s, stale_frames, \
+            skip_stale
+        self.max_ahead_s, self.rewind_after = max_ahead_s, rewind_after
+        self.last = None
+        self.gaps = collections.deque(maxlen=period_window)
+        self.lags = collections.deque(maxlen=60)
+        self.backwards = 0
+
+    @property
+    def period(self):
+        """The stream's frame interval (s), or None before two frames."""
+        return float(np.median(self.gaps)) if self.gaps else None
+
+    def restart(self):
+        """Forget the stream's timing (its period and lag); the order is kept."""
+        self.gaps.clear()
+        self.lags.clear()
+
+    def admit(self, stamp, received, now):
+        """Verdict on the observation stamped ``stamp``, received at ``received``."""
+        if not math.isfinite(stamp):
+            return Verdict(False, f'stamp {stamp} is not finite: frame dropped')
+        if stamp - now > self.max_ahead_s:
+            return Verdict(False, f'stamp {stamp:.3f} is {stamp - now:.1f} s ahead of the '
+                           f'clock (max_ahead_s {self.max_ahead_s:g}): frame dropped')
+        reset = False
+        if self.last is not None and stamp <= self.last:
+            self.backwards += 1
+            if self.backwards < self.rewind_after:
+                return Verdict(False, f'stamp {stamp:.3f} not after the previous '
+                               f'{self.last:.3f}: frame dropped')
+            reset = True  # a new timeline: start over from this frame
+        self.backwards = 0
+        missing = 0
+        if self.last is not None and not reset:
+            gap = stamp - self.last
+            if gap > self.reset_gap_s:
+                reset = True
+            else:
+                period = self.period
+                if period is not None and period > 0:
+                    missing = max(int(round(gap / period)) - 1, 0)
+                self.gaps.append(gap)
+        if reset:
+            self.restart()
+        self.last = stamp
+        self.lags.append(received - stamp)
+        if self._stale(stamp, now):
+            return Verdict(False, f'stale observation {stamp:.3f} skipped (a newer one is '
+                           'due)', reset=reset, missing=missing, stale=True)
+        return Verdict(True, reset=reset, missing=missing)
+
+    def _stale(self, stamp, now):
+        period = self.period
+        return bool(self.skip_stale and period is not None and
+                    (now - stamp) - min(self.lags) > self.stale_frames * period)
+
+
+class CalibrationSchedule:
+    """Calibration updates applied at stamped frame boundaries, not on arrival.
+
+    An update stamped t (the observation that produced it) applies before the first
+    observation stamped t + ``delay_s`` or later, so the fitted outputs do not depend on
+    delivery timing and a replay of the recorded inputs reproduces them. Updates of one
+    kind with the same stamp replace each other (the later arrival wins); values are never
+    compared, so they may hold arrays.
+    """
+
+    def __init__(self, delay_s=0.2):
+        self.delay_s = delay_s
+        self.pending = []  # [(stamp, arrival order, kind, value)]
+        self._order = 0
+
+    def add(self, stamp, kind, value):
+        """An update of ``kind`` stamped ``stamp`` (an earlier one of the same kind and
+        stamp is replaced)."""
+        self.pending = [u for u in self.pending if not (u[0] == stamp and u[2] == kind)]
+        self.pending.append((stamp, self._order, kind, value))
+        self._order += 1
+
+    def due(self, stamp):
+        """The updates due before the observation stamped ``stamp``: [(kind, value)] in
+        stamp order (arrival order for equal stamps); they leave the schedule."""
+        due = [u for u in self.pending if u[0] + self.delay_s <= stamp]
+        self.pending = [u for u in self.pending if u[0] + self.delay_s > stamp]
+        return [(kind, value) for _, _, kind, value in sorted(due, key=lambda u: u[:2])]
+
+    def clear(self):
+        """Forget every pending update."""
+        self.pending = []
