@@ -30,6 +30,7 @@ no threading-dependent reductions in the parts that are compared).
 """
 
 import argparse
+import contextlib
 import hashlib
 import os
 import sys
@@ -107,6 +108,18 @@ def homogeneous(rot):
     return out
 
 
+@contextlib.contextmanager
+def no_skinning(model):
+    """Within: the model's forward skips linear blend skinning (its ``vertices`` are the
+    rest vertices) -- for loops that only read rest vertices or bone poses, 80% of the
+    forward's time otherwise."""
+    model.get_skinned_vertices = lambda bone_transforms, rest_vertices: rest_vertices
+    try:
+        yield model
+    finally:
+        del model.get_skinned_vertices  # the class's method again
+
+
 def sample_phenotypes(rng, count, model, batch):
     """Adult phenotypes with rest statures in [1.45, 2.00] m. -> (count, 6) in model order."""
     labels = list(model.phenotype_labels)
@@ -119,7 +132,7 @@ def sample_phenotypes(rng, count, model, batch):
             'proportions': rng.uniform(0.0, 0.6, batch),
         }
         arr = np.stack([cand[k] for k in labels], axis=1)
-        with torch.no_grad():
+        with torch.no_grad(), no_skinning(model):
             out = model(phenotype_kwargs=torch.as_tensor(arr))
         z = out['rest_vertices'][..., 2]
         stature = (z.max(1).values - z.min(1).values).numpy()
@@ -140,7 +153,8 @@ def t_pose_batch(model, phen, bone_index):
     with torch.no_grad():
         for _ in range(20):
             pose = {k: homogeneous(r) for k, r in rots.items()}
-            out = model(pose_parameters=pose, phenotype_kwargs=phen_t)
+            with no_skinning(model):  # the bone poses alone decide convergence
+                out = model(pose_parameters=pose, phenotype_kwargs=phen_t)
             heads = out['bone_poses'][:, :, :3, 3]
             worst = 0.0
             for s, sign in (('L', 1.0), ('R', -1.0)):
@@ -152,8 +166,8 @@ def t_pose_batch(model, phen, bone_index):
                     # A world-frame correction C at bone a: local' = W_parent^T C W_parent local,
                     # approximated by C @ local (exact when the parent is unrotated); iterate.
                     rots[f'{a}.{s}'] = rotation_between(d, target) @ rots[f'{a}.{s}']
-            if worst < 1e-7:
-                return out['vertices'], heads
+            if worst < 1e-7:  # skinned once, at the pose that converged
+                return model(pose_parameters=pose, phenotype_kwargs=phen_t)['vertices'], heads
     raise RuntimeError(f'T-pose did not converge (direction error {worst:.2e})')
 
 
@@ -204,6 +218,18 @@ def foot_vertices(template, perm):
     return {k: int(v) for k, v in ids.items()}
 
 
+def top_singular(x, k):
+    """The k largest singular values (k,) and right singular vectors (k, D) of x (N, D),
+    N << D, and the total ||x||_F^2: from the eigenvectors of the N x N Gram matrix x x^T
+    (one matrix product, ~5 s for 2000 x 41226 here, instead of 34 s for the full SVD; the
+    top singular triplets agree with it to round-off)."""
+    w, u = np.linalg.eigh(x @ x.T)
+    order = np.argsort(w)[::-1][:k]
+    s = np.sqrt(np.maximum(w[order], 0.0))
+    vt = (u[:, order].T @ x) / s[:, None]
+    return s, vt, float(w.clip(min=0).sum())
+
+
 def build(samples, seed, batch):
     import anny
 
@@ -238,8 +264,8 @@ def build(samples, seed, batch):
     n, nv = verts.shape[:2]
     data = np.concatenate([verts.reshape(n, -1), joints.reshape(n, -1)], axis=1)
     mean = data.mean(0)
-    u, s, vt = np.linalg.svd(data - mean, full_matrices=False)
-    comps = vt[:10] * (s[:10, None] / np.sqrt(n - 1))
+    s, vt, total = top_singular(data - mean, 10)
+    comps = vt * (s[:, None] / np.sqrt(n - 1))
     # Fix the sign of each direction: positive beta makes the body taller (or, where
     # stature does not change, moves the largest entry positive).
     head_y = nv * 3 + SMPL_JOINTS.index('head') * 3 + 1
@@ -248,7 +274,7 @@ def build(samples, seed, batch):
             np.abs(comps[i]))]
         if key < 0:
             comps[i] = -comps[i]
-    explained = float((s[:10] ** 2).sum() / (s ** 2).sum())
+    explained = float((s ** 2).sum() / total)
     v_template = mean[:nv * 3].reshape(nv, 3)
     j_template = mean[nv * 3:].reshape(24, 3)
     shapedirs = comps[:, :nv * 3].reshape(10, nv, 3).transpose(1, 2, 0)  # (V, 3, 10)

@@ -27,7 +27,7 @@ def test_pipeline_end_to_end_and_mcap_readback(demo):
     assert report['frames_in'] == 30 and report['frames_out'] == 30
     # Steady state = frames stamped 1 s or more after the first: 20 of the 30 at 10 fps.
     assert report['frames_out_steady'] == 20
-    assert 5.0 < report['output_fps_steady'] < 15.0 and report['latency_p99_ms_steady'] > 0
+    assert report['latency_p99_ms_steady'] > 0  # (rates are measured by the benchmarks)
     counts = report['mcap_messages']
     assert counts['/observation'] == 30 and counts['/fit/smpl'] == 30
     assert counts['/fit/joints3d'] == 30 and counts['/camera_info'] >= 1
@@ -239,22 +239,37 @@ def test_replaying_recorded_inputs_reproduces_the_outputs(demo, tmp_path, mode):
     }
     procs = {k: subprocess.Popen(v, env=env, stdout=subprocess.DEVNULL,
                                  stderr=subprocess.DEVNULL) for k, v in cmds.items()}
+    import rclpy
+    from geometry_msgs.msg import PoseArray
+    from rclpy.executors import SingleThreadedExecutor
+
+    from mirror_pose_ros.ros import common
+    context, probe = _publisher_node()
+    seen = []
+    probe.create_subscription(PoseArray, 'fit/joints3d', seen.append, common.STREAM)
+    ex = SingleThreadedExecutor(context=context)
+    ex.add_node(probe)
+    player = None
     try:
-        time.sleep(4.0)  # the fitting node loads its model
+        # Ready: the fitting node subscribes to observation once its model is loaded, and
+        # the recorder (and this probe) to its output.
+        _spin_until(ex, lambda: probe.count_subscribers('observation') >= 1 and
+                    probe.count_subscribers('fit/joints3d') >= 2, 60)
         player = subprocess.Popen([sys.executable, '-m', 'mirror_pose_ros.ros.mcap_player',
                                    '--ros-args', '-p', f'input:={report["mcap"]}', '-p',
-                                   'start_delay:=2.0', *player_params], env=env,
+                                   'start_delay:=1.0', *player_params], env=env,
                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        deadline = time.time() + 36  # the clip lasts 3 s at 10 fps; wait for the fitter
-        while time.time() < deadline and player.poll() is None:
-            time.sleep(0.5)
-        time.sleep(3.0)
-        player.send_signal(2)
-        player.wait(timeout=15)
+        _spin_until(ex, lambda: len(seen) >= 30, 60)  # every output, as the recorder sees
+        _spin_until(ex, lambda: False, 0.5)           # them; its last write
     finally:
+        if player is not None:
+            player.send_signal(2)
+            player.wait(timeout=15)
         for name in ('recorder', 'fitting'):
             procs[name].send_signal(2)
             procs[name].wait(timeout=15)
+        probe.destroy_node()
+        rclpy.try_shutdown(context=context)
     original = _joints_by_stamp(report['mcap'])
     replayed = _joints_by_stamp(replay)
     common = sorted(set(original) & set(replayed))
