@@ -122,7 +122,7 @@ def _clip(input_dir, opts):
     return frames, read_errors, size, by_name, roles, skipped, kept
 
 
-def fit_folder(input_dir, out_dir, model, opts, progress=True):
+def fit_folder(input_dir, out_dir, model, opts: FitOptions, progress: bool = True) -> dict:
     """Fit every frame of an annotation folder. Returns the summary dict (also written).
 
     A sequence is fitted as :meth:`MirrorFitter.fit_sequence` fits it (the bench's

@@ -13,6 +13,7 @@ import io as _io
 import os
 import pickle
 from pathlib import Path
+from typing import Optional
 
 import numpy as np
 
@@ -199,7 +200,7 @@ def embedded_regressors(data, vertices_per_keypoint=16):
     return regs
 
 
-def load_body_model(path=None, num_betas=10):
+def load_body_model(path: Optional[str] = None, num_betas: int = 10) -> BodyModel:
     """Load a body model: the embedded one (path None) or a user-supplied SMPL file.
 
     Args:

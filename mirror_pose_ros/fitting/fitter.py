@@ -12,6 +12,7 @@ sequence. Stage schedules and weights come from ``config/fitting.yaml``.
 import collections
 import copy
 import time
+from typing import Optional, TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -26,6 +27,9 @@ from mirror_pose_ros.fitting.state import Data
 from mirror_pose_ros.fitting.tracking import Tracking
 from mirror_pose_ros.geometry.camera import project
 from mirror_pose_ros.types import BodyParams, Camera, FitResult, Observation
+
+if TYPE_CHECKING:
+    from mirror_pose_ros.body.model import BodyModel
 
 __all__ = ['MirrorFitter', 'METHODS', 'load_config', 'observations_from_scene',
            'prefers_reverse']
@@ -43,8 +47,9 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
         config: dict from :func:`load_config` (default: config/fitting.yaml).
     """
 
-    def __init__(self, model, camera, method='reflect', normal_prior=None, height=None,
-                 config=None):
+    def __init__(self, model: 'BodyModel', camera: Camera, method: str = 'reflect',
+                 normal_prior: Optional[np.ndarray] = None, height: Optional[float] = None,
+                 config: Optional[dict] = None):
         if method not in FORMULATIONS:
             raise ValueError(f'unknown method {method!r}; choose from {METHODS}')
         if not isinstance(camera, Camera):
@@ -76,7 +81,7 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
         self._window_cfg = self._parse_window_config(self.config, self.form)  # parsed once
         self.reset()
 
-    def set_camera(self, camera):
+    def set_camera(self, camera: Camera) -> None:
         """New intrinsics for the same stream (a refined calibration); the warm start stays."""
         self.camera = camera
         self.K = torch.as_tensor(camera.K, dtype=torch.float32)
@@ -84,7 +89,7 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
 
     # ----------------------------------------------------------------- stream state
 
-    def reset(self):
+    def reset(self) -> None:
         """Forget the stream: running beta / plane means and the previous frame (and a
         beta the stream locked, :meth:`_lock_shape`; one given by :meth:`set_shape`
         stays)."""
@@ -104,7 +109,7 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
         self._window_job = None
         self._last_window_betas = None
 
-    def stream_state(self):
+    def stream_state(self) -> dict:
         """Everything a warm-started stream carries from frame to frame (for --resume)."""
         def copy_(v):
             return None if v is None else {k: t.clone() for k, t in v.items()} \
@@ -120,7 +125,7 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
                         k: getattr(self._window_job, k)
                         for k in ('x', 'r', 'cost', 'lam', 'evaluations', 'steps', 'done')}}}
 
-    def restore_stream_state(self, saved):
+    def restore_stream_state(self, saved: dict) -> None:
         """Continue a stream from :meth:`stream_state`."""
         self.previous_state = saved['previous_state']
         self.seq_betas, self.seq_plane = saved['seq_betas'], saved['seq_plane']
@@ -137,7 +142,7 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
 
     # ------------------------------------------------------------------ public API
 
-    def fit_frame(self, obs, previous=None):
+    def fit_frame(self, obs: Observation, previous: Optional[dict] = None) -> FitResult:
         """Fit one observation.
 
         Args:

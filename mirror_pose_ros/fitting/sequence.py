@@ -4,6 +4,9 @@ serves :meth:`Sequence.fit_sequence` (the bench, Python users) and ``mirror-pose
 (folders and captures, resumable per frame through :meth:`SequenceRun.state_dict`)."""
 
 import logging
+from typing import Callable, List, Optional
+
+from mirror_pose_ros.types import FitResult, Observation
 
 LOG = logging.getLogger('mirror_pose_ros.fitting.fitter')
 
@@ -28,8 +31,8 @@ class SequenceRun:
     every frame of either pass, with this run's state consistent for :meth:`state_dict`.
     """
 
-    def __init__(self, fitter, observations, independent=False, shape_first=None,
-                 backward=None):
+    def __init__(self, fitter, observations: List[Observation], independent: bool = False,
+                 shape_first: Optional[int] = None, backward: Optional[bool] = None):
         cfg = fitter.config
         self.fitter, self.obs, self.independent = fitter, list(observations), independent
         seq = not independent
@@ -76,7 +79,9 @@ class SequenceRun:
         self.pending = saved.get('pending', {})
         self._resumed = True
 
-    def run(self, keep, skip=None, step=None):
+    def run(self, keep: Callable[[Observation, FitResult], None],
+            skip: Optional[Callable[[Observation, str], None]] = None,
+            step: Optional[Callable[[], None]] = None) -> None:
         """The shape pass (unless resumed past it), then the passes still to do."""
         f = self.fitter
         if self.shape_first and self.betas is None and len(self.obs) > 1:
@@ -158,8 +163,10 @@ class Sequence:
     """:meth:`fit_sequence`, mixed into :class:`~mirror_pose_ros.fitting.fitter.
     MirrorFitter`."""
 
-    def fit_sequence(self, observations, independent=False, progress=None, shape_first=None,
-                     backward=None):
+    def fit_sequence(self, observations: List[Observation], independent: bool = False,
+                     progress: Optional[Callable[[], None]] = None,
+                     shape_first: Optional[int] = None,
+                     backward: Optional[bool] = None) -> List[Optional[FitResult]]:
         """Fit frames in order; warm-started unless ``independent``. Returns FitResults
         (None for a frame that cannot be fitted: the warm start resets there).
 

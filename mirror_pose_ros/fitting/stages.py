@@ -7,6 +7,8 @@ runs ``<family>`` from a cold start, ``<family>_warm`` (or ``_warm_shape``) from
 previous frame, ``reflect_init`` and ``hypotheses`` inside the cold starts.
 """
 
+import copy
+import functools
 import logging
 import math
 import os
@@ -49,7 +51,8 @@ def check_stages(stages):
 
 def load_config(path=None):
     """The fitting configuration (weights, stage schedules) as a dict, its stages checked
-    (:func:`check_stages`)."""
+    (:func:`check_stages`). A content is parsed and checked once; every call returns a
+    copy of its own to change."""
     if path is None:
         # The source tree, else the installed share folder (colcon / ament).
         prefixes = [sys.prefix] + os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep)
@@ -59,8 +62,13 @@ def load_config(path=None):
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f'fitting configuration {path} not found')
-    with open(path) as fh:
-        config = yaml.safe_load(fh)
+    return copy.deepcopy(_parse_config(path.read_text()))
+
+
+@functools.lru_cache(maxsize=8)
+def _parse_config(text):
+    """A configuration's text, parsed and checked once per distinct content."""
+    config = yaml.safe_load(text)
     check_stages(config.get('stages'))
     return config
 

@@ -66,7 +66,8 @@ def _starts_like_mcap(path):
         return fh.read(8) == b'\x89MCAP0\r\n'
 
 
-def read_capture(path, topic='/observation', camera_topic='/camera_info'):
+def read_capture(path, topic: str = '/observation',
+                 camera_topic: str = '/camera_info') -> dict:
     """The paired observations and the last camera of a capture.
 
     Returns a dict: ``stamps`` (N,) s, ``real`` and ``mirror`` (N, 25, 3) pixel x, y and

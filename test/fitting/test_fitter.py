@@ -306,3 +306,24 @@ def test_normal_prior_arriving_while_a_shape_window_is_solved(body_model):
     assert started is not None and started < len(obs) - 2
     assert any(applied[started + 1:])  # the window begun without the prior finished
     assert metrics.normal_angle_deg(res.plane_normal, s.plane_normal) < 2.0
+
+
+def test_stage_schema_is_checked_when_the_config_is_read(tmp_path):
+    """A schedule the fitter runs missing, or a stage with an unknown parameter or a bad
+    budget: one ValueError naming it, when the file is read (not mid-fit)."""
+    import yaml
+
+    good = load_config()
+    for change, message in (
+            (lambda c: c['stages'].pop('reflect_warm'), 'stages.reflect_warm'),
+            (lambda c: c['stages']['reflect'][0]['params'].append('wings'),
+             r'stages.reflect\[0\]: params'),
+            (lambda c: c['stages']['single'][1].update(iters=0), r'stages.single\[1\]: iters'),
+            (lambda c: c['stages']['paper'][0].update(speed=3), r'stages.paper\[0\]: keys')):
+        cfg = load_config()
+        change(cfg)
+        path = tmp_path / 'fitting.yaml'
+        path.write_text(yaml.safe_dump(cfg))
+        with pytest.raises(ValueError, match=message):
+            load_config(path)
+    assert load_config() == good  # the copies handed out are the callers' own
