@@ -252,12 +252,14 @@ def test_replaying_recorded_inputs_reproduces_the_outputs(demo, tmp_path, mode):
     player = None
     try:
         # Ready: the fitting node subscribes to observation once its model is loaded, and
-        # the recorder (and this probe) to its output.
+        # the recorder (and this probe) to its output. The graph shows a subscription before
+        # the fitting node's publisher has matched it (a fresh clone's run lost the first
+        # output once): the player's start_delay gives the matching 2 s.
         _spin_until(ex, lambda: probe.count_subscribers('observation') >= 1 and
                     probe.count_subscribers('fit/joints3d') >= 2, 60)
         player = subprocess.Popen([sys.executable, '-m', 'mirror_pose_ros.ros.mcap_player',
                                    '--ros-args', '-p', f'input:={report["mcap"]}', '-p',
-                                   'start_delay:=1.0', *player_params], env=env,
+                                   'start_delay:=2.0', *player_params], env=env,
                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         _spin_until(ex, lambda: len(seen) >= 30, 60)  # every output, as the recorder sees
         _spin_until(ex, lambda: False, 0.5)           # them; its last write
