@@ -14,7 +14,7 @@ from mirror_pose_ros.ros.env import apply_ros_safety
 
 LOG = logging.getLogger('mirror_pose_ros')
 COMMANDS = ('model_info', 'bench', 'synth', 'calibrate', 'demo', 'pipeline', 'fit',
-            'export_dataset', 'render')
+            'batch', 'export_dataset', 'render')
 
 
 def build_parser():
