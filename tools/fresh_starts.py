@@ -9,10 +9,6 @@ Counts crashed fitting nodes (exit code or a traceback in its log) and frames ou
 
 import argparse
 import json
-import os
-import signal
-import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -24,19 +20,14 @@ def one_start(annots, out, focal=None, frames=60, rate=30.0):
     from rclpy.executors import SingleThreadedExecutor
 
     from mirror_pose_ros.ros import common
+    from mirror_pose_ros.ros.processes import start_node, stop_nodes
 
-    def cmd(name, params):
-        c = [sys.executable, '-m', f'mirror_pose_ros.ros.{name}', '--ros-args']
-        for k, v in params.items():
-            c += ['-p', f'{k}:={v}']
-        return c
     calib = {'focal': focal} if focal else {}
     specs = [('pose_fitting', {}), ('mirror_calibration', calib),
              ('keypoint_ingestion', {'source': 'folder', 'folder': str(annots), 'rate': rate,
                                      'wait_for_subscribers': 2})]
     logs = {n: open(out / f'{n}.log', 'w') for n, _ in specs}
-    procs = {n: subprocess.Popen(cmd(n, p), env=dict(os.environ), stdout=logs[n],
-                                 stderr=subprocess.STDOUT) for n, p in specs}
+    procs = {n: start_node(n, p, logs[n]) for n, p in specs}
     context = rclpy.Context()
     rclpy.init(context=context)
     node = rclpy.create_node('fresh_start_probe', context=context)
@@ -57,15 +48,7 @@ def one_start(annots, out, focal=None, frames=60, rate=30.0):
                 break
         code = procs['pose_fitting'].poll()
     finally:
-        for p in procs.values():
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
-                try:
-                    p.wait(timeout=15)
-                except subprocess.TimeoutExpired:
-                    p.kill()
-        for fh in logs.values():
-            fh.close()
+        stop_nodes(procs, logs)
         node.destroy_node()
         rclpy.try_shutdown(context=context)
     text = (out / 'pose_fitting.log').read_text()

@@ -12,10 +12,6 @@ stream's frames in/out after the fuzz; the last line is the same as JSON.
 
 import argparse
 import json
-import os
-import signal
-import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -124,18 +120,16 @@ def fuzz(count=10000, seed=0, rate=400.0, after=30, after_rate=5.0, log=print):
     from mirror_pose_ros.body.io import load_body_model
     from mirror_pose_ros.types import Camera
     from mirror_pose_ros.ros import common, convert
+    from mirror_pose_ros.ros.processes import start_node, stop_nodes
     from mirror_pose_ros.synth.scene import make_scene
 
     rng = np.random.default_rng(seed)
     scene = make_scene(load_body_model(), np.random.default_rng(seed + 1), frames=60)
     kinds = _kinds(rng, scene)
     names = list(kinds)
-    env = dict(os.environ)
     logdir = Path(tempfile.mkdtemp(prefix='fuzz_nodes_'))
     logs = {n: open(logdir / f'{n}.log', 'w') for n in NODES}
-    procs = {n: subprocess.Popen([sys.executable, '-m', f'mirror_pose_ros.ros.{n}'], env=env,
-                                 stdout=logs[n], stderr=subprocess.STDOUT)
-             for n in NODES}
+    procs = {n: start_node(n, log=logs[n]) for n in NODES}
     context = rclpy.Context()
     rclpy.init(context=context)
     node = rclpy.create_node('fuzzer', context=context)
@@ -201,15 +195,7 @@ def fuzz(count=10000, seed=0, rate=400.0, after=30, after_rate=5.0, log=print):
             ex.spin_once(timeout_sec=0.05)
         alive = {n: p.poll() for n, p in procs.items()}
     finally:
-        for p in procs.values():
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
-                try:
-                    p.wait(timeout=15)
-                except subprocess.TimeoutExpired:
-                    p.kill()
-        for fh in logs.values():
-            fh.close()
+        stop_nodes(procs, logs)
         node.destroy_node()
         rclpy.try_shutdown(context=context)
     return {'logs': str(logdir), 'count': count, 'seed': seed, 'fuzz_s': round(fuzz_s, 1),

@@ -25,11 +25,14 @@ import torch
 from mirror_pose_ros.body import keypoints as kpfmt
 from mirror_pose_ros.body.model import flip_pose
 from mirror_pose_ros.fitting import residuals as R
+from mirror_pose_ros.fitting.init import TORSO
 from mirror_pose_ros.geometry.camera import project
 from mirror_pose_ros.geometry.mirror import reflect_body_params, reflect_points
 
 FLIP25 = kpfmt.FLIP['body25']
 FLIP24 = kpfmt.FLIP['smpl24']
+TORSO_WEIGHT = torch.zeros(25, dtype=torch.float64)  # 1 on the torso keypoints
+TORSO_WEIGHT[TORSO] = 1.0
 
 
 def unit(v):
@@ -43,10 +46,8 @@ def _keypoint_data(f, kp, data, stage, res):
     w = f.w
     real = data.real
     if stage.get('torso_only'):
-        from mirror_pose_ros.fitting.init import TORSO
-        mask = torch.zeros(25, dtype=real.dtype)
-        mask[TORSO] = 1.0
-        real = torch.cat([real[..., :2], real[..., 2:] * mask[None, :, None]], -1)
+        mask = TORSO_WEIGHT.to(real.dtype)[None, :, None]
+        real = torch.cat([real[..., :2], real[..., 2:] * mask], -1)
     if stage.get('data3d'):
         diff = (kp - data.X3d) * torch.sqrt(w['kp3d'] * data.w3d)[..., None]
         res['kp3d'] = R.robust(diff, math.sqrt(w['kp3d']) * w['kp3d_sigma']).reshape(

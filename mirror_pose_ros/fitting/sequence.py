@@ -50,6 +50,7 @@ class SequenceRun:
         self.pending = {}  # reverse fits waiting for their window of costs
         self.fitted_now = 0  # frames fitted by this run (one that both passes fit: once)
         self._forward_now = set()
+        self._resumed = False  # load_state_dict: continue, do not reset the fitter
 
     @property
     def steps_total(self):
@@ -88,7 +89,7 @@ class SequenceRun:
             self.betas = f.estimate_shape(self.obs[:self.shape_first])
             f.set_shape(self.betas)
             f.reset()
-        elif not getattr(self, '_resumed', False):
+        elif not self._resumed:
             f.reset()
         if self.phase == 'forward':
             todo = [o for o in self.obs if o.frame not in self.done]
@@ -194,8 +195,8 @@ class Sequence:
         def keep(obs, res):
             results[run.index[obs.frame]] = res
         try:
-            run.run(keep, step=progress if progress is None else
-                    (lambda: progress() if run.phase == 'forward' else None))
+            run.run(keep, step=None if progress is None else
+                    lambda: run.phase == 'forward' and progress())  # forward frames only
         finally:
             if run.betas is not None:
                 self.set_shape(given)

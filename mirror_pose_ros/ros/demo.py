@@ -7,10 +7,6 @@ ground truth, output rate, latency and the MCAP path.
 """
 
 import json
-import os
-import signal
-import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -19,15 +15,9 @@ import numpy as np
 
 from mirror_pose_ros.ros.demo_report import format_report, mcap_counts  # noqa: F401
 from mirror_pose_ros.ros.env import apply_ros_safety
+from mirror_pose_ros.ros.processes import start_node, stop_nodes
 
 NODES = ('mcap_recorder', 'pose_fitting', 'mirror_calibration', 'keypoint_ingestion')
-
-
-def _node_cmd(name, params):
-    cmd = [sys.executable, '-m', f'mirror_pose_ros.ros.{name}', '--ros-args']
-    for k, v in params.items():
-        cmd += ['-p', f'{k}:={v}']
-    return cmd
 
 
 def _edges_from_annotation(annots, out):
@@ -60,18 +50,6 @@ def _clip(out, annots, seed, frames, log):
     files = sorted(annots.glob('*.json'))
     size = read_frame(files[0]).image_size or (1920, 1080)
     return annots, files, size, scene, gt
-
-
-def _stop(procs, logs):
-    for name in NODES:  # recorder first: everything received so far is written
-        if name in procs and procs[name].poll() is None:
-            procs[name].send_signal(signal.SIGINT)
-            try:
-                procs[name].wait(timeout=15)
-            except subprocess.TimeoutExpired:
-                procs[name].kill()
-    for fh in logs.values():
-        fh.close()
 
 
 def run_demo(out_dir=None, annots=None, seed=0, frames=300, rate=30.0, log=print,
@@ -109,8 +87,7 @@ def run_demo(out_dir=None, annots=None, seed=0, frames=300, rate=30.0, log=print
 
     def start(name):
         logs[name] = open(out / f'{name}.log', 'w')
-        procs[name] = subprocess.Popen(_node_cmd(name, params[name]), env=dict(os.environ),
-                                       stdout=logs[name], stderr=subprocess.STDOUT)
+        procs[name] = start_node(name, params[name], logs[name])
 
     def spin_until(done, timeout):
         deadline = time.time() + timeout
@@ -130,7 +107,7 @@ def run_demo(out_dir=None, annots=None, seed=0, frames=300, rate=30.0, log=print
             len(files) / rate + 30)
         spin_until(lambda: False, 1.0)  # let the recorder take the last messages too
     finally:
-        _stop(procs, logs)
+        stop_nodes(procs, logs, NODES)  # recorder first: everything received is written
         node.destroy_node()
         rclpy.try_shutdown()
     report = probe.report(len(files), mcap_path, scene, gt)
