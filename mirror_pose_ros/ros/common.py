@@ -7,6 +7,29 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
                      reliability=ReliabilityPolicy.RELIABLE)
 STREAM = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
+# Fitted outputs: as STREAM, and the last 50 kept for subscribers that match late (a
+# recorder started with the pipeline loses none of the first outputs to discovery).
+# Volatile subscribers (rviz, the probes) match it too and get only new messages.
+KEPT = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE,
+                  durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def offered_qos(node, topic, default):
+    """The QoS to subscribe to ``topic`` with, adapted to its publishers as rosbag2 does:
+    transient-local only where every publisher keeps history (a transient-local subscription
+    does not match a volatile publisher), best-effort where any publisher is best-effort (a
+    reliable one does not match it); ``default`` (its depth, and all of it when the topic has
+    no publisher yet)."""
+    infos = node.get_publishers_info_by_topic(topic)
+    if not infos:
+        return default
+    offered = [i.qos_profile for i in infos]
+    durable = all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in offered)
+    reliable = all(q.reliability == ReliabilityPolicy.RELIABLE for q in offered)
+    return QoSProfile(
+        depth=max([default.depth] + [q.depth for q in offered if durable]),
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if durable else DurabilityPolicy.VOLATILE,
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT)
 
 
 def declare(node, specs, live=None, on_change=None):

@@ -32,6 +32,9 @@ class McapPlayer(Node):
                                    common.positive),
             'start_delay': (1.0, 'seconds to wait for subscribers before playing',
                             common.non_negative),
+            'wait_for_subscribers': (1, 'play once observation has matched this many '
+                                     'subscribers (0: do not wait)', common.non_negative),
+            'match_timeout_s': (10.0, 'longest wait for them', common.positive),
             'exit_when_done': (True, 'stop the node after the last message', None),
         })
         self.pubs, self.sent = {}, 0
@@ -39,6 +42,7 @@ class McapPlayer(Node):
         self.answer = threading.Condition()
         if self.p['lockstep']:
             self.create_subscription(DiagnosticArray, 'diagnostics', self._on_diagnostics, 100)
+        self._create_publishers()
         self.timer = self.create_timer(self.p['start_delay'] or 0.01, self._start)
 
     def _on_diagnostics(self, msg):
@@ -49,10 +53,8 @@ class McapPlayer(Node):
 
     def _start(self):
         self.timer.cancel()
-        if self.p['lockstep']:  # played off the executor, which delivers the answers
-            threading.Thread(target=self.play, daemon=True).start()
-        else:
-            self.play()
+        # Played off the executor, which delivers the answers (lockstep) and the matches.
+        threading.Thread(target=self.play, daemon=True).start()
 
     def _await_answer(self, stamp):
         key = (stamp.sec, stamp.nanosec)
@@ -62,26 +64,46 @@ class McapPlayer(Node):
                 self.get_logger().warning(f'no answer for the observation stamped '
                                           f'{key[0]}.{key[1]:09d}: playing on')
 
+    def _create_publishers(self):
+        """A publisher per wanted topic of the file, made at start-up so that they match
+        their subscribers during ``start_delay``."""
+        wanted = {self.resolve_topic_name(t) for t in self.p['topics']}
+        with open(self.p['input'], 'rb') as fh:
+            summary = make_reader(fh).get_summary()
+        for channel in summary.channels.values():
+            if channel.topic not in wanted or channel.topic in self.pubs:
+                continue
+            type_name = summary.schemas[channel.schema_id].name
+            if '/msg/' not in type_name:  # 'pkg/Type' written by other tools
+                type_name = type_name.replace('/', '/msg/', 1)
+            cls = import_message(type_name)
+            qos = common.LATCHED if channel.topic.endswith(('camera_info', 'mirror/plane')) \
+                else common.STREAM
+            self.pubs[channel.topic] = (self.create_publisher(cls, channel.topic, qos), cls)
+
+    def _await_subscribers(self):
+        """Until the observation publisher has matched ``wait_for_subscribers`` readers: an
+        observation published before the fitting node's reader matched is lost (volatile
+        QoS), and a fixed delay is not enough on a loaded machine."""
+        entry = self.pubs.get(self.resolve_topic_name('observation'))
+        need = self.p['wait_for_subscribers']
+        if entry is None or need == 0:
+            return
+        deadline = time.monotonic() + self.p['match_timeout_s']
+        while entry[0].get_subscription_count() < need:
+            if time.monotonic() > deadline:
+                self.get_logger().warning(
+                    f'observation matched {entry[0].get_subscription_count()} of {need} '
+                    f'subscribers after {self.p["match_timeout_s"]:.0f} s: playing anyway')
+                return
+            time.sleep(0.05)
+
     def play(self):
         """Publish what is due."""
-        wanted = {self.resolve_topic_name(t) for t in self.p['topics']}
         observation = self.resolve_topic_name('observation')
+        self._await_subscribers()
         with open(self.p['input'], 'rb') as fh:
             reader = make_reader(fh)
-            summary = reader.get_summary()
-            channels = {c.id: c for c in summary.channels.values()}
-            # Publishers first (and a moment to match), so playback timing is not disturbed.
-            for channel in channels.values():
-                if channel.topic not in wanted or channel.topic in self.pubs:
-                    continue
-                type_name = summary.schemas[channel.schema_id].name
-                if '/msg/' not in type_name:  # 'pkg/Type' written by other tools
-                    type_name = type_name.replace('/', '/msg/', 1)
-                cls = import_message(type_name)
-                qos = common.LATCHED if channel.topic.endswith(('camera_info', 'mirror/plane')) \
-                    else common.STREAM
-                self.pubs[channel.topic] = (self.create_publisher(cls, channel.topic, qos), cls)
-            time.sleep(0.5)
             t_first = wall0 = None
             for _, channel, message in reader.iter_messages(topics=sorted(self.pubs)):
                 pub, cls = self.pubs[channel.topic]
@@ -95,7 +117,6 @@ class McapPlayer(Node):
                 self.sent += 1
                 if self.p['lockstep'] and channel.topic == observation:
                     self._await_answer(msg.header.stamp)
-        del channels
         self.get_logger().info(f'played {self.sent} messages from {self.p["input"]}')
         if self.p['exit_when_done']:
             time.sleep(0.5)  # let the last messages leave

@@ -62,8 +62,8 @@ class McapRecorder(Node):
                                                    schema_id=schema)
             self.channels[name] = channel
             self.counts[name] = 0
-            qos = common.LATCHED if name.endswith(('camera_info', 'mirror/plane')) \
-                else common.STREAM
+            qos = common.offered_qos(self, name, common.LATCHED if name.endswith(
+                ('camera_info', 'mirror/plane')) else common.STREAM)
             self.subs.append(self.create_subscription(
                 import_message(type_name), name,
                 lambda data, name=name: self.write(name, data), qos, raw=True))

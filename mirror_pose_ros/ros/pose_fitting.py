@@ -78,12 +78,12 @@ class PoseFitting(Node):
         self._handle(self.session.startup)
         self.mesh = markers.MeshMarker(model, self.p['mesh_faces'])
         self.pub = {
-            'smpl': self.create_publisher(JointState, 'fit/smpl', common.STREAM),
-            'joints': self.create_publisher(PoseArray, 'fit/joints3d', common.STREAM),
+            'smpl': self.create_publisher(JointState, 'fit/smpl', common.KEPT),
+            'joints': self.create_publisher(PoseArray, 'fit/joints3d', common.KEPT),
             'mirror_joints': self.create_publisher(PoseArray, 'fit/mirror_joints3d',
-                                                   common.STREAM),
+                                                   common.KEPT),
             'markers': self.create_publisher(MarkerArray, 'fit/markers', common.STREAM),
-            'plane': self.create_publisher(PoseStamped, 'fit/mirror_plane', common.STREAM),
+            'plane': self.create_publisher(PoseStamped, 'fit/mirror_plane', common.KEPT),
             'diag': self.create_publisher(common.DiagnosticArray, 'diagnostics', 10),
         }
         self.create_subscription(CameraInfo, 'camera_info', self.on_camera, common.LATCHED)
