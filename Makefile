@@ -13,13 +13,15 @@ export ANNY_CACHE_DIR ?= $(abspath $(VENV))/anny_cache
 
 all: test
 
-$(STAMP): requirements.txt requirements-dev.txt requirements-build.txt setup.py pyproject.toml
+$(STAMP): requirements.txt requirements-dev.txt requirements-build.txt requirements-nodeps.txt \
+		setup.py pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PIP) install -q --upgrade pip
 	# torch first and alone: the CPU build on local disk (any other spec pulls CUDA).
 	$(PIP) install -q torch==2.13.0
 	$(PIP) install -q -r requirements.txt -r requirements-dev.txt
 	$(PIP) install -q --no-deps -r requirements-build.txt
+	$(PIP) install -q --no-deps -r requirements-nodeps.txt
 	$(PIP) install -q --no-deps -e .
 	touch $@
 

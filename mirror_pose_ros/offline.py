@@ -37,6 +37,7 @@ class FitOptions:
     independent: bool = False
     resume: bool = False
     focal: Optional[float] = None
+    fov: Optional[float] = None          # horizontal field of view (deg), instead of focal
     K: Optional[np.ndarray] = None
     edges: Optional[dict] = None
     height: Optional[float] = None
@@ -63,6 +64,9 @@ def _camera(frames, size, pairs, opts, model, calib_frames):
         return Camera(opts.K, 'given'), None
     if opts.focal is not None:
         return Camera.from_focal(opts.focal, size, 'given'), None
+    if opts.fov is not None:
+        from mirror_pose_ros.geometry.intrinsics import focal_from_fov
+        return Camera.from_focal(focal_from_fov(opts.fov, size[0]), size, 'given fov'), None
     ks = [fr.K for fr in frames if fr.K is not None]
     if ks:
         return Camera(ks[0], 'given'), None
@@ -192,6 +196,7 @@ def fit_folder(input_dir, out_dir, model, opts: FitOptions, progress: bool = Tru
                            run.fitted_now, time.perf_counter() - t_fit, roles,
                            time.perf_counter() - t_start)
         summary['input'] = str(Path(frames[0].path).parent.resolve()) if frames else None
+        summary['image_size'] = list(size)
         _write_run_files(out, summary, camera, size, fitter, cal, normal_prior)
     return summary
 
@@ -258,6 +263,7 @@ def _summary(frames, read_errors, per_frame, skipped, camera, fitter, cal, fitte
         'reproj_px_median_mirror': float(np.median(rm)) if rm else None,
         'focal_px': camera.focal,
         'focal_source': camera.source,
+        'image_size': None,
         'mirror_normal': None if plane is None else plane[0],
         'mirror_offset': None if plane is None else plane[1],
         'fps': fitted_now / elapsed if elapsed > 0 and fitted_now else None,

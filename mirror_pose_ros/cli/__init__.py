@@ -13,7 +13,7 @@ import sys
 from mirror_pose_ros.ros.env import apply_ros_safety
 
 LOG = logging.getLogger('mirror_pose_ros')
-COMMANDS = ('model_info', 'bench', 'synth', 'calibrate', 'demo', 'pipeline', 'fit',
+COMMANDS = ('model_info', 'bench', 'synth', 'detect', 'calibrate', 'demo', 'pipeline', 'fit',
             'batch', 'export_dataset', 'render')
 
 

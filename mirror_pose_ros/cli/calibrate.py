@@ -2,7 +2,8 @@
 
 import sys
 
-from mirror_pose_ros.cli.common import add_camera_args, add_model_arg, read_K
+from mirror_pose_ros.cli.common import add_camera_args, add_model_arg, focal_text, \
+    given_focal, read_K
 
 NAME = 'calibrate'
 PARSER = dict(help='mirror normal and focal length from annotations',
@@ -65,7 +66,12 @@ def run(args):
             f'  {i}/{n}', file=sys.stderr, flush=True))
         return f
 
-    cal = calibrate(frames, size, edges=edges, focal=args.focal, K=K,
+    try:
+        focal = given_focal(args, size[0])
+    except ValueError as exc:
+        print(f'mirror-pose calibrate: error: {exc}', file=sys.stderr)
+        return 2
+    cal = calibrate(frames, size, edges=edges, focal=focal, K=K,
                     free_principal_point=args.free_principal_point,
                     auto_focal=auto_focal if args.auto_focal else None)
     cal.errors = errors + cal.errors
@@ -81,7 +87,7 @@ def run(args):
             else 'at infinity'
         print(f'v0 (mirror normal): {fmt(cal.v0)} = {where}, sigma {cal.v0_sigma_deg:.3f} deg')
     print(f'v1 (parallel to mirror): {fmt(cal.v1)}')
-    print(f'focal: {"n/a" if cal.focal_px is None else f"{cal.focal_px:.1f} px"} '
+    print(f'focal: {"n/a" if cal.focal_px is None else focal_text(cal.focal_px, size[0])} '
           f'({cal.focal_source or "not determined"})')
     print(f'K: {fmt(cal.K)}')
     print(f'normal: {fmt(cal.normal)}')

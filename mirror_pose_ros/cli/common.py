@@ -14,6 +14,9 @@ def add_model_arg(parser):
 def add_camera_args(parser):
     """--focal, --K, --edges and --image-size: what is known of the camera and the mirror."""
     parser.add_argument('--focal', type=float, default=None, help='known focal length (px)')
+    parser.add_argument('--fov', type=float, default=None, metavar='DEG',
+                        help='known horizontal field of view (degrees), instead of --focal '
+                             '(a phone\'s main camera: about 65-75; wide-angle: 100-120)')
     parser.add_argument('--K', metavar='FILE',
                         help='known intrinsics: JSON 3x3 (or {"K": 3x3})')
     parser.add_argument('--edges', metavar='FILE',
@@ -21,6 +24,23 @@ def add_camera_args(parser):
                              'vertical lists of [[x, y], [x, y]] segments')
     parser.add_argument('--image-size', type=int, nargs=2, metavar=('W', 'H'), default=None,
                         help='image size when the annotations do not give it (OpenPose)')
+
+
+def given_focal(args, width):
+    """The focal (px) that --focal or --fov give for an image ``width`` px wide, or None;
+    ValueError for both at once or a field of view out of range."""
+    if args.focal is not None and args.fov is not None:
+        raise ValueError('give --focal or --fov, not both')
+    if args.fov is not None:
+        from mirror_pose_ros.geometry.intrinsics import focal_from_fov
+        return focal_from_fov(args.fov, width)
+    return args.focal
+
+
+def focal_text(focal, width):
+    """'1234 px (hfov 75.8 deg)'."""
+    from mirror_pose_ros.geometry.intrinsics import fov_from_focal
+    return f'{focal:.0f} px (hfov {fov_from_focal(focal, width):.1f} deg)'
 
 
 def read_K(path):

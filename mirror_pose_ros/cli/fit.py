@@ -3,16 +3,17 @@
 import sys
 from pathlib import Path
 
-from mirror_pose_ros.cli.common import add_camera_args, add_model_arg, read_K
+from mirror_pose_ros.cli.common import add_camera_args, add_model_arg, focal_text, read_K
 
 NAME = 'fit'
-PARSER = dict(help='fit a folder of annotation JSONs (EasyMocap/OpenPose) '
-              'or a live capture (.mcap)',
+PARSER = dict(help='fit a video, an image folder, a folder of annotation JSONs '
+              '(EasyMocap/OpenPose) or a live capture (.mcap)',
               description='Fit SMPL bodies to the person and the reflection in every '
-                          'frame of a folder of EasyMocap- or OpenPose-layout JSONs, '
-                          'or of a capture recorded by mcap_recorder (its /observation '
-                          'messages and last /camera_info, written out as annots/ '
-                          'first: the offline sequence fit of a live stream). '
+                          'frame of a video or image folder (detected first, as mirror-pose '
+                          'detect does, into OUT/annots), of a folder of EasyMocap- or '
+                          'OpenPose-layout JSONs, or of a capture recorded by mcap_recorder '
+                          '(its /observation messages and last /camera_info, written out '
+                          'as annots/ first: the offline sequence fit of a live stream). '
                           'Writes smpl/NNNNNN.json (EasyMocap layout, id 0 real, 1 '
                           'reflection), keypoints3d/NNNNNN.json (BODY_25, camera '
                           'frame, metres), camera.json, mirror.json and summary.json.')
@@ -21,8 +22,8 @@ PARSER = dict(help='fit a folder of annotation JSONs (EasyMocap/OpenPose) '
 def add_arguments(p):
     """The subcommand's flags."""
     add_model_arg(p)
-    p.add_argument('input', help='folder of annotation JSONs (or holding annots/), or a '
-                   'capture .mcap')
+    p.add_argument('input', help='video, folder of images, folder of annotation JSONs (or '
+                   'holding annots/), or a capture .mcap')
     p.add_argument('--out', required=True, help='output folder')
     p.add_argument('--mode', choices=['reflect', 'paper', 'single'], default='reflect',
                    help='formulation (default reflect)')
@@ -40,6 +41,11 @@ def add_arguments(p):
     p.add_argument('--quiet', action='store_true', help='no progress bar')
     p.add_argument('--threads', type=int, default=1,
                    help='torch threads (default 1: fastest for per-frame fitting)')
+    from mirror_pose_ros.cli.detect import add_detector_args
+    g = p.add_argument_group('video and image input (the detector)')
+    add_detector_args(g)
+    g.add_argument('--fps', type=float, default=None, help='frame rate of an image folder')
+    g.add_argument('--limit', type=int, default=None, help='only the first N frames')
 
 
 def run(args):
@@ -50,9 +56,25 @@ def run(args):
     from mirror_pose_ros.geometry.calibration import read_edges_file
     from mirror_pose_ros.offline import fit_folder, FitOptions
 
+    from mirror_pose_ros.detect.source import is_image_folder, is_video
+
+    if args.focal is not None and args.fov is not None:
+        print('mirror-pose fit: error: give --focal or --fov, not both', file=sys.stderr)
+        return 2
     torch.set_num_threads(args.threads)
     source = args.input
-    if str(args.input).endswith('.mcap'):
+    size = tuple(args.image_size) if args.image_size else None
+    if is_video(args.input) or is_image_folder(args.input):
+        from mirror_pose_ros.cli.detect import detect_to_folder
+        from mirror_pose_ros.detect.run import format_summary
+        try:
+            det = detect_to_folder(args, args.out)
+        except (RuntimeError, FileNotFoundError, ValueError) as exc:
+            print(f'mirror-pose fit: error: {exc}', file=sys.stderr)
+            return 2
+        print(f'detected {args.input}: {format_summary(det)}', file=sys.stderr)
+        source, size = str(Path(args.out) / 'annots'), tuple(det['image_size'])
+    elif str(args.input).endswith('.mcap'):
         from mirror_pose_ros.io.capture import capture_to_annotations
         try:
             cap = capture_to_annotations(args.input, Path(args.out) / 'annots',
@@ -69,10 +91,10 @@ def run(args):
               f'({len(cap["skipped"])} skipped){cut}, {focal} -> {source}', file=sys.stderr)
     model = load_body_model(args.model)
     opts = FitOptions(mode=args.mode, independent=args.frames_independent, resume=args.resume,
-                      focal=args.focal, K=read_K(args.K) if args.K else None,
+                      focal=args.focal, fov=args.fov, K=read_K(args.K) if args.K else None,
                       edges=read_edges_file(args.edges) if args.edges else None,
                       height=args.height, auto_focal=not args.no_auto_focal,
-                      image_size=tuple(args.image_size) if args.image_size else None,
+                      image_size=size,
                       forward_only=args.forward_only)
     try:
         summary = fit_folder(source, args.out, model, opts, progress=not args.quiet)
@@ -83,11 +105,13 @@ def run(args):
 
     def num(x, fmt='{:.1f}', unit=''):
         return 'n/a' if x is None else fmt.format(x) + unit
+    focal = 'n/a' if summary['focal_px'] is None or not summary.get('image_size') else \
+        focal_text(summary['focal_px'], summary['image_size'][0])
     print(f'fitted {summary["frames_fitted"]} of {summary["frames_total"]} frames '
           f'({summary["frames_skipped"]} skipped), {num(summary["fps"])} frames/s; median '
           f'reprojection {num(summary["reproj_px_median_real"], "{:.2f}", " px")} (real), '
           f'{num(summary["reproj_px_median_mirror"], "{:.2f}", " px")} (mirror); focal '
-          f'{num(summary["focal_px"], "{:.0f}", " px")} '
+          f'{focal} '
           f'({summary["focal_source"]}); wrote {args.out}')
     for s in summary['skipped'][:10]:
         print(f'  skipped {s["frame"]}: {s["reason"]}')

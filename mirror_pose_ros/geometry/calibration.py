@@ -20,7 +20,7 @@ import yaml
 
 from mirror_pose_ros.body import keypoints as kpfmt
 from mirror_pose_ros.geometry import intrinsics as intr
-from mirror_pose_ros.geometry.roles import assign_roles_sequence, mirror_in_detector_labels
+from mirror_pose_ros.geometry.roles import assign_roles_sequence
 from mirror_pose_ros.geometry.vanishing import estimate_vanishing_point
 
 FLIP25 = np.array(kpfmt.FLIP['body25'])
@@ -111,15 +111,17 @@ def pairs_from_frames(frames):
         else:
             need_roles.append(fr)
     if need_roles:
-        assigned, _ = assign_roles_sequence([[p.keypoints for p in fr.people]
-                                             for fr in need_roles])
-        for fr, r in zip(need_roles, assigned):
-            if not r:
+        # Tracks and votes over the clip (detect/pairing.py): one frame's geometry fails
+        # in fast motion and flips, the pair's history does not.
+        from mirror_pose_ros.detect.pairing import pair_clip
+        people_lists = [[p.keypoints for p in fr.people] for fr in need_roles]
+        _, v0 = assign_roles_sequence(people_lists)
+        for fr, r in zip(need_roles, pair_clip(people_lists, v0=v0)):
+            if r is None:
                 errors.append({'frame': fr.name, 'reason': 'no person/reflection pair found'})
                 continue
-            people = [p.keypoints for p in fr.people]
-            pairs.append((fr.name, people[r[0].real], mirror_in_detector_labels(r[0], people)))
-            roles[fr.name] = {'real': r[0].real, 'mirror': r[0].mirror, 'source': 'geometry'}
+            pairs.append((fr.name, fr.people[r.real].keypoints, r.mirror_kp))
+            roles[fr.name] = {'real': r.real, 'mirror': r.mirror, 'source': r.cue}
     order = {fr.name: k for k, fr in enumerate(frames)}
     pairs.sort(key=lambda p: order[p[0]])
     return pairs, roles, errors

@@ -78,3 +78,15 @@ def normal_from_vp(v0, K):
     n = np.linalg.solve(K, np.asarray(v0, dtype=np.float64))
     n /= np.linalg.norm(n)
     return -n if n[2] > 0 else n
+
+
+def focal_from_fov(fov_deg, width):
+    """Focal length (px) of a horizontal field of view (degrees) over ``width`` pixels."""
+    if not 1.0 <= fov_deg <= 179.0:
+        raise ValueError(f'a horizontal field of view is 1-179 degrees, got {fov_deg}')
+    return 0.5 * width / np.tan(np.radians(fov_deg) / 2)
+
+
+def fov_from_focal(focal, width):
+    """Horizontal field of view (degrees) of a focal length (px) over ``width`` pixels."""
+    return float(np.degrees(2 * np.arctan(0.5 * width / focal)))

@@ -33,10 +33,14 @@ def draw_skeleton(img, kp2d, colour, thickness=3, fmt='body25'):
     return img
 
 
-def draw_mesh(img, vertices, faces, K, colour, alpha=0.75):
+def draw_mesh(img, vertices, faces, K, colour, alpha=0.75, winding=1):
     """Lambert-shaded mesh, painter's algorithm (far faces first), back faces culled.
 
-    vertices: (V, 3) camera frame; faces: (F, 3) int.
+    vertices: (V, 3) camera frame; faces: (F, 3) int; winding: +1 for the body model's
+    own meshes (faces wound outward), -1 for a mesh reflected in a plane (its faces wound
+    inward). It must be given: a body shows about as many faces front as back, so no
+    majority decides it (a guessed sign drew some bodies inside out, the back seen from
+    within, which a detector takes for a front view with left and right swapped).
     """
     uv, depth = project(vertices, K)
     tri = vertices[faces]  # (F, 3, 3)
@@ -45,8 +49,7 @@ def draw_mesh(img, vertices, faces, K, colour, alpha=0.75):
     centre = tri.mean(1)
     view = -centre / np.maximum(np.linalg.norm(centre, axis=1, keepdims=True), 1e-12)
     facing = (normal * view).sum(1)
-    # A mirrored body has its faces wound the other way: cull by the majority's sign.
-    sign = 1.0 if (facing > 0).mean() >= 0.5 or np.median(facing) > 0 else -1.0
+    sign = 1.0 if winding >= 0 else -1.0
     keep = np.nonzero(sign * facing > 0)[0]
     keep = keep[np.argsort(-depth[faces[keep]].mean(1), kind='stable')]
     layer = img.copy()

@@ -1,0 +1,205 @@
+"""Person and reflection over time, without IDs: tracks, then roles by accumulated votes.
+
+One frame's mirror geometry (:func:`~mirror_pose_ros.geometry.roles.assign_roles`: the
+correspondence lines meet at v0, the reflection lies between the person and v0 and looks
+smaller) fails exactly where real footage is hard: fast motion, flips, a detector's limb
+swaps. So roles belong to **tracks**, not frames:
+
+* tracks: detections carry a track id (the BlazePose backend tracks each person's region);
+  without one, :class:`Associator` links them to the previous frame's people by the
+  keypoint distance to a constant-velocity prediction (normalised by body height);
+* roles: each frame in which a pair of tracks passes the geometric test votes for which
+  of the two is the person (decayed, so a wrong start is corrected); frames where it fails
+  (no acceptable pair) keep the pair's roles and its left/right labelling of the last good
+  frame. A pair is established by ``min_votes`` agreeing frames' worth of evidence and is
+  kept while both tracks live.
+* v0: once enough pairs were seen, the vanishing point of their correspondences (RANSAC)
+  is given to the geometric test, as :func:`assign_roles_sequence` does for a whole clip.
+
+Shapes: keypoints (25, 3) BODY_25 pixels and confidence.
+"""
+
+from dataclasses import dataclass
+from typing import Dict, List, Optional, Sequence, Tuple
+
+import numpy as np
+
+from mirror_pose_ros.geometry.roles import FLIP25, assign_roles
+
+
+def _height(kp):
+    vis = kp[kp[:, 2] > 0]
+    return max(float(np.ptp(vis[:, 1])) if len(vis) > 1 else 0.0,
+               float(np.ptp(vis[:, 0])) if len(vis) > 1 else 0.0, 1.0)
+
+
+def keypoint_distance(a, b):
+    """How far apart two detections are, in body heights: the smaller of the median joint
+    distance and the distance of their boxes' centres plus their size change (a box
+    does not move when a detector swaps left and right); with fewer than 3 joints in
+    either, the distance of their visible joints' means per the larger height. inf when
+    either has none."""
+    ok = (a[:, 2] > 0) & (b[:, 2] > 0)
+    va, vb = a[a[:, 2] > 0, :2], b[b[:, 2] > 0, :2]
+    if not len(va) or not len(vb):
+        return np.inf
+    h = max(_height(a), _height(b))
+    if ok.sum() < 3 or len(va) < 3 or len(vb) < 3:
+        return float(np.linalg.norm(va.mean(0) - vb.mean(0)) / h)
+    joints = float(np.median(np.linalg.norm(a[ok, :2] - b[ok, :2], axis=1))) / h
+    centre = np.linalg.norm((va.min(0) + va.max(0) - vb.min(0) - vb.max(0)) / 2) / h
+    return min(joints, float(centre + abs(np.log(_height(a) / _height(b)))))
+
+
+class Associator:
+    """Track ids for detections that have none: greedy matching to the previous frame's
+    people (constant-velocity prediction), ``max_distance`` body heights at most, growing
+    by that much a frame a track is missing (it comes back near where it was lost)."""
+
+    def __init__(self, max_distance=0.5, max_missing=10):
+        self.max_distance, self.max_missing = max_distance, max_missing
+        self.tracks: Dict[int, dict] = {}
+        self.next_id = 0
+
+    def __call__(self, people: Sequence[np.ndarray]) -> List[int]:
+        """A track id per person of this frame ((25, 3) each)."""
+        costs = []
+        for i, kp in enumerate(people):
+            for tid, t in self.tracks.items():
+                pred = t['kp'].copy()
+                pred[:, :2] += t['vel'] * (t['missing'] + 1)
+                cost = keypoint_distance(kp, pred) / (1 + t['missing'])
+                costs.append((cost, i, tid))
+        ids, used = [None] * len(people), set()
+        for cost, i, tid in sorted(costs):
+            if cost > self.max_distance or ids[i] is not None or tid in used:
+                continue
+            ids[i] = tid
+            used.add(tid)
+        for i, kp in enumerate(people):
+            kp = np.asarray(kp, dtype=np.float64)
+            if ids[i] is None:
+                ids[i] = self.next_id
+                self.next_id += 1
+                self.tracks[ids[i]] = {'kp': kp, 'vel': np.zeros((25, 2)), 'missing': 0}
+                continue
+            t = self.tracks[ids[i]]
+            ok = (kp[:, 2] > 0) & (t['kp'][:, 2] > 0)
+            vel = np.zeros((25, 2))
+            vel[ok] = (kp[ok, :2] - t['kp'][ok, :2]) / (t['missing'] + 1)
+            t.update(kp=kp, vel=0.5 * vel + 0.5 * t['vel'], missing=0)
+        for tid in list(self.tracks):
+            if tid not in ids:
+                self.tracks[tid]['missing'] += 1
+                if self.tracks[tid]['missing'] > self.max_missing:
+                    del self.tracks[tid]
+        return ids
+
+
+@dataclass
+class Pairing:
+    """One frame's answer: indices into that frame's people, the reflection's keypoints as
+    the fitter takes them (detector labels), and how it was decided."""
+
+    real: int
+    mirror: int
+    real_track: int
+    mirror_track: int
+    mirror_kp: np.ndarray
+    cue: str           # 'geometry' (this frame agreed), 'tracks' (kept from earlier frames)
+    votes: float       # the pair's accumulated evidence for this role order (> 0)
+
+
+class RoleTracker:
+    """Roles of person and reflection per frame, from tracks and votes (module docstring).
+
+    ``__call__(people, track_ids=None)`` with people a list of (25, 3) -> :class:`Pairing`
+    or None (fewer than two people, or no pair established yet).
+    """
+
+    def __init__(self, max_score=25.0, decay=0.97, min_votes=0.5, v0_after=15,
+                 v0_every=30):
+        self.max_score, self.decay, self.min_votes = max_score, decay, min_votes
+        self.v0_after, self.v0_every = v0_after, v0_every
+        self.associator = Associator()
+        # (track a, track b) with a < b -> {'votes': > 0 when a is the person, 'relabel'}
+        self.pairs: Dict[Tuple[int, int], dict] = {}
+        self.v0: Optional[np.ndarray] = None
+        self._corr: List[Tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        self.frames = self._since = 0
+
+    def __call__(self, people, track_ids=None) -> Optional[Pairing]:
+        """This frame's pairing; ``track_ids``: one per person, or None (associated here)."""
+        people = [np.asarray(p, dtype=np.float64) for p in people]
+        ids = list(track_ids) if track_ids is not None else self.associator(people)
+        self.frames += 1
+        for p in self.pairs.values():
+            p['votes'] *= self.decay
+        if len(people) < 2:
+            return None
+        by_id = dict(zip(ids, range(len(people))))
+        geometric = {}
+        for r in assign_roles(people, self.v0, self.max_score):
+            a, b = ids[r.real], ids[r.mirror]
+            key = (min(a, b), max(a, b))
+            pair = self.pairs.setdefault(key, {'votes': 0.0, 'relabel': False, 'seen': 0})
+            pair['votes'] += 1.0 if a == key[0] else -1.0
+            pair['relabel'] = r.mirror_relabelled
+            pair['seen'] += 1
+            geometric[key] = r
+            self._remember(people[r.real], people[r.mirror], r.mirror_relabelled)
+        self._update_v0()
+        # The established pair whose two tracks are both here, most evidence first.
+        live = [(abs(p['votes']), k) for k, p in self.pairs.items()
+                if k[0] in by_id and k[1] in by_id and abs(p['votes']) >= self.min_votes]
+        if not live:
+            return None
+        _, key = max(live)
+        pair = self.pairs[key]
+        real_t, mirror_t = key if pair['votes'] > 0 else key[::-1]
+        real, mirror = by_id[real_t], by_id[mirror_t]
+        r = geometric.get(key)
+        relabel = r.mirror_relabelled if r is not None else pair['relabel']
+        kp = people[mirror][FLIP25] if relabel else people[mirror]
+        return Pairing(real, mirror, real_t, mirror_t, kp,
+                       'geometry' if r is not None and r.real == real else 'tracks',
+                       abs(pair['votes']))
+
+    def _remember(self, real, mirror, relabelled):
+        m = (mirror[FLIP25] if relabelled else mirror)[FLIP25]
+        ok = (real[:, 2] > 0) & (m[:, 2] > 0)
+        self._corr.append((real[ok, :2], m[ok, :2], np.minimum(real[ok, 2], m[ok, 2])))
+        self._corr = self._corr[-300:]
+
+    def _update_v0(self):
+        self._since += 1
+        if len(self._corr) < self.v0_after or (self.v0 is not None and
+                                               self._since < self.v0_every):
+            return
+        self._since = 0
+        from mirror_pose_ros.geometry.vanishing import estimate_vanishing_point
+        a, b, w = (np.concatenate(x) for x in zip(*self._corr))
+        try:
+            self.v0 = estimate_vanishing_point(a, b, w).v
+        except ValueError:
+            pass
+
+
+def pair_clip(frames_people, frames_ids=None, v0=None, both_ways=True, **kw):
+    """Roles for a whole clip: list of Pairing or None per frame.
+
+    Forward as live; with ``both_ways``, frames the forward pass left unpaired (the first
+    ones, before a pair was established) are taken from a backward pass. ``v0``: the mirror
+    normal's vanishing point when known (a whole-clip estimate)."""
+    ids = frames_ids or [None] * len(frames_people)
+
+    def run(order):
+        tracker = RoleTracker(**kw)
+        tracker.v0 = v0
+        return {t: tracker(frames_people[t], ids[t]) for t in order}
+
+    out = run(range(len(frames_people)))
+    if both_ways and any(r is None for r in out.values()):
+        back = run(reversed(range(len(frames_people))))
+        out = {t: out[t] if out[t] is not None else back[t] for t in out}
+    return [out[t] for t in range(len(frames_people))]

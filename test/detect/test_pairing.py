@@ -1,0 +1,81 @@
+"""Roles over time without IDs: order shuffled every frame, bursts of frames where a
+detector fails as it does in fast motion and flips (heavy jitter, 40% of joints missed,
+the whole body labelled left/right swapped)."""
+
+import numpy as np
+import pytest
+
+from mirror_pose_ros.detect.pairing import Associator, RoleTracker, pair_clip
+from mirror_pose_ros.geometry.roles import FLIP25, assign_roles
+from mirror_pose_ros.synth.scene import make_scene
+
+BURSTS = [(20, 40), (60, 72)]
+
+
+def _corrupt(kp, rng):
+    kp = kp.copy()
+    h = np.ptp(kp[kp[:, 2] > 0, 1])
+    kp[:, :2] += rng.normal(0, 0.06 * h, (25, 2))
+    kp[rng.random(25) < 0.4, 2] = 0.0
+    return kp[FLIP25] if rng.random() < 0.5 else kp
+
+
+def _clip(body_model, seed):
+    rng = np.random.default_rng(seed)
+    scene = make_scene(body_model, rng, frames=90)
+    frames, real_index = [], []
+    for t in range(scene.frames):
+        people = [scene.kp2d[t], scene.mirror_kp2d[t]]
+        if any(a <= t < b for a, b in BURSTS):
+            people = [_corrupt(p, rng) for p in people]
+        order = rng.permutation(2)
+        frames.append([people[i] for i in order])
+        real_index.append(int(np.flatnonzero(order == 0)[0]))
+    return frames, real_index
+
+
+@pytest.mark.parametrize('seed', [0, 1, 5])
+def test_roles_survive_bursts_that_break_single_frames(body_model, seed):
+    frames, real = _clip(body_model, seed)
+    # Frame by frame, the geometry alone pairs them in about half of the frames ...
+    single = sum(bool(r) and r[0].real == real[t]
+                 for t, r in enumerate(assign_roles(f) for f in frames))
+    assert single < 0.75 * len(frames)
+    # ... tracks and votes in all but a few (and never the wrong way round).
+    out = pair_clip(frames)
+    right = sum(p is not None and p.real == real[t] for t, p in enumerate(out))
+    wrong = sum(p is not None and p.real != real[t] for t, p in enumerate(out))
+    assert wrong == 0
+    assert right >= 0.97 * len(frames)
+    assert {p.cue for p in out if p is not None} == {'geometry', 'tracks'}
+
+
+def test_live_tracker_with_the_detectors_track_ids(body_model):
+    frames, real = _clip(body_model, 2)
+    tracker = RoleTracker()
+    ids = [[0, 1] if real[t] == 0 else [1, 0] for t in range(len(frames))]  # true tracks
+    out = [tracker(f, i) for f, i in zip(frames, ids)]
+    assert all(p is not None and p.real == real[t] for t, p in enumerate(out) if t >= 1)
+    assert out[0] is not None  # the first frame's geometry is enough to start
+
+
+def test_a_wrong_start_is_voted_out(body_model):
+    frames, real = _clip(body_model, 3)
+    ids = [[0, 1] if real[t] == 0 else [1, 0] for t in range(len(frames))]
+    tracker = RoleTracker()
+    tracker.pairs[(0, 1)] = {'votes': -3.0, 'relabel': False, 'seen': 3}  # track 1 "real"
+    out = [tracker(f, i) for f, i in zip(frames[:20], ids[:20])]
+    assert out[0].real_track == 1                 # the prior holds a moment ...
+    assert all(p.real_track == 0 for p in out[5:])  # ... until the frames outvote it
+
+
+def test_associator_follows_people_through_a_swap_of_the_list():
+    a = np.zeros((25, 3))
+    a[:, 0], a[:, 1], a[:, 2] = np.arange(25) * 4.0, np.linspace(0, 400, 25), 1.0
+    b = a.copy()
+    b[:, 0] += 1000
+    assoc = Associator()
+    assert assoc([a, b]) == [0, 1]
+    moved = [b + [15, 0, 0], a + [15, 0, 0]]
+    assert assoc(moved) == [1, 0]
+    assert assoc([moved[1] + [5000, 0, 0]]) == [2]  # far away: someone new
