@@ -28,6 +28,8 @@ setup(
     entry_points={
         'console_scripts': [
             'mirror-pose = mirror_pose_ros.cli:main',
+            'keypoint_detector = mirror_pose_ros.ros.keypoint_detector:main',
+            'video_publisher = mirror_pose_ros.ros.video_publisher:main',
             'keypoint_ingestion = mirror_pose_ros.ros.keypoint_ingestion:main',
             'mirror_calibration = mirror_pose_ros.ros.mirror_calibration:main',
             'pose_fitting = mirror_pose_ros.ros.pose_fitting:main',

@@ -1,4 +1,21 @@
 # Default node parameters (ros2 run mirror_pose_ros <node> --ros-args --params-file this).
+video_publisher:
+  ros__parameters:
+    source: ""               # a video file or a folder of images
+    rate: 0.0                # 0: the clip's own frame rate
+    loop: false
+    compressed: false        # true: JPEG on image/compressed instead of image
+    focal: 0.0               # >0 (or fov): also camera/camera_info
+    fov: 0.0
+    frame_id: camera_optical
+keypoint_detector:
+  ros__parameters:
+    backend: blazepose       # blazepose | onnx
+    onnx_model: ""
+    max_people: 2
+    threads: 2
+    image_topic: image       # and <image_topic>/compressed
+    frame_id: ""             # empty: the image's
 keypoint_ingestion:
   ros__parameters:
     source: topic            # topic | folder

@@ -118,9 +118,9 @@ class RoleTracker:
     """
 
     def __init__(self, max_score=25.0, decay=0.97, min_votes=0.5, v0_after=15,
-                 v0_every=30):
+                 v0_every=30, v0_frames=40):
         self.max_score, self.decay, self.min_votes = max_score, decay, min_votes
-        self.v0_after, self.v0_every = v0_after, v0_every
+        self.v0_after, self.v0_every, self.v0_frames = v0_after, v0_every, v0_frames
         self.associator = Associator()
         # (track a, track b) with a < b -> {'votes': > 0 when a is the person, 'relabel'}
         self.pairs: Dict[Tuple[int, int], dict] = {}
@@ -169,7 +169,7 @@ class RoleTracker:
         m = (mirror[FLIP25] if relabelled else mirror)[FLIP25]
         ok = (real[:, 2] > 0) & (m[:, 2] > 0)
         self._corr.append((real[ok, :2], m[ok, :2], np.minimum(real[ok, 2], m[ok, 2])))
-        self._corr = self._corr[-300:]
+        self._corr = self._corr[-self.v0_frames:]
 
     def _update_v0(self):
         self._since += 1
@@ -179,8 +179,8 @@ class RoleTracker:
         self._since = 0
         from mirror_pose_ros.geometry.vanishing import estimate_vanishing_point
         a, b, w = (np.concatenate(x) for x in zip(*self._corr))
-        try:
-            self.v0 = estimate_vanishing_point(a, b, w).v
+        try:  # a light RANSAC: this runs inside a live frame (~10 ms)
+            self.v0 = estimate_vanishing_point(a, b, w, iterations=100, seed=self.frames).v
         except ValueError:
             pass
 

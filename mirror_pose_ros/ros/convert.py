@@ -22,6 +22,52 @@ from mirror_pose_ros.types import BodyParams, Camera, Observation
 from mirror_pose_ros.validation import check_camera, check_keypoints, normal_from_quaternion
 
 BLOCK = {'body25': 25, 'coco17': 17}
+# sensor_msgs/Image encodings read: name -> (channels, cv2 conversion to RGB or None).
+ENCODINGS = {'rgb8': (3, None), 'bgr8': (3, 'BGR2RGB'), 'rgba8': (4, 'RGBA2RGB'),
+             'bgra8': (4, 'BGRA2RGB'), 'mono8': (1, 'GRAY2RGB')}
+
+
+def image_to_rgb(msg):
+    """(H, W, 3) uint8 RGB of a sensor_msgs/Image (rgb8, bgr8, rgba8, bgra8, mono8) or a
+    sensor_msgs/CompressedImage (JPEG, PNG). ValueError naming the problem."""
+    import cv2
+    if hasattr(msg, 'format'):  # CompressedImage
+        img = cv2.imdecode(np.frombuffer(bytes(msg.data), np.uint8), cv2.IMREAD_COLOR)
+        if img is None:
+            raise ValueError(f'compressed image ({msg.format or "no format"}): not decodable')
+        return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+    if msg.encoding not in ENCODINGS:
+        raise ValueError(f'image encoding {msg.encoding!r} not supported '
+                         f'({", ".join(ENCODINGS)})')
+    channels, conversion = ENCODINGS[msg.encoding]
+    h, w, step = int(msg.height), int(msg.width), int(msg.step)
+    if h < 1 or w < 1 or step < w * channels or len(msg.data) < h * step:
+        raise ValueError(f'image {w}x{h} step {step}: {len(msg.data)} bytes of data is not '
+                         'a whole image')
+    arr = np.frombuffer(bytes(msg.data), np.uint8)[:h * step].reshape(h, step)
+    arr = arr[:, :w * channels].reshape(h, w, channels)
+    if conversion is None:
+        return np.ascontiguousarray(arr)
+    return cv2.cvtColor(np.ascontiguousarray(arr), getattr(cv2, 'COLOR_' + conversion))
+
+
+def rgb_to_image(rgb, stamp, frame_id='camera_optical', encoding='bgr8'):
+    """sensor_msgs/Image of an (H, W, 3) uint8 RGB array (``encoding`` rgb8 or bgr8)."""
+    from sensor_msgs.msg import Image
+    data = rgb[..., ::-1] if encoding == 'bgr8' else rgb
+    h, w = rgb.shape[:2]
+    return Image(header=Header(stamp=stamp, frame_id=frame_id), height=h, width=w,
+                 encoding=encoding, is_bigendian=0, step=w * 3,
+                 data=np.ascontiguousarray(data).tobytes())
+
+
+def rgb_to_compressed(rgb, stamp, frame_id='camera_optical', quality=90):
+    """sensor_msgs/CompressedImage (JPEG) of an (H, W, 3) uint8 RGB array."""
+    import cv2
+    from sensor_msgs.msg import CompressedImage
+    ok, buf = cv2.imencode('.jpg', rgb[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, quality])
+    return CompressedImage(header=Header(stamp=stamp, frame_id=frame_id), format='jpeg',
+                           data=buf.tobytes())
 
 
 def stamp_to_sec(stamp):

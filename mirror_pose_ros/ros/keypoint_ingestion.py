@@ -6,14 +6,11 @@ from geometry_msgs.msg import PolygonStamped
 from rclpy.node import Node
 
 from mirror_pose_ros.body.keypoints import coco17_to_body25
+from mirror_pose_ros.detect.pairing import RoleTracker
 from mirror_pose_ros.geometry.calibration import pairs_from_frames
-from mirror_pose_ros.geometry.roles import assign_roles, mirror_in_detector_labels
-from mirror_pose_ros.geometry.vanishing import IncrementalVanishingPoint, \
-    mirror_correspondences
 from mirror_pose_ros.io.annotations import read_folder
 from mirror_pose_ros.live.timing import StreamTiming
 from mirror_pose_ros.ros import common, convert
-from mirror_pose_ros.body import keypoints as kpfmt
 
 
 class KeypointIngestion(Node):
@@ -41,7 +38,8 @@ class KeypointIngestion(Node):
         })
         self.pub = self.create_publisher(PolygonStamped, 'observation', common.STREAM)
         self.diag = self.create_publisher(common.DiagnosticArray, 'diagnostics', 10)
-        self.vp = IncrementalVanishingPoint()
+        # Roles over time (tracks and votes): one frame's geometry fails in fast motion.
+        self.roles = RoleTracker()
         self.dropped = 0
         self.published = 0
         # Order only (no stale skipping here): refuses stamps far ahead of the clock and
@@ -113,14 +111,10 @@ class KeypointIngestion(Node):
         if len(people) < 2:
             return self._drop(msg, f'{len(people)} person(s) with keypoints: need the person '
                               'and the reflection')
-        v0 = None if self.vp.estimate is None else self.vp.estimate.v
-        roles = assign_roles(people, v0=v0)
-        if not roles:
+        pair = self.roles(people)
+        if pair is None:
             return self._drop(msg, 'no person/reflection pair found')
-        role = roles[0]
-        real, mirror = people[role.real], mirror_in_detector_labels(role, people)
-        a, b, w = mirror_correspondences(real[None], mirror[None], kpfmt.FLIP['body25'])
-        self.vp.add(a, b, w)
+        real, mirror = people[pair.real], pair.mirror_kp
         self.pub.publish(convert.people_to_polygon([real, mirror], msg.header.stamp,
                                                    msg.header.frame_id or self.p['frame_id']))
         self.published += 1

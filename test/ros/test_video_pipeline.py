@@ -1,0 +1,96 @@
+"""Pixels end to end, each node its own process: video_publisher plays a rendered clip as
+a camera topic (JPEG on image/compressed: raw 6 MB frames lose many to Fast DDS's
+fragmentation, measured 9 of 30 best-effort and 23 of 30 reliable), keypoint_detector
+finds both bodies, ingestion pairs them, calibration and fitting run unchanged."""
+
+import time
+
+import numpy as np
+import pytest
+
+from test.conftest import render_clip
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+FRAMES, RATE = 30, 10.0
+
+
+def _spin_until(executor, done, timeout):
+    deadline = time.time() + timeout
+    while not done() and time.time() < deadline:
+        executor.spin_once(timeout_sec=0.05)
+
+
+def test_image_topic_to_fitted_bodies(body_model, tmp_path):
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import PoseArray
+    from rclpy.executors import SingleThreadedExecutor
+
+    from mirror_pose_ros.ros import common, convert
+    from mirror_pose_ros.ros.processes import start_node, stop_nodes
+
+    scene, _, clip = render_clip(body_model, tmp_path / 'clip.mp4', 3, FRAMES)
+    logs = {n: open(tmp_path / f'{n}.log', 'w') for n in (
+        'pose_fitting', 'mirror_calibration', 'keypoint_ingestion', 'keypoint_detector',
+        'video_publisher')}
+    procs = {}
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    probe = rclpy.create_node('video_probe', context=context)
+    fitted, detector = [], {}
+
+    def on_fit(msg):
+        fitted.append((convert.stamp_to_sec(msg.header.stamp), time.time()))
+
+    def on_diag(msg):
+        for s in msg.status:
+            if s.name == 'keypoint_detector':
+                detector.update({v.key: v.value for v in s.values})
+    from geometry_msgs.msg import PolygonStamped
+    seen = {'keypoints': [], 'observation': []}
+    for topic in seen:
+        probe.create_subscription(PolygonStamped, topic, lambda m, t=topic: seen[t].append(
+            convert.stamp_to_sec(m.header.stamp)), common.STREAM)
+    probe.create_subscription(PoseArray, 'fit/joints3d', on_fit, common.STREAM)
+    probe.create_subscription(DiagnosticArray, 'diagnostics', on_diag, 50)
+    ex = SingleThreadedExecutor(context=context)
+    ex.add_node(probe)
+    try:
+        # Every observation fitted, however loaded the machine (live use skips stale ones).
+        procs['pose_fitting'] = start_node('pose_fitting', {
+            'shape': 'windows', 'skip_stale': False, 'queue_depth': 50}, logs['pose_fitting'])
+        procs['mirror_calibration'] = start_node('mirror_calibration', {
+            'image_width': 1920, 'image_height': 1080}, logs['mirror_calibration'])
+        procs['keypoint_ingestion'] = start_node('keypoint_ingestion', {},
+                                                 logs['keypoint_ingestion'])
+        procs['keypoint_detector'] = start_node('keypoint_detector', {},
+                                                logs['keypoint_detector'])
+        _spin_until(ex, lambda: probe.count_subscribers('observation') >= 2 and
+                    probe.count_subscribers('keypoints') >= 1 and
+                    probe.count_subscribers('image/compressed') >= 1, 90)
+        procs['video_publisher'] = start_node('video_publisher', {
+            'source': str(clip), 'rate': RATE, 'wait_for_subscribers': 1, 'compressed': True},
+            logs['video_publisher'])
+        _spin_until(ex, lambda: procs['video_publisher'].poll() is not None, 60)
+        # Until the detector has said what it did, and everything it found is fitted.
+        _spin_until(ex, lambda: detector.get('frames_in') == str(FRAMES) and
+                    int(detector['frames_out']) == len(seen['keypoints']) and
+                    len(fitted) >= len(seen['observation']), 30)
+        _spin_until(ex, lambda: False, 1.5)  # the last diagnostics
+    finally:
+        stop_nodes(procs, logs)
+        probe.destroy_node()
+        rclpy.try_shutdown(context=context)
+    latency = np.array([r - s for s, r in fitted]) * 1e3
+    print(f'\nvideo pipeline: {FRAMES} frames at {RATE:.0f} fps -> {len(seen["keypoints"])} '
+          f'keypoints, {len(seen["observation"])} observations, {len(fitted)} fitted; '
+          f'detector {detector}; image-to-fit latency p50 {np.median(latency):.0f} ms, '
+          f'p99 {np.percentile(latency, 99):.0f} ms')
+    # Every frame reached the detector, which processed or dropped it (newest first, never
+    # a backlog: how many it drops depends on the load of this shared machine).
+    assert int(detector['frames_in']) == FRAMES
+    assert int(detector['frames_out']) + int(detector['dropped']) == FRAMES
+    assert len(seen['keypoints']) == int(detector['frames_out']) >= 0.6 * FRAMES
+    # Every detected frame paired (both bodies in view throughout) and fitted.
+    assert len(seen['observation']) == len(seen['keypoints'])
+    assert sorted(s for s, _ in fitted) == seen['observation']
