@@ -21,7 +21,7 @@ from mirror_pose_ros.fitting.fitter import MirrorFitter
 from mirror_pose_ros.fitting.sequence import SequenceRun
 from mirror_pose_ros.geometry import intrinsics as intr
 from mirror_pose_ros.geometry.calibration import calibrate, pairs_from_frames
-from mirror_pose_ros.io.annotations import atomic_write_json, read_folder
+from mirror_pose_ros.io.annotations import atomic_write_json, bbox_of, read_folder
 from mirror_pose_ros.io.results import write_frame_results
 from mirror_pose_ros.types import Camera, Observation
 
@@ -44,6 +44,8 @@ class FitOptions:
     auto_focal: bool = True
     image_size: Optional[tuple] = None   # (W, H) when the annotations do not say
     forward_only: bool = False   # sequences: skip the reverse pass (config sequence_backward)
+    scene_image: Optional[str] = None  # an image of the scene: its lines give the focal
+    scene_frame: Optional[str] = None  # the annotation frame it shows (its people masked)
 
 
 def quality_score(result, kp_real, kp_mirror):
@@ -76,17 +78,48 @@ def _camera(frames, size, pairs, opts, model, calib_frames):
 
         obs = [Observation(real=r, mirror=m, image_size=size, frame=n) for n, r, m in p]
         if opts.independent:  # unrelated images: cold fits of a few of them
-            return focal_by_fit(model, obs, v0, frames=8, sequence=False)[0]
-        return focal_by_fit(model, obs, v0)[0]
+            return focal_by_fit(model, obs, v0, frames=8, sequence=False)
+        return focal_by_fit(model, obs, v0)
 
-    cal = calibrate(calib_frames, size, edges=opts.edges,
+    edges, lines = opts.edges, None
+    if edges is None and opts.scene_image is not None:
+        edges, lines = scene_lines(calib_frames, size, opts.scene_image, opts.scene_frame)
+    cal = calibrate(calib_frames, size, edges=edges,
                     auto_focal=auto if opts.auto_focal else None)
+    cal.scene_lines = lines
     if cal.K is not None:
-        return Camera(cal.K, cal.focal_source), cal
+        source = 'scene lines' if lines and cal.focal_source == 'edges' else cal.focal_source
+        return Camera(cal.K, source), cal
     focal = 1.2 * max(size)  # a common phone/webcam field of view (~75 deg horizontal)
     LOG.warning('focal length unknown (%s): using the default %.0f px',
                 '; '.join(e['reason'] for e in cal.errors[-1:]), focal)
     return Camera.from_focal(focal, size, 'default'), cal
+
+
+def scene_lines(frames, size, image_path, frame_name=None):
+    """Mirror-edge segments from an image of the scene (geometry/lines.py) with v0 from the
+    frames' keypoints: (edges or None when no plausible v1 was found, info or None)."""
+    import cv2
+
+    from mirror_pose_ros.geometry.lines import scene_edges
+    bgr = cv2.imread(str(image_path))
+    if bgr is None:
+        LOG.warning('%s: not a readable image: no scene lines', image_path)
+        return None, None
+    first = calibrate(frames, size)  # v0 from the keypoints
+    if first.v0 is None:
+        return None, None
+    shown = next((f for f in frames if f.name == frame_name), None)
+    boxes = []
+    for person in (shown.people if shown else []):
+        x0, y0, x1, y1, ok = bbox_of(person.keypoints)
+        pad = 0.15 * max(y1 - y0, x1 - x0)
+        if ok:
+            boxes.append((x0 - pad, y0 - pad, x1 + pad, y1 + pad))
+    edges, info = scene_edges(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), first.v0, boxes)
+    info['image'] = str(image_path)
+    LOG.info('scene lines of %s: %s', image_path, info)
+    return (edges if info['focal_px'] else None), info
 
 
 def _clip(input_dir, opts):
@@ -197,6 +230,8 @@ def fit_folder(input_dir, out_dir, model, opts: FitOptions, progress: bool = Tru
                            time.perf_counter() - t_start)
         summary['input'] = str(Path(frames[0].path).parent.resolve()) if frames else None
         summary['image_size'] = list(size)
+        summary['focal_info'] = cal.focal_info
+        summary['scene_lines'] = cal.scene_lines
         _write_run_files(out, summary, camera, size, fitter, cal, normal_prior)
     return summary
 

@@ -3,7 +3,7 @@
 import sys
 
 from mirror_pose_ros.cli.common import add_camera_args, add_model_arg, focal_text, \
-    given_focal, read_K
+    focal_uncertainty, given_focal, read_K
 
 NAME = 'calibrate'
 PARSER = dict(help='mirror normal and focal length from annotations',
@@ -24,6 +24,9 @@ def add_arguments(p):
     p.add_argument('--auto-focal', action='store_true',
                    help='with no edges and no --focal: estimate the focal length from the '
                         'keypoints alone by fitting the body (about 20 s)')
+    p.add_argument('--scene-image', metavar='PNG', default=None,
+                   help='an image of the scene (e.g. detect\'s scene.png): its floor seams '
+                        'and wall edges give the mirror edges, unless --edges')
     add_model_arg(p)
     p.add_argument('--json', metavar='PATH', help='write the result as JSON')
 
@@ -51,6 +54,14 @@ def run(args):
               'file; pass --image-size W H', file=sys.stderr)
         return 2
     edges = read_edges_file(args.edges) if args.edges else None
+    if edges is None and args.scene_image:
+        from mirror_pose_ros.offline import scene_lines
+        edges, lines = scene_lines(frames, size, args.scene_image)
+        found = 'no plausible v1' if edges is None else (
+            f'{lines["parallel"]} segments to v1, {lines["perpendicular"]} to v0, focal '
+            f'{focal_text(lines["focal_px"], size[0])}')
+        print(f'scene lines of {args.scene_image}: {lines and lines["segments"]} segments; '
+              f'{found}')
     K = read_K(args.K) if args.K else None
 
     def auto_focal(pairs, v0):
@@ -62,9 +73,9 @@ def run(args):
                for name, r, m in pairs]
         print('annotation-free focal: fitting the body at 7 focal lengths ...',
               file=sys.stderr, flush=True)
-        f, _ = focal_by_fit(load_body_model(args.model), obs, v0, progress=lambda i, n: print(
-            f'  {i}/{n}', file=sys.stderr, flush=True))
-        return f
+        return focal_by_fit(load_body_model(args.model), obs, v0,
+                            progress=lambda i, n: print(f'  {i}/{n}', file=sys.stderr,
+                                                        flush=True))
 
     try:
         focal = given_focal(args, size[0])
@@ -88,7 +99,7 @@ def run(args):
         print(f'v0 (mirror normal): {fmt(cal.v0)} = {where}, sigma {cal.v0_sigma_deg:.3f} deg')
     print(f'v1 (parallel to mirror): {fmt(cal.v1)}')
     print(f'focal: {"n/a" if cal.focal_px is None else focal_text(cal.focal_px, size[0])} '
-          f'({cal.focal_source or "not determined"})')
+          f'({cal.focal_source or "not determined"}){focal_uncertainty(cal.focal_info, size[0])}')
     print(f'K: {fmt(cal.K)}')
     print(f'normal: {fmt(cal.normal)}')
     for e in cal.errors:

@@ -43,6 +43,21 @@ def focal_text(focal, width):
     return f'{focal:.0f} px (hfov {fov_from_focal(focal, width):.1f} deg)'
 
 
+def focal_uncertainty(info, width):
+    """', 68% interval 1450-1700 px (hfov 66-59 deg)' of an auto estimate's info, with a
+    warning when the cost was still falling at the last focal tried; '' without info."""
+    if not info or not info.get('interval_px'):
+        return ''
+    from mirror_pose_ros.geometry.intrinsics import fov_from_focal
+    lo, hi = info['interval_px']
+    text = (f', 68% interval {lo:.0f}-{hi:.0f} px (hfov {fov_from_focal(lo, width):.0f}-'
+            f'{fov_from_focal(hi, width):.0f} deg) over {info["frames"]} frames')
+    if info.get('at_edge'):
+        text += ('; NOT DETERMINED: the cost still falls at the last focal tried; pass '
+                 '--fov or --focal, or mirror edges')
+    return text
+
+
 def read_K(path):
     """K (3, 3) from a JSON file holding 3x3 numbers or {"K": 3x3}; ValueError otherwise."""
     import numpy as np

@@ -3,7 +3,8 @@
 import sys
 from pathlib import Path
 
-from mirror_pose_ros.cli.common import add_camera_args, add_model_arg, focal_text, read_K
+from mirror_pose_ros.cli.common import add_camera_args, add_model_arg, focal_text, \
+    focal_uncertainty, read_K
 
 NAME = 'fit'
 PARSER = dict(help='fit a video, an image folder, a folder of annotation JSONs '
@@ -36,6 +37,9 @@ def add_arguments(p):
     add_camera_args(p)
     p.add_argument('--height', type=float, default=None,
                    help="the subject's stature in metres (fixes the metric scale)")
+    p.add_argument('--scene-image', metavar='PNG', default=None,
+                   help='an image of the scene: its floor seams and wall edges give the focal '
+                   '(videos: a frame of their own, unless --focal/--fov/--K)')
     p.add_argument('--no-auto-focal', action='store_true',
                    help='never run the annotation-free focal estimate (use a default focal)')
     p.add_argument('--quiet', action='store_true', help='no progress bar')
@@ -64,6 +68,7 @@ def run(args):
     torch.set_num_threads(args.threads)
     source = args.input
     size = tuple(args.image_size) if args.image_size else None
+    scene = (args.scene_image, None)
     if is_video(args.input) or is_image_folder(args.input):
         from mirror_pose_ros.cli.detect import detect_to_folder
         from mirror_pose_ros.detect.run import format_summary
@@ -74,6 +79,7 @@ def run(args):
             return 2
         print(f'detected {args.input}: {format_summary(det)}', file=sys.stderr)
         source, size = str(Path(args.out) / 'annots'), tuple(det['image_size'])
+        scene = (det['scene_image'], det['scene_frame'])
     elif str(args.input).endswith('.mcap'):
         from mirror_pose_ros.io.capture import capture_to_annotations
         try:
@@ -94,7 +100,7 @@ def run(args):
                       focal=args.focal, fov=args.fov, K=read_K(args.K) if args.K else None,
                       edges=read_edges_file(args.edges) if args.edges else None,
                       height=args.height, auto_focal=not args.no_auto_focal,
-                      image_size=size,
+                      image_size=size, scene_image=scene[0], scene_frame=scene[1],
                       forward_only=args.forward_only)
     try:
         summary = fit_folder(source, args.out, model, opts, progress=not args.quiet)
@@ -111,8 +117,9 @@ def run(args):
           f'({summary["frames_skipped"]} skipped), {num(summary["fps"])} frames/s; median '
           f'reprojection {num(summary["reproj_px_median_real"], "{:.2f}", " px")} (real), '
           f'{num(summary["reproj_px_median_mirror"], "{:.2f}", " px")} (mirror); focal '
-          f'{focal} '
-          f'({summary["focal_source"]}); wrote {args.out}')
+          f'{focal} ({summary["focal_source"]}'
+          f'{focal_uncertainty(summary.get("focal_info"), (summary["image_size"] or [0])[0])}'
+          f'); wrote {args.out}')
     for s in summary['skipped'][:10]:
         print(f'  skipped {s["frame"]}: {s["reason"]}')
     return 0 if summary['frames_fitted'] else 1

@@ -95,6 +95,14 @@ class Roi:
         t = np.array([self.cx, self.cy]) - a @ np.array([size / 2, size / 2])
         return np.hstack([a, t[:, None]])
 
+    def same_body(self, other, near=0.25, ratio=1.6):
+        """Centres (hips) within ``near`` x the larger side and sides within ``ratio``.
+        (Not the boxes' overlap: the regions are 2.5 body radii wide, so the person and a
+        reflection close behind them overlap a lot.)"""
+        big, small = max(self.side, other.side), min(self.side, other.side)
+        return np.hypot(self.cx - other.cx, self.cy - other.cy) < near * big and \
+            big < ratio * small
+
     def box(self):
         """Axis-aligned [x0, y0, x1, y1] around the rotated square."""
         h = 0.5 * self.side * (abs(np.cos(self.angle)) + abs(np.sin(self.angle)))
@@ -262,7 +270,7 @@ class BlazePose:
                 chosen = [sets[0]] + ([sets[self.tile_cursor]] if self.tile_cursor else [])
             for _, _, kps in self.search(image, chosen):
                 roi = Roi.from_alignment(kps[0], kps[1])
-                if any(iou(roi.box(), r.box()) > 0.3 for _, r in rois):
+                if any(roi.same_body(r) for _, r in rois):
                     continue  # someone tracked (or found) already
                 rois.append((None, roi))
         people = []

@@ -2,8 +2,9 @@
 
 ``annots/NNNNNN.json`` per frame: personID 0 the person, 1 the reflection (its keypoints as
 the detector labels a reflection, what the fitter takes), and people not in the pair as
-100 + their track id; ``detect_summary.json`` beside it. Frames are written as they are
-done (atomic), so an interrupted run keeps what it did.
+100 + their track id; ``detect_summary.json`` beside it, and ``scene.png``: a paired frame
+from the middle of the clip, whose lines ``fit`` uses for the focal length. Frames are
+written as they are done (atomic), so an interrupted run keeps what it did.
 """
 
 import json
@@ -38,6 +39,9 @@ def detect_clip(source, out, detector, progress=True, limit=None, fps=None):
     if hasattr(detector, 'reset'):
         detector.reset()
     pairing = RoleTracker()
+    # One frame kept for the scene's lines (the focal): the middle one, or the first.
+    scene_at = (min(src.count, limit) if limit and src.count else src.count) // 2
+    scene_frame = None
     per_frame, ms, cues = [], [], {'geometry': 0, 'tracks': 0}
     paired = 0
     t0 = time.perf_counter()
@@ -61,6 +65,10 @@ def detect_clip(source, out, detector, progress=True, limit=None, fps=None):
         write_easymocap_frame(annots / f'{name}.json', f'{name}', src.size, written,
                               extra={'detector': getattr(detector, 'name', 'detector')})
         per_frame.append(len(people))
+        if scene_frame is None and i >= scene_at and pair is not None:
+            import cv2
+            cv2.imwrite(str(out / 'scene.png'), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+            scene_frame = name
         if bar is not None:
             bar.update(1)
             bar.set_postfix(people=len(people), paired=f'{paired}/{len(per_frame)}')
@@ -79,6 +87,8 @@ def detect_clip(source, out, detector, progress=True, limit=None, fps=None):
         'ms_per_frame_p90': float(np.percentile(ms, 90)) if ms else None,
         'fps': n / wall if wall > 0 and n else None,
         'calls': dict(getattr(detector, 'calls', {})),
+        'scene_image': str(out / 'scene.png') if scene_frame else None,
+        'scene_frame': scene_frame,
     }
     atomic_write_json(out / 'detect_summary.json', summary)
     return summary

@@ -43,6 +43,8 @@ class Calibration:
     focal_source: str = ''
     roles: dict = field(default_factory=dict)
     errors: list = field(default_factory=list)
+    focal_info: Optional[dict] = None   # the auto estimate's grid, interval, at_edge
+    scene_lines: Optional[dict] = None  # what the image's lines gave (geometry/lines.py)
 
     def to_json(self):
         """The calibration as JSON-ready values (calibrate --json)."""
@@ -52,8 +54,8 @@ class Calibration:
                 'focal_px': self.focal_px, 'K': arr(self.K), 'normal': arr(self.normal),
                 'inliers': int(self.inliers), 'correspondences': int(self.correspondences),
                 'v0_sigma_deg': self.v0_sigma_deg, 'method': self.method,
-                'focal_source': self.focal_source, 'roles': self.roles,
-                'errors': list(self.errors)}
+                'focal_source': self.focal_source, 'focal_info': self.focal_info,
+                'roles': self.roles, 'errors': list(self.errors)}
 
 
 def read_edges_file(path):
@@ -142,7 +144,8 @@ def calibrate(frames, image_size, edges=None, focal=None, K=None, threshold_px=N
         focal / K: known intrinsics (skip the focal estimation).
         free_principal_point: with v0, v1 and a vertical point, estimate the principal
             point too (the orthocentre; sensitive to noise), instead of the image centre.
-        auto_focal: callable (pairs, v0) -> focal px, used when nothing else gives one.
+        auto_focal: callable (pairs, v0) -> focal px (or (focal, info) as focal_by_fit
+            returns it), used when nothing else gives one.
         threshold_px: RANSAC inlier threshold for v0; default 1% of the median height of
             the people (keypoint noise grows with apparent size).
     Returns:
@@ -190,6 +193,8 @@ def calibrate(frames, image_size, edges=None, focal=None, K=None, threshold_px=N
         cal.K, cal.focal_source = _estimate_K(cal, centre, free_principal_point)
         if cal.K is None and auto_focal is not None and cal.v0 is not None:
             f = auto_focal(pairs, cal.v0)
+            if isinstance(f, tuple):  # (focal, info) of focal_by_fit
+                f, cal.focal_info = f
             cal.K, cal.focal_source = intr.intrinsics_from_focal(f, centre), 'auto'
             cal.errors = [e for e in cal.errors if e.get('stage') != 'focal']
     if cal.K is not None:
