@@ -46,6 +46,7 @@ class FitOptions:
     forward_only: bool = False   # sequences: skip the reverse pass (config sequence_backward)
     scene_image: Optional[str] = None  # an image of the scene: its lines give the focal
     scene_frame: Optional[str] = None  # the annotation frame it shows (its people masked)
+    focal_ignored: tuple = ()    # joints the auto focal leaves out (fitting.focal.IGNORED)
 
 
 def quality_score(result, kp_real, kp_mirror):
@@ -78,8 +79,9 @@ def _camera(frames, size, pairs, opts, model, calib_frames):
 
         obs = [Observation(real=r, mirror=m, image_size=size, frame=n) for n, r, m in p]
         if opts.independent:  # unrelated images: cold fits of a few of them
-            return focal_by_fit(model, obs, v0, frames=8, sequence=False)
-        return focal_by_fit(model, obs, v0)
+            return focal_by_fit(model, obs, v0, frames=8, sequence=False,
+                                ignored=opts.focal_ignored)
+        return focal_by_fit(model, obs, v0, ignored=opts.focal_ignored)
 
     edges, lines = opts.edges, None
     if edges is None and opts.scene_image is not None:

@@ -9,6 +9,7 @@ MPJPE / PA-MPJPE / N-MPJPE (mm) against the true 3D keypoints, and the focal fro
 floor's lines and from the keypoints alone (annotation-free), against the truth.
 
     python tools/bench_detect.py --seeds 0 1 2 3 --frames 30 --fit --json out.json
+    python tools/bench_detect.py --seeds 0 1 2 3 --cartwheel 360     # upside down
 """
 
 import argparse
@@ -48,10 +49,11 @@ def evaluate_detection(scene, annots):
 def evaluate_fit(model, scene, annots, out, scene_image, scene_frame):
     """Fit the annotations twice (focal from the scene's lines, and annotation-free)."""
     from mirror_pose_ros.eval import metrics
+    from mirror_pose_ros.fitting.focal import IGNORED
     from mirror_pose_ros.offline import FitOptions, fit_folder
     rows = {}
     for label, opts in (('lines', FitOptions(scene_image=scene_image, scene_frame=scene_frame)),
-                        ('auto', FitOptions())):
+                        ('auto', FitOptions(focal_ignored=IGNORED))):  # as fit VIDEO does
         summary = fit_folder(annots, Path(out) / label, model, opts, progress=False)
         kp = []
         for t in range(scene.frames):
@@ -78,6 +80,10 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     p.add_argument('--seeds', type=int, nargs='+', default=[0, 1, 2, 3])
     p.add_argument('--frames', type=int, default=30)
+    p.add_argument('--spin', type=float, default=0.0, help='the body turns round at this '
+                   'many degrees a second (its back to the camera half the time)')
+    p.add_argument('--cartwheel', type=float, default=0.0, help='the body cartwheels at '
+                   'this many degrees a second (upside down at 180)')
     p.add_argument('--fit', action='store_true', help='also fit and score in 3D')
     p.add_argument('--json', help='write the rows here')
     args = p.parse_args(argv)
@@ -95,7 +101,8 @@ def main(argv=None):
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for seed in args.seeds:
-            scene = make_scene(model, np.random.default_rng(seed), frames=args.frames)
+            scene = make_scene(model, np.random.default_rng(seed), frames=args.frames,
+                               spin_dps=args.spin, cartwheel_dps=args.cartwheel)
             clip = Path(tmp) / f'clip{seed}.mp4'
             write_video(clip, (img for _, img in render_scene(model, scene)), 30,
                         scene.image_size)

@@ -68,7 +68,7 @@ def run(args):
     torch.set_num_threads(args.threads)
     source = args.input
     size = tuple(args.image_size) if args.image_size else None
-    scene = (args.scene_image, None)
+    scene, ignored = (args.scene_image, None), ()
     if is_video(args.input) or is_image_folder(args.input):
         from mirror_pose_ros.cli.detect import detect_to_folder
         from mirror_pose_ros.detect.run import format_summary
@@ -80,6 +80,8 @@ def run(args):
         print(f'detected {args.input}: {format_summary(det)}', file=sys.stderr)
         source, size = str(Path(args.out) / 'annots'), tuple(det['image_size'])
         scene = (det['scene_image'], det['scene_frame'])
+        from mirror_pose_ros.fitting.focal import IGNORED
+        ignored = IGNORED  # a detector's face and feet mislead the auto focal
     elif str(args.input).endswith('.mcap'):
         from mirror_pose_ros.io.capture import capture_to_annotations
         try:
@@ -101,6 +103,7 @@ def run(args):
                       edges=read_edges_file(args.edges) if args.edges else None,
                       height=args.height, auto_focal=not args.no_auto_focal,
                       image_size=size, scene_image=scene[0], scene_frame=scene[1],
+                      focal_ignored=ignored,
                       forward_only=args.forward_only)
     try:
         summary = fit_folder(source, args.out, model, opts, progress=not args.quiet)
@@ -111,14 +114,15 @@ def run(args):
 
     def num(x, fmt='{:.1f}', unit=''):
         return 'n/a' if x is None else fmt.format(x) + unit
-    focal = 'n/a' if summary['focal_px'] is None or not summary.get('image_size') else \
-        focal_text(summary['focal_px'], summary['image_size'][0])
+    width = (summary.get('image_size') or [0])[0]
+    focal = 'n/a' if summary['focal_px'] is None or not width else \
+        focal_text(summary['focal_px'], width)
     print(f'fitted {summary["frames_fitted"]} of {summary["frames_total"]} frames '
           f'({summary["frames_skipped"]} skipped), {num(summary["fps"])} frames/s; median '
           f'reprojection {num(summary["reproj_px_median_real"], "{:.2f}", " px")} (real), '
           f'{num(summary["reproj_px_median_mirror"], "{:.2f}", " px")} (mirror); focal '
           f'{focal} ({summary["focal_source"]}'
-          f'{focal_uncertainty(summary.get("focal_info"), (summary["image_size"] or [0])[0])}'
+          f'{focal_uncertainty(summary.get("focal_info"), width)}'
           f'); wrote {args.out}')
     for s in summary['skipped'][:10]:
         print(f'  skipped {s["frame"]}: {s["reason"]}')

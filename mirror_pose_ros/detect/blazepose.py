@@ -20,6 +20,7 @@ Shapes: image (H, W, 3) uint8 RGB; :class:`Person` keypoints (33, 3) pixel x, y 
 visibility in [0, 1]; ``body25`` (25, 3).
 """
 
+import dataclasses
 import importlib.util
 import os
 from dataclasses import dataclass, field
@@ -95,6 +96,14 @@ class Roi:
         t = np.array([self.cx, self.cy]) - a @ np.array([size / 2, size / 2])
         return np.hstack([a, t[:, None]])
 
+    def extrapolate(self, previous, damping=0.8):
+        """This region moved on by its change since ``previous`` (x ``damping``)."""
+        turn = (self.angle - previous.angle + np.pi) % (2 * np.pi) - np.pi
+        grow = np.clip(self.side / previous.side, 0.8, 1.25) ** damping
+        return Roi(self.cx + damping * (self.cx - previous.cx),
+                   self.cy + damping * (self.cy - previous.cy), float(self.side * grow),
+                   float((self.angle + damping * turn + np.pi) % (2 * np.pi) - np.pi))
+
     def same_body(self, other, near=0.25, ratio=1.6):
         """Centres (hips) within ``near`` x the larger side and sides within ``ratio``.
         (Not the boxes' overlap: the regions are 2.5 body radii wide, so the person and a
@@ -141,9 +150,10 @@ class Person:
     track_id: int
     keypoints: np.ndarray          # (33, 3)
     presence: float
-    roi: Roi
+    roi: Roi                       # the region for the next frame (predicted)
     age: int = 0
     body25: np.ndarray = field(default=None, repr=False)
+    aligned: Optional[Roi] = field(default=None, repr=False)  # this frame's, unpredicted
 
     def box(self):
         """[x0, y0, x1, y1] of the visible landmarks (all of them when < 4 are)."""
@@ -279,16 +289,21 @@ class BlazePose:
             if flag < self.min_presence:
                 continue
             if track is None:
-                track = Person(self.next_id, kp, flag, nxt)
+                track = Person(self.next_id, kp, flag, nxt, aligned=nxt)
                 self.next_id += 1
             else:
-                track.keypoints, track.presence, track.roi = kp, flag, nxt
+                # Constant velocity of the region (centre, size, rotation): a spin or a flip
+                # turns the body ~12 degrees a frame at 30 fps, and the crop keeps up.
+                track.keypoints, track.presence = kp, flag
+                track.roi = nxt.extrapolate(track.aligned) if track.aligned else nxt
+                track.aligned = nxt
                 track.age += 1
             track.body25 = to_body25(kp, 'blazepose33')
             people.append(track)
         self.tracks = _merge_duplicates(people)[:max(self.max_people, 1) * 2]
         self.frame += 1
-        return list(self.tracks)
+        # Snapshots: the tracks change with the next frame, what was returned must not.
+        return [dataclasses.replace(t) for t in self.tracks]
 
 
 def _merge_duplicates(people, threshold=0.5):

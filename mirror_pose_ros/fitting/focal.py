@@ -22,6 +22,30 @@ from mirror_pose_ros.types import Camera
 
 LOG = logging.getLogger(__name__)
 GRID = (0.5, 0.62, 0.77, 0.95, 1.18, 1.46, 1.8)  # x image width
+# Joints the estimate ignores: where detectors and body models place them differently
+# (BlazePose's heel and foot index are not the model's heel and big toe; faces differ
+# too). A wrong focal absorbs such an offset better than it absorbs the perspective error:
+# on renders through BlazePose the feet alone made the estimate 11% long on average (8
+# clips; seed 6: 2833 px with them, 2185 px without, true 1938 px; docs/video.md).
+IGNORED = ('nose', 'left_eye', 'right_eye', 'left_ear', 'right_ear', 'left_big_toe',
+           'left_small_toe', 'left_heel', 'right_big_toe', 'right_small_toe', 'right_heel')
+
+
+def core_joints(observations, ignored=IGNORED):
+    """The observations with the ``ignored`` joints' confidences set to 0."""
+    import dataclasses
+
+    from mirror_pose_ros.body.keypoints import BODY25
+    idx = [BODY25.index(n) for n in ignored]
+
+    def strip(kp):
+        if kp is None:
+            return None
+        kp = np.array(kp, dtype=np.float64)
+        kp[idx, 2] = 0.0
+        return kp
+    return [dataclasses.replace(o, real=strip(o.real), mirror=strip(o.mirror))
+            for o in observations]
 
 
 def frame_costs(model, observations, focal, v0, sequence=True):
@@ -72,7 +96,7 @@ def _minimum(fs, cs):
 
 
 def focal_by_fit(model, observations, v0, frames=30, grid=GRID, progress=None,
-                 sequence=True, extend=2, windows=3, resamples=200):
+                 sequence=True, extend=2, windows=3, resamples=200, ignored=()):
     """Estimate the focal length (px) from keypoints alone, with its uncertainty.
 
     Args:
@@ -85,6 +109,10 @@ def focal_by_fit(model, observations, v0, frames=30, grid=GRID, progress=None,
         extend: grid points that may be added beyond an end of the grid where the cost is
             lowest there.
         resamples: bootstrap resamples of the frames for the interval.
+        ignored: BODY_25 joint names left out: :data:`IGNORED` (face and feet) for a
+            detector's keypoints (``fit VIDEO`` does); none for keypoints that are the
+            body model's own (exact synthetic ones: there the feet help, 8% vs 3% error
+            on test_focal's clip).
     Returns:
         (focal, info): info has 'grid' [[f, mean cost], ...], 'frames', 'windows',
         'sequence', 'interval_px' [lo, hi] (the 16th-84th percentiles of the estimate over
@@ -93,6 +121,7 @@ def focal_by_fit(model, observations, v0, frames=30, grid=GRID, progress=None,
     """
     if not observations:
         raise ValueError('no observations to estimate the focal length from')
+    observations = core_joints(observations, ignored) if ignored else list(observations)
     if sequence:
         runs = clip_windows(observations, frames, windows)
     else:

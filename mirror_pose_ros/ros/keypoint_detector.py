@@ -97,6 +97,7 @@ class KeypointDetector(Node):
     def _report(self):
         values = self.stats.summary(self.mailbox)
         values['errors'] = self.errors
+        values['subscribers'] = self.pub.get_subscription_count()  # matched on keypoints
         self.diag.publish(common.diagnostic(self, self.get_clock().now().to_msg(), common.OK,
                                             'detecting', values))
 

@@ -61,6 +61,7 @@ class KeypointIngestion(Node):
         else:
             self.create_subscription(PolygonStamped, 'keypoints', self.on_keypoints,
                                      common.STREAM)
+        self.create_timer(1.0, self._report)
 
     def _clean(self, kp):
         kp = np.array(kp, dtype=np.float64)
@@ -118,6 +119,13 @@ class KeypointIngestion(Node):
         self.pub.publish(convert.people_to_polygon([real, mirror], msg.header.stamp,
                                                    msg.header.frame_id or self.p['frame_id']))
         self.published += 1
+
+    def _report(self):
+        """Once a second: what was published and dropped, and how many readers matched."""
+        self.diag.publish(common.diagnostic(
+            self, self.get_clock().now().to_msg(), common.OK, 'ingesting',
+            {'published': self.published, 'dropped': self.dropped,
+             'subscribers': self.pub.get_subscription_count()}))
 
     def _drop(self, msg, reason):
         self.dropped += 1

@@ -121,9 +121,15 @@ def _rot_y(a):
     return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
 
 
+def _rot_z(a):
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+
+
 def _axis_angle(rot):
     from mirror_pose_ros.geometry.mirror import matrix_to_axis_angle
-    return matrix_to_axis_angle(torch.as_tensor(rot[None]))[0].numpy()
+    return matrix_to_axis_angle(torch.as_tensor(np.asarray(rot).reshape(-1, 3, 3)))\
+        .numpy().reshape(np.shape(rot)[:-2] + (3,))
 
 
 def project_np(points, K):
@@ -170,8 +176,12 @@ def detector_keypoints(clean, depth_offset, rng, noise, bbox_height):
     return np.concatenate([kp, conf[..., None]], axis=-1)
 
 
-def _place(model, rng, betas, pose, lift, focal, margin=20.0, tries=200):
-    """Camera pitch, person placement and mirror that keep both bodies in frame."""
+def _place(model, rng, betas, pose, lift, focal, margin=20.0, tries=200, turns=None):
+    """Camera pitch, person placement and mirror that keep both bodies in frame.
+
+    turns: (T, 3, 3) extra rotations of the body about itself (model frame: spins about
+    its up axis, cartwheels about its forward axis), or None. With cartwheels the lowest
+    point of the body (not of the feet) stands on the floor."""
     t = len(pose)
     pose_t = torch.as_tensor(pose, dtype=torch.float32)
     betas_t = torch.as_tensor(betas, dtype=torch.float32).expand(t, -1)
@@ -186,11 +196,16 @@ def _place(model, rng, betas, pose, lift, focal, margin=20.0, tries=200):
         r_cw = _rot_x(-pitch)
         # Model (X left, Y up, Z forward) facing the camera = diag(1, -1, -1), then yaw.
         r_body = r_cw @ _rot_y(yaw) @ np.diag([1.0, -1.0, -1.0])
-        orient = torch.as_tensor(np.tile(_axis_angle(r_body), (t, 1)), dtype=torch.float32)
+        if turns is None:
+            orient = np.tile(_axis_angle(r_body), (t, 1))
+        else:
+            orient = _axis_angle(r_body[None] @ turns)
+        orient = torch.as_tensor(orient, dtype=torch.float32)
         with torch.no_grad():
             out = model(betas=betas_t, body_pose=pose_t, global_orient=orient)
         kp = out.keypoints.numpy().astype(np.float64) @ r_cw  # world frame, root at origin
-        floor = kp[:, FOOT_IDS, 1].max(1)  # lowest foot point (Y down)
+        lowest = FOOT_IDS if turns is None else slice(None)
+        floor = kp[:, lowest, 1].max(1)  # lowest foot (or body) point (Y down)
         root_w = np.stack([np.full(t, lateral), cam_height - floor - lift, np.full(t, dist)], 1)
         transl = root_w @ r_cw.T  # (T, 3) camera frame
         kp3d = out.keypoints.numpy().astype(np.float64) + transl[:, None]
@@ -232,8 +247,19 @@ def mirror_edges(K, normal, offset, up, near, rng, width=1.6, height=2.0, noise_
             for k, v in segs.items()}
 
 
-def make_scene(model, rng, frames=60, fps=30.0, motion=None, noise=None, name='scene'):
-    """Generate one sequence (see :class:`Scene`)."""
+def turn_rotations(frames, fps, spin_dps=0.0, cartwheel_dps=0.0):
+    """(T, 3, 3) a body's rotation about itself: ``spin_dps`` degrees a second about its
+    up axis (turning round: its back to the camera half the time), ``cartwheel_dps`` about
+    its forward axis (upside down at 180 degrees)."""
+    t = np.arange(frames) / fps
+    return np.stack([_rot_y(np.radians(spin_dps) * s) @ _rot_z(np.radians(cartwheel_dps) * s)
+                     for s in t])
+
+
+def make_scene(model, rng, frames=60, fps=30.0, motion=None, noise=None, name='scene',
+               spin_dps=0.0, cartwheel_dps=0.0):
+    """Generate one sequence (see :class:`Scene`); ``spin_dps`` / ``cartwheel_dps``: the
+    body turns round / cartwheels at that many degrees a second (:func:`turn_rotations`)."""
     noise = noise or NoiseConfig()
     motion = motion or rng.choice(sorted(MOTIONS))
     target = rng.uniform(1.50, 1.95)
@@ -243,7 +269,10 @@ def make_scene(model, rng, frames=60, fps=30.0, motion=None, noise=None, name='s
     for attempt in range(20):  # a long focal may not fit both bodies: draw another
         focal = rng.uniform(1000, 2200)
         try:
-            K, n, d, orient, transl, up = _place(model, rng, betas, pose, lift, focal)
+            turns = turn_rotations(frames, fps, spin_dps, cartwheel_dps) \
+                if spin_dps or cartwheel_dps else None
+            K, n, d, orient, transl, up = _place(model, rng, betas, pose, lift, focal,
+                                                 turns=turns)
             break
         except RuntimeError:
             if attempt == 19:
@@ -267,7 +296,9 @@ def make_scene(model, rng, frames=60, fps=30.0, motion=None, noise=None, name='s
                               noise, np.ptp(clean[..., 1], axis=1))
     mkp2d = detector_keypoints(mclean, mkp3d[..., 2] - mkp3d[..., 2].mean(1, keepdims=True),
                                rng, noise, np.ptp(mclean[..., 1], axis=1))
-    return Scene(name=name, motion=str(motion), K=K, image_size=(WIDTH, HEIGHT),
+    label = str(motion) + (f'+spin{spin_dps:g}' if spin_dps else '') + \
+        (f'+cartwheel{cartwheel_dps:g}' if cartwheel_dps else '')
+    return Scene(name=name, motion=label, K=K, image_size=(WIDTH, HEIGHT),
                  plane_normal=n, plane_offset=d, betas=betas, stature=height,
                  body_pose=pose, global_orient=orient, transl=transl,
                  mirror_global_orient=m_orient.numpy().astype(np.float64),

@@ -93,3 +93,39 @@ def test_a_corrupt_model_file_is_one_clear_error(tmp_path):
         (tmp_path / name).write_bytes(b'not a model' * 100)
     with pytest.raises(RuntimeError, match='not a readable TFLite model'):
         BlazePose(folder=str(tmp_path))
+
+
+def test_a_cartwheel_is_followed_upside_down(body_model):
+    """A full turn a second about the body's forward axis (upside down at frame 15): the
+    tracked regions turn with the body (constant-velocity rotation), so both stay found
+    and told apart, and most joints stay within 10% of the body's height."""
+    from mirror_pose_ros.synth.render import render_scene
+    from mirror_pose_ros.synth.scene import make_scene
+    scene = make_scene(body_model, np.random.default_rng(3), frames=30, cartwheel_dps=360)
+    det, roles = BlazePose(max_people=2), RoleTracker()
+    found = paired = right = 0
+    within = []
+    for t, img in render_scene(body_model, scene):
+        people = det(cv2.cvtColor(img, cv2.COLOR_BGR2RGB))
+        found += len(people) >= 2
+        pair = roles([p.body25 for p in people], [p.track_id for p in people])
+        if pair is None:
+            continue
+        paired += 1
+        real = people[pair.real].body25
+        right += np.median(np.linalg.norm(real[:15, :2] - scene.clean2d[t][:15], 1)) < \
+            np.median(np.linalg.norm(real[:15, :2] - scene.mirror_clean2d[t][:15], 1))
+        for kp, truth in ((real, scene.clean2d[t]), (pair.mirror_kp, scene.mirror_clean2d[t])):
+            err = np.linalg.norm(kp[BODY15_IN_BODY25, :2] - truth[BODY15_IN_BODY25], axis=1)
+            within.append(np.mean(err < 0.1 * np.ptp(truth[:, 1])))
+    assert found >= 27 and paired >= 27 and right == paired
+    assert np.mean(within) >= 0.8   # 0.90 measured; 0.42 before the rotation was predicted
+
+
+def test_returned_people_do_not_change_with_the_next_frame(rendered):
+    _, frames, _ = rendered
+    det = BlazePose(max_people=2)
+    first = det(cv2.cvtColor(frames[0], cv2.COLOR_BGR2RGB))
+    kept = [p.body25.copy() for p in first]
+    det(cv2.cvtColor(frames[6], cv2.COLOR_BGR2RGB))
+    assert all(np.array_equal(p.body25, k) for p, k in zip(first, kept))

@@ -24,7 +24,7 @@ def make_node():
         node.sent, node.warnings = [], []
         node.pub.publish = node.sent.append
         node.diag.publish = lambda m: node.warnings.extend(
-            s.message for s in m.status if s.level)
+            s.message for s in m.status if s.level != b'\x00')  # not OK
         nodes.append(node)
         return node
     yield make

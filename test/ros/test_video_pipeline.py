@@ -37,15 +37,17 @@ def test_image_topic_to_fitted_bodies(body_model, tmp_path):
     context = rclpy.Context()
     rclpy.init(context=context)
     probe = rclpy.create_node('video_probe', context=context)
-    fitted, detector = [], {}
+    fitted, detector, ingestion = [], {}, {}
 
     def on_fit(msg):
         fitted.append((convert.stamp_to_sec(msg.header.stamp), time.time()))
 
     def on_diag(msg):
         for s in msg.status:
-            if s.name == 'keypoint_detector':
-                detector.update({v.key: v.value for v in s.values})
+            if s.name in ('keypoint_detector', 'keypoint_ingestion') and \
+                    s.level == common.OK:
+                (detector if s.name == 'keypoint_detector' else ingestion).update(
+                    {v.key: v.value for v in s.values})
     from geometry_msgs.msg import PolygonStamped
     seen = {'keypoints': [], 'observation': []}
     for topic in seen:
@@ -65,9 +67,12 @@ def test_image_topic_to_fitted_bodies(body_model, tmp_path):
                                                  logs['keypoint_ingestion'])
         procs['keypoint_detector'] = start_node('keypoint_detector', {},
                                                 logs['keypoint_detector'])
-        _spin_until(ex, lambda: probe.count_subscribers('observation') >= 2 and
-                    probe.count_subscribers('keypoints') >= 1 and
-                    probe.count_subscribers('image/compressed') >= 1, 90)
+        # Ready when the publishers have matched their readers (the graph shows a reader
+        # before its writer matched it; on a loaded machine seconds before): keypoints to
+        # ingestion and this probe, observation to calibration, fitting and this probe.
+        _spin_until(ex, lambda: int(detector.get('subscribers', 0)) >= 2 and
+                    int(ingestion.get('subscribers', 0)) >= 3 and
+                    probe.count_subscribers('image/compressed') >= 1, 120)
         procs['video_publisher'] = start_node('video_publisher', {
             'source': str(clip), 'rate': RATE, 'wait_for_subscribers': 1, 'compressed': True},
             logs['video_publisher'])
