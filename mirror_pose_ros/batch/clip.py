@@ -40,7 +40,9 @@ def fit_clip(source, clip_dir, options, threads=1):
     """Fit one clip into ``clip_dir`` (atomically; see the module docstring).
 
     Args:
-        source: an annotation folder or a capture ``.mcap``.
+        source: an annotation folder, a video (detected first, as ``fit VIDEO`` does:
+            its annots/, scene.png and detect_summary.json land in the clip's folder) or
+            a capture ``.mcap``.
         clip_dir: the clip's output folder (replaced when done).
         options: {mode, forward_only, independent, focal, height, auto_focal}
             (:class:`~mirror_pose_ros.offline.FitOptions` fields).
@@ -54,6 +56,7 @@ def fit_clip(source, clip_dir, options, threads=1):
     import torch
 
     from mirror_pose_ros.body.io import load_body_model
+    from mirror_pose_ros.detect.source import is_video
     from mirror_pose_ros.io.annotations import atomic_write_json
     from mirror_pose_ros.offline import fit_folder, FitOptions
 
@@ -63,11 +66,20 @@ def fit_clip(source, clip_dir, options, threads=1):
     partial = clip_dir.parent / '.partial' / f'{clip_dir.name}.{uuid.uuid4().hex[:8]}'
     partial.mkdir(parents=True)
     try:
-        folder = source
+        folder, extra = source, {}
         if source.suffix == '.mcap':
             from mirror_pose_ros.io.capture import capture_to_annotations
             folder = capture_to_annotations(source, partial / 'annots')['folder']
-        opts = FitOptions(**{k: options[k] for k in OPTION_KEYS if k in options})
+        elif is_video(source):
+            from mirror_pose_ros.detect import make_detector
+            from mirror_pose_ros.detect.run import detect_clip
+            from mirror_pose_ros.fitting.focal import IGNORED
+            det = detect_clip(source, partial, make_detector('blazepose', threads=threads),
+                              progress=False)
+            folder = partial / 'annots'
+            extra = dict(scene_image=det['scene_image'], scene_frame=det['scene_frame'],
+                         focal_ignored=IGNORED)
+        opts = FitOptions(**{k: options[k] for k in OPTION_KEYS if k in options}, **extra)
         summary = fit_folder(folder, partial, load_body_model(options.get('model')), opts,
                              progress=False)
         if not summary['frames_fitted']:
@@ -77,7 +89,7 @@ def fit_clip(source, clip_dir, options, threads=1):
                                              'options': options,
                                              'options_key': options_key(options)})
         _replace_dir(partial, clip_dir)
-        if source.suffix == '.mcap':  # the summary names the annotations where they now are
+        if source.suffix == '.mcap' or is_video(source):  # the annotations where they now are
             summary['input'] = str((clip_dir / 'annots').resolve())
             atomic_write_json(clip_dir / 'summary.json', summary)
     finally:

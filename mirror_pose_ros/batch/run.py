@@ -19,6 +19,7 @@ import time
 from pathlib import Path
 
 from mirror_pose_ros.batch.clip import fit_clip, is_done
+from mirror_pose_ros.detect.source import is_video
 from mirror_pose_ros.io.annotations import atomic_write_json
 
 LOG = logging.getLogger(__name__)
@@ -26,9 +27,9 @@ REPORT, PROGRESS = 'batch_report.json', 'batch_progress.json'
 
 
 def read_inputs(paths):
-    """Clips [(name, path)] from paths: annotation folders, captures (.mcap), or manifests
-    (.txt: one path a line, # comments; .json: a list of paths), relative to the manifest.
-    Names are the folder's (its parent's for an ``annots/`` folder) or the capture's stem,
+    """Clips [(name, path)] from paths: annotation folders, videos, captures (.mcap), or
+    manifests (.txt: one path a line, # comments; .json: a list of paths), relative to the
+    manifest. Names are the folder's (its parent's for an ``annots/`` folder) or the file's stem,
     made unique with _2, _3, ... ValueError for a path that is none of these."""
     clips, names = [], {}
     for raw in paths:
@@ -44,12 +45,11 @@ def read_inputs(paths):
             base = path.stem
         elif path.is_dir():
             base = path.parent.name if path.name == 'annots' else path.name
-        elif path.suffix.lower() in ('.mp4', '.avi', '.mov', '.mkv'):
-            raise ValueError(f'{path}: video input is not supported yet (annotation folders '
-                             'and captures are)')
+        elif is_video(path) and path.is_file():
+            base = path.stem
         else:
-            raise ValueError(f'{path}: not an annotation folder, a capture .mcap or a '
-                             'manifest (.txt/.json)')
+            raise ValueError(f'{path}: not an annotation folder, a video, a capture .mcap or '
+                             'a manifest (.txt/.json)')
         clips.append((base, path))
     out = []
     for name, path in clips:

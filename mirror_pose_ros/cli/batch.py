@@ -3,7 +3,7 @@
 from mirror_pose_ros.cli.common import add_model_arg
 
 NAME = 'batch'
-PARSER = dict(help='fit many clips (folders, captures, manifests) on a local or remote '
+PARSER = dict(help='fit many clips (folders, videos, captures, manifests) on a local or remote '
                    'Dask cluster',
               description='Fit every clip as `mirror-pose fit` would, each into OUT/NAME/ '
                           '(written atomically), on a local cluster of --workers processes '
@@ -16,7 +16,7 @@ PARSER = dict(help='fit many clips (folders, captures, manifests) on a local or 
 
 def add_arguments(p):
     """The subcommand's flags."""
-    p.add_argument('inputs', nargs='+', help='annotation folders, captures (.mcap), or '
+    p.add_argument('inputs', nargs='+', help='annotation folders, videos, captures (.mcap), or '
                    'manifests (.txt: a path a line; .json: a list)')
     p.add_argument('--out', required=True, help='output folder (one subfolder a clip)')
     p.add_argument('--workers', type=int, default=2, help='local worker processes '

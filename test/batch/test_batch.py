@@ -106,7 +106,16 @@ def test_inputs_names_manifests_and_refusals(clips, tmp_path):
     names = [n for n, _ in read_inputs([manifest, clips[0]])]
     assert names == ['clip1', 'clip2', 'clip1_2']
     (tmp_path / 'a.mp4').write_bytes(b'')
-    with pytest.raises(ValueError, match='video input is not supported yet'):
-        read_inputs([tmp_path / 'a.mp4'])
+    assert read_inputs([tmp_path / 'a.mp4']) == [('a', tmp_path / 'a.mp4')]
     with pytest.raises(ValueError, match='not an annotation folder'):
         read_inputs([tmp_path / 'missing'])
+
+
+def test_a_video_in_a_batch_is_detected_then_fitted(rendered, tmp_path):
+    _, _, clip = rendered
+    report = run_batch([clip], tmp_path / 'out', workers=1, progress=False)
+    assert report['done'] == 1, report['rows']
+    folder = tmp_path / 'out' / clip.stem
+    assert len(list((folder / 'annots').glob('*.json'))) == 12
+    summary = json.loads((folder / 'summary.json').read_text())
+    assert summary['frames_fitted'] == 12 and summary['focal_source'] == 'scene lines'
