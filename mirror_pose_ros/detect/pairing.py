@@ -24,7 +24,7 @@ from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from mirror_pose_ros.geometry.roles import FLIP25, assign_roles
+from mirror_pose_ros.geometry.roles import FLIP25, assign_roles, pair_score
 
 
 def _height(kp):
@@ -49,6 +49,22 @@ def keypoint_distance(a, b):
     joints = float(np.median(np.linalg.norm(a[ok, :2] - b[ok, :2], axis=1))) / h
     centre = np.linalg.norm((va.min(0) + va.max(0) - vb.min(0) - vb.max(0)) / 2) / h
     return min(joints, float(centre + abs(np.log(_height(a) / _height(b)))))
+
+
+def frame_v0(people):
+    """v0 of one frame with several people: the vanishing point of the candidate pair whose
+    correspondence lines meet best. A person and their own reflection meet exactly at v0
+    (up to noise); a person and someone else's reflection only roughly somewhere, however
+    many such pairs there are (measured on a hand-built frame: 2.7-3.8 px per 1000 px for
+    the right pair, 8-37 for the wrong ones, which agreed on a false v0 among themselves and
+    outvoted the right pair in a RANSAC over all lines). None with no candidate."""
+    best = (np.inf, None)
+    for i in range(len(people)):
+        for j in range(i + 1, len(people)):
+            score, v = pair_score(people[i], people[j], FLIP25, None)
+            if score < best[0]:
+                best = (score, v)
+    return best[1]
 
 
 class Associator:
@@ -127,19 +143,31 @@ class RoleTracker:
         self.v0: Optional[np.ndarray] = None
         self._corr: List[Tuple[np.ndarray, np.ndarray, np.ndarray]] = []
         self.frames = self._since = 0
+        self.unpaired: List[int] = []
 
     def __call__(self, people, track_ids=None) -> Optional[Pairing]:
-        """This frame's pairing; ``track_ids``: one per person, or None (associated here)."""
+        """This frame's pairing with the most evidence, or None; ``track_ids``: one per
+        person, or None (associated here)."""
+        pairs = self.update(people, track_ids)
+        return pairs[0] if pairs else None
+
+    def update(self, people, track_ids=None) -> List[Pairing]:
+        """Every pairing of this frame: established pairs of tracks that are both here, most
+        evidence first, no person in two. ``unpaired`` then holds the indices of the people
+        in none (a person whose reflection is out of view, a reflection whose person is,
+        someone just come in)."""
         people = [np.asarray(p, dtype=np.float64) for p in people]
         ids = list(track_ids) if track_ids is not None else self.associator(people)
         self.frames += 1
         for p in self.pairs.values():
             p['votes'] *= self.decay
+        self.unpaired = list(range(len(people)))
         if len(people) < 2:
-            return None
+            return []
         by_id = dict(zip(ids, range(len(people))))
         geometric = {}
-        for r in assign_roles(people, self.v0, self.max_score):
+        v0 = self.v0 if self.v0 is not None or len(people) < 3 else frame_v0(people)
+        for r in assign_roles(people, v0, self.max_score):
             a, b = ids[r.real], ids[r.mirror]
             key = (min(a, b), max(a, b))
             pair = self.pairs.setdefault(key, {'votes': 0.0, 'relabel': False, 'seen': 0})
@@ -149,16 +177,24 @@ class RoleTracker:
             geometric[key] = r
             self._remember(people[r.real], people[r.mirror], r.mirror_relabelled)
         self._update_v0()
-        # The established pair whose two tracks are both here, most evidence first.
-        live = [(abs(p['votes']), k) for k, p in self.pairs.items()
-                if k[0] in by_id and k[1] in by_id and abs(p['votes']) >= self.min_votes]
-        if not live:
-            return None
-        _, key = max(live)
+        # Established pairs whose two tracks are both here, most evidence first, greedily
+        # (a track in one pair only).
+        live = sorted(((abs(p['votes']), k) for k, p in self.pairs.items()
+                       if k[0] in by_id and k[1] in by_id and
+                       abs(p['votes']) >= self.min_votes), reverse=True)
+        out, used = [], set()
+        for _, key in live:
+            if key[0] in used or key[1] in used:
+                continue
+            used |= set(key)
+            out.append(self._pairing(key, people, by_id, geometric.get(key)))
+        self.unpaired = [i for i in range(len(people)) if ids[i] not in used]
+        return out
+
+    def _pairing(self, key, people, by_id, r):
         pair = self.pairs[key]
         real_t, mirror_t = key if pair['votes'] > 0 else key[::-1]
         real, mirror = by_id[real_t], by_id[mirror_t]
-        r = geometric.get(key)
         relabel = r.mirror_relabelled if r is not None else pair['relabel']
         kp = people[mirror][FLIP25] if relabel else people[mirror]
         return Pairing(real, mirror, real_t, mirror_t, kp,

@@ -1,0 +1,95 @@
+"""Several people before one mirror (issue 17's first room): every person paired with
+their own reflection, from the geometry and tracks alone. Hand-built scenes: one synthetic
+scene's body, copied beside itself in 3D (same camera, same mirror), each copy 17 frames
+apart in its motion (people do not move in step), reflected in the mirror and projected,
+3 px of noise."""
+
+import numpy as np
+import pytest
+
+from mirror_pose_ros.detect.pairing import RoleTracker
+from mirror_pose_ros.geometry.mirror import reflect_points
+from mirror_pose_ros.geometry.roles import FLIP25
+from mirror_pose_ros.synth.scene import make_scene, project_np
+
+
+@pytest.fixture(scope='module')
+def base(body_model):
+    return make_scene(body_model, np.random.default_rng(4), frames=60)
+
+
+def _views(scene, offsets, rng):
+    """Per frame, per copy k: (person (25, 3), reflection (25, 3)) of the body moved by
+    offsets[k](t) (metres, camera frame)."""
+    out = []
+    for t in range(scene.frames):
+        frame = []
+        for k, off in enumerate(offsets):
+            s = (t + 17 * k) % scene.frames
+            p3 = scene.kp3d[s] - scene.kp3d[s].mean(0) + scene.kp3d[t].mean(0) + off(t)
+            m3 = reflect_points(p3, scene.plane_normal, scene.plane_offset)[FLIP25]
+            views = []
+            for pts in (p3, m3):
+                uv = project_np(pts, scene.K) + rng.normal(0, 3.0, (25, 2))
+                views.append(np.c_[uv, np.ones(25)])
+            frame.append(tuple(views))
+        out.append(frame)
+    return out
+
+
+def _along(scene):
+    up, n = np.asarray(scene.up), np.asarray(scene.plane_normal)
+    u = np.cross(n, up)
+    return u / np.linalg.norm(u), n
+
+
+def _run(frames, keep, rng):
+    """Shuffle what is kept of each frame, track, and count right and wrong pairings.
+    keep: which (copy, view) entries are in view. Returns (right, wrong, unpaired truths)."""
+    tracker = RoleTracker()
+    right = wrong = 0
+    unpaired = []
+    for frame in frames:
+        items = [(k, v, frame[k][v]) for k, v in keep]
+        order = rng.permutation(len(items))
+        items = [items[i] for i in order]
+        pairs = tracker.update([kp for _, _, kp in items])
+        for p in pairs:
+            (kr, vr, _), (km, vm, _) = items[p.real], items[p.mirror]
+            ok = kr == km and vr == 0 and vm == 1
+            right += ok
+            wrong += not ok
+        unpaired.append(sorted((items[i][0], items[i][1]) for i in tracker.unpaired))
+    return right, wrong, unpaired
+
+
+def test_two_people_two_reflections(base):
+    rng = np.random.default_rng(0)
+    u, n = _along(base)
+    frames = _views(base, [lambda t: 0 * u, lambda t: 0.9 * u], rng)
+    right, wrong, unpaired = _run(frames, [(0, 0), (0, 1), (1, 0), (1, 1)], rng)
+    assert wrong == 0
+    assert right >= 0.98 * 2 * base.frames
+    assert all(not u for u in unpaired[2:])
+
+
+def test_a_person_without_reflection_and_a_reflection_without_person(base):
+    rng = np.random.default_rng(1)
+    u, n = _along(base)
+    frames = _views(base, [lambda t: 0 * u, lambda t: 0.9 * u, lambda t: -0.9 * u], rng)
+    # copy 1's reflection is out of view, and copy 2's person
+    right, wrong, unpaired = _run(frames, [(0, 0), (0, 1), (1, 0), (2, 1)], rng)
+    assert wrong == 0 and right >= 0.98 * base.frames
+    assert all(u == [(1, 0), (2, 1)] for u in unpaired[2:])  # reported, not dropped
+
+
+def test_two_people_crossing(base):
+    """Copy 1 walks across copy 0, half a metre farther from the mirror's plane, from
+    1.2 m on one side to 1.2 m on the other in 2 s: in the image they overlap midway."""
+    rng = np.random.default_rng(2)
+    u, n = _along(base)
+    frames = _views(base, [lambda t: 0 * u,
+                           lambda t: (1.2 - 2.4 * t / 59) * u + 0.5 * n], rng)
+    right, wrong, _ = _run(frames, [(0, 0), (0, 1), (1, 0), (1, 1)], rng)
+    assert wrong == 0
+    assert right >= 0.9 * 2 * base.frames
