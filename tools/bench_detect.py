@@ -84,6 +84,8 @@ def main(argv=None):
                    'many degrees a second (its back to the camera half the time)')
     p.add_argument('--cartwheel', type=float, default=0.0, help='the body cartwheels at '
                    'this many degrees a second (upside down at 180)')
+    p.add_argument('--focal-range', type=float, nargs=2, default=(1000, 2200),
+                   metavar=('LO', 'HI'), help='focal lengths drawn (px; 600 900: wide-angle)')
     p.add_argument('--fit', action='store_true', help='also fit and score in 3D')
     p.add_argument('--json', help='write the rows here')
     args = p.parse_args(argv)
@@ -102,7 +104,8 @@ def main(argv=None):
     with tempfile.TemporaryDirectory() as tmp:
         for seed in args.seeds:
             scene = make_scene(model, np.random.default_rng(seed), frames=args.frames,
-                               spin_dps=args.spin, cartwheel_dps=args.cartwheel)
+                               spin_dps=args.spin, cartwheel_dps=args.cartwheel,
+                               focal_range=tuple(args.focal_range))
             clip = Path(tmp) / f'clip{seed}.mp4'
             write_video(clip, (img for _, img in render_scene(model, scene)), 30,
                         scene.image_size)

@@ -306,12 +306,26 @@ class BlazePose:
         return [dataclasses.replace(t) for t in self.tracks]
 
 
-def _merge_duplicates(people, threshold=0.5):
-    """Two tracks on one body (IoU of their landmark boxes above ``threshold``): the older
-    one stays."""
+def _overlap_of_smaller(a, b):
+    """Intersection of two [x0, y0, x1, y1] boxes over the smaller one's area."""
+    w = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
+    h = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
+    small = min((a[2] - a[0]) * (a[3] - a[1]), (b[2] - b[0]) * (b[3] - b[1]))
+    return w * h / small if small > 0 else 0.0
+
+
+def _merge_duplicates(people, threshold=0.5, inside=0.8):
+    """Two tracks on one body: landmark boxes overlapping by IoU > ``threshold``, or the
+    smaller box ``inside`` the larger (a second, partial track on part of a body: it once
+    held the second slot for 6 frames while a small reflection went unsearched). The
+    older track stays, and at equal age the larger."""
     kept: List[Person] = []
-    for p in sorted(people, key=lambda p: (-p.age, p.track_id)):
-        if all(iou(p.box(), q.box()) <= threshold for q in kept):
+    def area(p):
+        b = p.box()
+        return (b[2] - b[0]) * (b[3] - b[1])
+    for p in sorted(people, key=lambda p: (-p.age, -area(p), p.track_id)):
+        if all(iou(p.box(), q.box()) <= threshold and
+               _overlap_of_smaller(p.box(), q.box()) <= inside for q in kept):
             kept.append(p)
     return sorted(kept, key=lambda p: p.track_id)
 

@@ -257,9 +257,11 @@ def turn_rotations(frames, fps, spin_dps=0.0, cartwheel_dps=0.0):
 
 
 def make_scene(model, rng, frames=60, fps=30.0, motion=None, noise=None, name='scene',
-               spin_dps=0.0, cartwheel_dps=0.0):
+               spin_dps=0.0, cartwheel_dps=0.0, focal_range=(1000, 2200)):
     """Generate one sequence (see :class:`Scene`); ``spin_dps`` / ``cartwheel_dps``: the
-    body turns round / cartwheels at that many degrees a second (:func:`turn_rotations`)."""
+    body turns round / cartwheels at that many degrees a second (:func:`turn_rotations`);
+    ``focal_range``: the focal is drawn from it (px; 1000-2200: 88-52 degrees horizontal,
+    a phone's main camera to a short tele; 600-900 is a wide-angle lens)."""
     noise = noise or NoiseConfig()
     motion = motion or rng.choice(sorted(MOTIONS))
     target = rng.uniform(1.50, 1.95)
@@ -267,7 +269,7 @@ def make_scene(model, rng, frames=60, fps=30.0, motion=None, noise=None, name='s
     height = float(stature(model, betas[None])[0])
     pose, lift = motion_sequence(motion, frames, fps, rng)
     for attempt in range(20):  # a long focal may not fit both bodies: draw another
-        focal = rng.uniform(1000, 2200)
+        focal = rng.uniform(*focal_range)
         try:
             turns = turn_rotations(frames, fps, spin_dps, cartwheel_dps) \
                 if spin_dps or cartwheel_dps else None
