@@ -25,6 +25,9 @@ def add_arguments(p):
     p.add_argument('--no-refit', action='store_true', help='skip refitting the capture '
                    'offline (mirror-pose fit capture.mcap on the recorded observations and '
                    'camera, scored against the synthetic clip\'s ground truth, ~6 s)')
+    p.add_argument('--pixels', action='store_true', help='render the clip and stream it as '
+                   'a camera (video_publisher, JPEG) through keypoint_detector: pixels end '
+                   'to end (use --rate 10 on 2 cores; the render takes ~0.2 s a frame)')
     p.add_argument('--json', metavar='PATH', help='write the figures as JSON')
 
 
@@ -35,7 +38,8 @@ def run(args):
     t0 = time.perf_counter()
     report = run_demo(args.out, args.annots, seed=args.seed, frames=args.frames,
                       rate=args.rate, log=lambda m: print(m, flush=True),
-                      offline=not args.no_offline, refit=not args.no_refit)
+                      offline=not args.no_offline, refit=not args.no_refit,
+                      pixels=args.pixels)
     print(format_report(report))
     print(f'demo finished in {time.perf_counter() - t0:.0f} s')
     if args.json:

@@ -52,15 +52,42 @@ def _clip(out, annots, seed, frames, log):
     return annots, files, size, scene, gt
 
 
+def _render(scene, out, rate, log):
+    """The synthetic clip rendered to pixels: ``out/clip.mp4``."""
+    from mirror_pose_ros.body.io import load_body_model
+    from mirror_pose_ros.synth.render import render_scene, write_video
+    path = out / 'clip.mp4'
+    t0 = time.perf_counter()
+    n = write_video(path, (img for _, img in render_scene(load_body_model(), scene)), rate,
+                    scene.image_size)
+    log(f'demo: rendered {n} frames (body model and reflection) to {path} in '
+        f'{time.perf_counter() - t0:.0f} s')
+    return path
+
+
+def _first_frame(video, out):
+    import cv2
+    cap = cv2.VideoCapture(str(video))
+    ok, frame = cap.read()
+    cap.release()
+    path = out / 'scene.png'
+    if ok:
+        cv2.imwrite(str(path), frame)
+    return path
+
+
 def run_demo(out_dir=None, annots=None, seed=0, frames=300, rate=30.0, log=print,
-             queue_depth=30, skip_stale=True, offline=True, refit=True):
+             queue_depth=30, skip_stale=True, offline=True, refit=True, pixels=False):
     """Run the demo; returns the report dict. ``queue_depth``: observations the fitting node
     queues; ``skip_stale``: it skips those 1.5 frame intervals late (live catch-up after a
     slow fit; False fits every queued frame, as replays do). ``offline``: on a synthetic
     clip, also fit it as the bench's reflect-seq row does (offline: shape pass, both
     directions) for the comparable figures (``offline_*`` keys); ``refit``: also refit the
     recorded capture the way ``mirror-pose fit capture.mcap`` does (``refit_*`` keys: the
-    offline sequence fit of what the live stream saw, its calibration included)."""
+    offline sequence fit of what the live stream saw, its calibration included).
+    ``pixels``: the synthetic clip rendered to video and streamed as a camera would
+    (video_publisher, JPEG) through keypoint_detector instead of as keypoints
+    (``detector`` key: its frames in/out, dropped, ms)."""
     import rclpy
 
     from mirror_pose_ros.ros.demo_probe import OutputProbe
@@ -70,7 +97,11 @@ def run_demo(out_dir=None, annots=None, seed=0, frames=300, rate=30.0, log=print
     out = Path(out_dir or tempfile.mkdtemp(prefix='mirror_pose_demo_'))
     out.mkdir(parents=True, exist_ok=True)
     annots, files, size, scene, gt = _clip(out, annots, seed, frames, log)
-    edges = _edges_from_annotation(annots, out / 'edges.json')
+    if pixels and scene is None:
+        raise ValueError('the pixel demo renders its synthetic clip: no --annots with it')
+    video = _render(scene, out, rate, log) if pixels else None
+    # The synthetic clip's mirror edges (its annotations' vanish_line) are not in the pixels.
+    edges = None if pixels else _edges_from_annotation(annots, out / 'edges.json')
     mcap_path = out / 'capture.mcap'
     params = {
         'mcap_recorder': {'output': str(mcap_path)},
@@ -80,6 +111,13 @@ def run_demo(out_dir=None, annots=None, seed=0, frames=300, rate=30.0, log=print
         'keypoint_ingestion': {'source': 'folder', 'folder': str(annots), 'rate': rate,
                                'wait_for_subscribers': 3},  # recorder, calibration, fitting
     }
+    if pixels:
+        params['keypoint_ingestion'] = {}
+        params['keypoint_detector'] = {}
+        params['video_publisher'] = {'source': str(video), 'rate': rate, 'compressed': True,
+                                     'wait_for_subscribers': 1}
+        # One frame of the camera, for the scene's lines (the focal), as a user would give.
+        params['mirror_calibration']['scene_image'] = str(_first_frame(video, out))
     procs, logs = {}, {}
     rclpy.init()
     node = rclpy.create_node('mirror_pose_demo')
@@ -99,22 +137,41 @@ def run_demo(out_dir=None, annots=None, seed=0, frames=300, rate=30.0, log=print
         spin_until(lambda: node.count_subscribers('observation') >= 3 and
                    node.count_subscribers('fit/smpl') >= 1 and
                    node.count_publishers('fit/joints3d') >= 1, 60)  # all three ready
-        start('keypoint_ingestion')  # it waits for its 3 subscribers itself
-        log(f'demo: streaming {len(files)} frames at {rate:.0f} fps through ingestion -> '
-            'calibration -> fitting')
+        if pixels:
+            start('keypoint_ingestion')
+            start('keypoint_detector')
+            # Ready once the writers have matched their readers (diagnostics say so): a
+            # reader on the graph may not be matched yet, and what it misses is lost.
+            spin_until(lambda: int(probe.nodes.get('keypoint_detector', {}).get(
+                'subscribers', 0)) >= 1 and int(probe.nodes.get('keypoint_ingestion', {})
+                                                .get('subscribers', 0)) >= 3, 120)
+            first = time.time() + 1.0
+            params['video_publisher']['first_stamp'] = first
+            start('video_publisher')
+            log(f'demo: streaming {len(files)} rendered frames at {rate:.0f} fps through '
+                'detector -> ingestion -> calibration -> fitting')
+        else:
+            start('keypoint_ingestion')  # it waits for its 3 subscribers itself
+            log(f'demo: streaming {len(files)} frames at {rate:.0f} fps through ingestion '
+                '-> calibration -> fitting')
         spin_until(lambda: len(probe.received) >= len(files) or (
             probe.t_last_out is not None and time.time() - probe.t_last_out > 10),
             len(files) / rate + 30)
         spin_until(lambda: False, 1.0)  # let the recorder take the last messages too
     finally:
-        stop_nodes(procs, logs, NODES)  # recorder first: everything received is written
+        # recorder first: everything received is written
+        stop_nodes(procs, logs, NODES + ('keypoint_detector', 'video_publisher'))
         node.destroy_node()
         rclpy.try_shutdown()
-    report = probe.report(len(files), mcap_path, scene, gt)
+    frame_of = (lambda t: int(round((t - first) * rate))) if pixels else None
+    report = probe.report(len(files), mcap_path, scene, gt, frame_of)
+    if pixels:
+        report['detector'] = probe.nodes.get('keypoint_detector', {})
     if offline and scene is not None:
         log('demo: the same clip offline, as the bench\'s reflect-seq row fits it')
         report.update(offline_reference(scene))
-    if refit and gt is not None and report['mcap_messages'].get('/observation'):
+    if refit and not pixels and gt is not None and \
+            report['mcap_messages'].get('/observation'):
         log('demo: refitting the capture offline (mirror-pose fit capture.mcap)')
         report.update(refit_capture(mcap_path, out / 'refit', gt))
     return report

@@ -24,6 +24,7 @@ class OutputProbe:
         self.received, self.arrival = {}, {}   # stamp -> joints (25, 3), arrival time
         self.latencies, self.shapes = [], []   # (stamp, ms), (stamp, state, stature)
         self.cams, self.planes = [], []
+        self.nodes = {}                        # node name -> its last OK diagnostic values
         self.t_first_out = self.t_last_out = None
         node.create_subscription(PoseArray, 'fit/joints3d', self._on_joints, common.STREAM)
         node.create_subscription(DiagnosticArray, 'diagnostics', self._on_diag, 50)
@@ -45,19 +46,24 @@ class OutputProbe:
 
     def _on_diag(self, msg):
         from mirror_pose_ros.ros import convert
+        from mirror_pose_ros.ros import common
         for st in msg.status:
+            kv = {v.key: v.value for v in st.values}
+            if st.level == common.OK:
+                self.nodes.setdefault(st.name, {}).update(kv)
             if st.name != 'pose_fitting':
                 continue
-            kv = {v.key: v.value for v in st.values}
             t = convert.stamp_to_sec(msg.header.stamp)
             if 'latency_ms' in kv:
                 self.latencies.append((t, float(kv['latency_ms'])))
             if 'stature_m' in kv:
                 self.shapes.append((t, kv['shape'], float(kv['stature_m'])))
 
-    def report(self, frames_in, mcap_path, scene=None, gt=None):
+    def report(self, frames_in, mcap_path, scene=None, gt=None, frame_of_stamp=None):
         """Frames, rates, latencies (all, and the steady state from 1 s in), accuracy
-        against ``gt`` (the clip's gt.npz), the stream's shape and the MCAP counts."""
+        against ``gt`` (the clip's gt.npz), the stream's shape and the MCAP counts.
+        ``frame_of_stamp``: stamp -> frame index (default: the i-th recorded observation is
+        the i-th frame, as when every frame is observed)."""
         received, arrival, lat = self.received, self.arrival, self.latencies
         counts = mcap_counts(mcap_path)
         r = {'frames_in': frames_in, 'frames_out': len(received),
@@ -78,17 +84,22 @@ class OutputProbe:
                      latency_p50_ms_steady=_percentile(late, 50),
                      latency_p99_ms_steady=_percentile(late, 99))
         if gt is not None and received:
-            r.update(self._accuracy(mcap_path, gt))
+            r.update(self._accuracy(mcap_path, gt, frame_of_stamp))
         return r
 
-    def _accuracy(self, mcap_path, gt):
+    def _accuracy(self, mcap_path, gt, frame_of_stamp=None):
         from mirror_pose_ros.eval import metrics
         from mirror_pose_ros.ros import convert
 
-        # The i-th recorded observation is the i-th annotation file: stamps -> frames.
-        frame_of = {round(t, 6): i for i, t in enumerate(observation_stamps(mcap_path))}
-        stamps = [t for t in sorted(self.received) if round(t, 6) in frame_of]
-        idx = np.array([frame_of[round(t, 6)] for t in stamps], dtype=int)
+        if frame_of_stamp is None:
+            # The i-th recorded observation is the i-th annotation file: stamps -> frames.
+            frame_of = {round(t, 6): i for i, t in enumerate(observation_stamps(mcap_path))}
+            stamps = [t for t in sorted(self.received) if round(t, 6) in frame_of]
+            idx = np.array([frame_of[round(t, 6)] for t in stamps], dtype=int)
+        else:
+            stamps = [t for t in sorted(self.received)
+                      if 0 <= frame_of_stamp(t) < len(gt['kp3d'])]
+            idx = np.array([frame_of_stamp(t) for t in stamps], dtype=int)
         pred = np.stack([self.received[s] for s in stamps])
         truth = gt['kp3d'][idx]
         out = {'mpjpe_mm': float(metrics.mpjpe(pred, truth).mean()),

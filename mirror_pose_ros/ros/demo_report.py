@@ -114,7 +114,11 @@ def format_report(r):
     """The demo's report as the lines it prints."""
     def f(x, unit='', fmt='{:.1f}'):
         return 'n/a' if x is None else fmt.format(x) + unit
+    d = r.get('detector')
     return '\n'.join([
+        *([f'detector: frames in/out {d.get("frames_in")}/{d.get("frames_out")}, dropped '
+           f'{d.get("dropped")} (newest frame first), {d.get("detect_ms_p50")} ms p50 / '
+           f'{d.get("detect_ms_p99")} ms p99 a frame'] if d else []),
         f'frames in/out: {r["frames_in"]}/{r["frames_out"]}   output rate '
         f'{f(r["output_fps"], " fps")}   latency p50 {f(r["latency_p50_ms"], " ms")}, '
         f'p99 {f(r["latency_p99_ms"], " ms")}',

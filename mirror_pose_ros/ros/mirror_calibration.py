@@ -27,6 +27,9 @@ class MirrorCalibration(Node):
                       common.non_negative),
             'edges_file': ('', 'YAML/JSON mirror-edge segments (see mirror-pose calibrate)',
                            None),
+            'scene_image': ('', 'an image of the scene (a frame of the camera): its floor '
+                            'seams and wall edges give v1 (and the focal) once v0 is known',
+                            None),
             'assumed_focal_factor': (1.2, 'focal = this x image width when nothing gives it',
                                      common.positive),
             'update_every': (10, 'frames between v0 re-estimates', common.positive),
@@ -44,10 +47,14 @@ class MirrorCalibration(Node):
             if len(edges['parallel']) >= 2:
                 self.v1 = estimate_vanishing_point(edges['parallel'][:, 0],
                                                    edges['parallel'][:, 1]).v
+        self.lines_tried = False
         self.camera, self.focal_source = self._initial_camera()
         self.frames = self.ignored = 0
         if self.v1 is None or self.p['focal'] > 0:
             # With mirror edges the focal comes with the first v0: publish nothing sooner.
+            # (With a scene image the assumed focal goes out now and the lines' one with
+            # the first v0: holding the stream until then left a backlog the fitting never
+            # drained in the pixel demo, latency p50 0.64 s instead of 0.03 s.)
             self.cam_pub.publish(convert.camera_to_msg(self.camera, self.size, self._now(),
                                                        self.p['frame_id']))
         self.create_subscription(PolygonStamped, 'observation', self.on_observation,
@@ -78,6 +85,8 @@ class MirrorCalibration(Node):
             return
         v0 = self.vp.estimate.v
         centre = (self.size[0] / 2, self.size[1] / 2)
+        if self.v1 is None and self.p['scene_image'] and not self.lines_tried:
+            self._scene_lines(v0, obs)
         if self.v1 is not None and self.p['focal'] <= 0:
             try:
                 f = intr.focal_from_orthogonal_vps(v0, self.v1, centre)
@@ -99,6 +108,29 @@ class MirrorCalibration(Node):
             'v0_sigma_deg': f'{self.vp.estimate.sigma_deg:.3f}',
             'focal_px': f'{self.camera.focal:.1f}', 'focal_source': self.focal_source,
             'normal': np.round(normal, 4).tolist()}))
+
+    def _scene_lines(self, v0, obs):
+        """v1 from the scene image's lines (geometry/lines.py), the people masked out; once."""
+        import cv2
+
+        from mirror_pose_ros.geometry.lines import scene_edges
+        from mirror_pose_ros.io.annotations import bbox_of
+        self.lines_tried = True
+        bgr = cv2.imread(self.p['scene_image'])
+        if bgr is None:
+            self.get_logger().warning(f'{self.p["scene_image"]}: not a readable image')
+            return
+        boxes = []
+        for kp in (obs.real, obs.mirror):
+            x0, y0, x1, y1, ok = bbox_of(kp)
+            pad = 0.15 * max(x1 - x0, y1 - y0)
+            if ok:
+                boxes.append((x0 - pad, y0 - pad, x1 + pad, y1 + pad))
+        edges, info = scene_edges(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), v0, boxes)
+        self.get_logger().info(f'scene lines: {info}')
+        if info['focal_px'] is not None:
+            self.v1 = estimate_vanishing_point(edges['parallel'][:, 0],
+                                               edges['parallel'][:, 1]).v
 
     def _warn(self, stamp, text):
         self.ignored += 1

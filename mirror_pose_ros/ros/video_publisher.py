@@ -33,6 +33,10 @@ class VideoPublisher(Node):
             'frame_id': ('camera_optical', 'frame of the images', None),
             'wait_for_subscribers': (0, 'start once the image topic has this many '
                                      'subscribers', common.non_negative),
+            'first_stamp': (0.0, 'stamp of the first frame (s since the epoch; 0: the clock '
+                            'when playing starts): frame i is stamped first_stamp + i / rate, '
+                            'and playing waits for that time',
+                            common.non_negative),
             'exit_when_done': (True, 'stop the node after the last frame', None),
         })
         if not self.p['source']:
@@ -66,8 +70,10 @@ class VideoPublisher(Node):
         if self.t0 is None:
             if self.pub.get_subscription_count() < self.p['wait_for_subscribers']:
                 return
+            if self.get_clock().now().nanoseconds * 1e-9 < self.p['first_stamp']:
+                return  # frame 0 is stamped first_stamp: it is not shown before then
             self.t0 = time.monotonic()
-            self.stamp0 = self.get_clock().now().nanoseconds * 1e-9
+            self.stamp0 = self.p['first_stamp'] or self.get_clock().now().nanoseconds * 1e-9
             if self.camera is not None:
                 self.info_pub.publish(convert.camera_to_msg(
                     self.camera, self.clip.size, convert.sec_to_stamp(self.stamp0),
