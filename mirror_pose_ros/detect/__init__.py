@@ -24,7 +24,8 @@ def make_detector(backend='blazepose', onnx_model=None, max_people=2, threads=1)
         return BlazePose(max_people=max_people, threads=threads)
     if backend == 'onnx':
         if not onnx_model:
-            raise ValueError('the onnx backend needs a model file (--onnx-model PATH)')
+            raise ValueError('the onnx backend needs a model file (--onnx-model PATH, or the '
+                             'node\'s onnx_model:=PATH)')
         from mirror_pose_ros.detect.onnx_pose import OnnxPose
         return OnnxPose(onnx_model, threads=threads)
     raise ValueError(f'unknown detector backend {backend!r}; known: {", ".join(BACKENDS)}')

@@ -135,7 +135,13 @@ def spin_node(node_class, args=None, **kwargs):
         raise KeyboardInterrupt
     signal.signal(signal.SIGTERM, on_term)
     try:
-        node = node_class(**kwargs)
+        try:
+            node = node_class(**kwargs)
+        except (ValueError, RuntimeError, OSError) as exc:
+            # A bad parameter, model file or video: one line, exit code 2 (no traceback).
+            import sys
+            print(f'{node_class.__name__}: error: {exc}', file=sys.stderr)
+            raise SystemExit(2) from None
         freeze_startup_heap()
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):

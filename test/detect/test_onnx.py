@@ -81,3 +81,30 @@ def test_unloadable_models_are_one_line_errors(tmp_path):
         OnnxPose(bad)
     with pytest.raises(RuntimeError, match='not a loadable ONNX model'):
         OnnxPose(tmp_path / 'missing.onnx')
+
+
+def test_detect_cli_with_an_onnx_model(tmp_path, capsys):
+    """`mirror-pose detect --backend onnx`: the spot model on three frames of a moving
+    spot: one person a frame, where the spot is; nobody to pair, so exit 1."""
+    import json
+
+    import cv2
+
+    from mirror_pose_ros.cli import main
+    model = _export('yolo', tmp_path / 'yolo.onnx')
+    frames = tmp_path / 'frames'
+    frames.mkdir()
+    for i in range(3):
+        img = np.zeros((480, 640, 3), np.uint8)
+        img[90 + 5 * i:111 + 5 * i, 490:511] = 255
+        cv2.imwrite(str(frames / f'{i:03d}.png'), img)
+    assert main(['detect', str(frames), '--out', str(tmp_path / 'out'), '--quiet',
+                 '--backend', 'onnx', '--onnx-model', str(model)]) == 1
+    summary = json.loads((tmp_path / 'out' / 'detect_summary.json').read_text())
+    assert summary['frames'] == 3 and summary['people_per_frame'] == {'1': 3}
+    first = json.loads((tmp_path / 'out' / 'annots' / '000.json').read_text())
+    nose = first['annots'][0]['keypoints'][0]
+    assert nose[:2] == pytest.approx([500, 40], abs=2.0)
+    assert main(['detect', str(frames), '--out', str(tmp_path / 'x'), '--backend', 'onnx']) \
+        == 2
+    assert 'needs a model file' in capsys.readouterr().err

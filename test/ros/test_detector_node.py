@@ -115,3 +115,36 @@ def test_image_round_trip_of_every_encoding():
     padded[:, :28] = bgra.reshape(5, 28)
     msg = Image(encoding='bgra8', width=7, height=5, step=32, data=padded.tobytes())
     assert np.array_equal(convert.image_to_rgb(msg), rgb)
+
+
+def test_the_onnx_backend_by_parameter(tmp_path):
+    """backend:=onnx onnx_model:=M.onnx (the test's spot model): keypoints where the spot
+    is; an unloadable model is a one-line start-up error."""
+    import rclpy
+    from rclpy.parameter import Parameter
+
+    from mirror_pose_ros.ros import convert
+    from mirror_pose_ros.ros.keypoint_detector import KeypointDetector
+    from test.detect.test_onnx import _export
+    model = _export('yolo', tmp_path / 'yolo.onnx')
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        node = KeypointDetector(context=context, parameter_overrides=[
+            Parameter('backend', value='onnx'), Parameter('onnx_model', value=str(model))])
+        sent = []
+        node.pub.publish = sent.append
+        img = np.zeros((480, 640, 3), np.uint8)
+        img[90:111, 490:511] = 255
+        node.process(convert.rgb_to_image(img, convert.sec_to_stamp(5.0)), 0.0)
+        node.close()
+        node.destroy_node()
+        people = convert.polygon_to_people(sent[0])
+        assert len(people) == 1 and people[0][0, :2] == pytest.approx([500, 40], abs=2.0)
+        (tmp_path / 'bad.onnx').write_bytes(b'junk')
+        with pytest.raises(RuntimeError, match='not a loadable ONNX model'):
+            KeypointDetector(context=context, parameter_overrides=[
+                Parameter('backend', value='onnx'),
+                Parameter('onnx_model', value=str(tmp_path / 'bad.onnx'))])
+    finally:
+        rclpy.try_shutdown(context=context)
