@@ -7,6 +7,7 @@ video_publisher:
     compressed: false        # true: JPEG on image/compressed instead of image
     focal: 0.0               # >0 (or fov): also camera/camera_info
     fov: 0.0
+    first_stamp: 0.0         # 0: the clock when playing starts
     frame_id: camera_optical
 keypoint_detector:
   ros__parameters:
@@ -16,6 +17,7 @@ keypoint_detector:
     threads: 2
     image_topic: image       # and <image_topic>/compressed
     frame_id: ""             # empty: the image's
+    reliable: false          # true: reliable depth 1 (raw images arrive whole)
 keypoint_ingestion:
   ros__parameters:
     source: topic            # topic | folder
@@ -31,6 +33,7 @@ mirror_calibration:
     image_height: 1080
     focal: 0.0               # 0: from edges_file, else assumed
     edges_file: ""
+    scene_image: ""          # a frame of the camera: its lines give the focal
     assumed_focal_factor: 1.2
     update_every: 10
     frame_id: camera_optical

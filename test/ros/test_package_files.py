@@ -14,15 +14,18 @@ def test_launch_file_compiles_and_names_the_console_scripts():
     setup = (ROOT / 'setup.py').read_text()
     for node in ('keypoint_ingestion', 'mirror_calibration', 'pose_fitting', 'mcap_recorder'):
         assert node in names and f"'{node} = mirror_pose_ros.ros." in setup
+    for node in ('keypoint_detector', 'video_publisher'):
+        assert f"'{node} = mirror_pose_ros.ros.{node}:main'" in setup
 
 
 def test_params_file_matches_the_declared_parameters():
     params = yaml.safe_load((ROOT / 'config' / 'pipeline.yaml').read_text())
     fitting = params['pose_fitting']['ros__parameters']
     assert fitting['method'] == 'reflect' and fitting['mesh_every'] == 30
-    src = (ROOT / 'mirror_pose_ros' / 'ros' / 'pose_fitting.py').read_text()
-    for key in fitting:
-        assert f"'{key}'" in src, key
+    for node, section in params.items():  # every node's keys are its declared parameters
+        src = (ROOT / 'mirror_pose_ros' / 'ros' / f'{node}.py').read_text()
+        for key in section['ros__parameters']:
+            assert f"'{key}'" in src, (node, key)
 
 
 def test_package_xml_is_format_3_with_the_message_dependencies():
