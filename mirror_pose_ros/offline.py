@@ -21,7 +21,7 @@ from mirror_pose_ros.fitting.fitter import MirrorFitter
 from mirror_pose_ros.fitting.sequence import SequenceRun
 from mirror_pose_ros.geometry import intrinsics as intr
 from mirror_pose_ros.geometry.calibration import calibrate, pairs_from_frames
-from mirror_pose_ros.io.annotations import atomic_write_json, bbox_of, read_folder
+from mirror_pose_ros.io.annotations import atomic_write_json, read_folder
 from mirror_pose_ros.io.results import write_frame_results
 from mirror_pose_ros.types import Camera, Observation
 
@@ -112,13 +112,8 @@ def scene_lines(frames, size, image_path, frame_name=None):
     if first.v0 is None:
         return None, None
     shown = next((f for f in frames if f.name == frame_name), None)
-    boxes = []
-    for person in (shown.people if shown else []):
-        x0, y0, x1, y1, ok = bbox_of(person.keypoints)
-        pad = 0.15 * max(y1 - y0, x1 - x0)
-        if ok:
-            boxes.append((x0 - pad, y0 - pad, x1 + pad, y1 + pad))
-    edges, info = scene_edges(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), first.v0, boxes)
+    people = [p.keypoints for p in shown.people] if shown else []
+    edges, info = scene_edges(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), first.v0, people)
     info['image'] = str(image_path)
     LOG.info('scene lines of %s: %s', image_path, info)
     return (edges if info['focal_px'] else None), info

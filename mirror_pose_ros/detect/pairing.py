@@ -159,8 +159,14 @@ class RoleTracker:
         people = [np.asarray(p, dtype=np.float64) for p in people]
         ids = list(track_ids) if track_ids is not None else self.associator(people)
         self.frames += 1
-        for p in self.pairs.values():
-            p['votes'] *= self.decay
+        here = set(ids)
+        for key in list(self.pairs):
+            pair = self.pairs[key]
+            pair['votes'] *= self.decay
+            # Forgotten once their evidence has decayed away and a track is gone: a long
+            # stream makes new track ids for ever, and this loop runs every frame.
+            if abs(pair['votes']) < 0.01 and not set(key) <= here:
+                del self.pairs[key]
         self.unpaired = list(range(len(people)))
         if len(people) < 2:
             return []

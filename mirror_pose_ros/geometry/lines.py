@@ -38,23 +38,36 @@ def detect_segments(image, min_length=0.03, boxes=()):
     return segs
 
 
-def scene_edges(image, v0, boxes=(), threshold_px=3.0, min_inliers=4, focal_range=(0.2, 5.0),
-                tries=4):
+def people_boxes(people, pad=0.15):
+    """[x0, y0, x1, y1] around each (25, 3) keypoint set's visible points, grown by
+    ``pad`` x its larger side (a body's outline reaches past its keypoints)."""
+    boxes = []
+    for kp in people:
+        vis = np.asarray(kp)[np.asarray(kp)[:, 2] > 0, :2]
+        if len(vis):
+            (x0, y0), (x1, y1) = vis.min(0), vis.max(0)
+            g = pad * max(x1 - x0, y1 - y0)
+            boxes.append((x0 - g, y0 - g, x1 + g, y1 + g))
+    return boxes
+
+
+def scene_edges(image, v0, people=(), threshold_px=3.0, min_inliers=4,
+                focal_range=(0.2, 5.0), tries=4):
     """The ``edges`` dict of :func:`~mirror_pose_ros.geometry.calibration.calibrate` from
     an image, and what was found.
 
     Args:
         v0: (3,) the mirror normal's vanishing point (from the keypoints).
-        boxes: regions to ignore (the people).
+        people: (25, 3) keypoints of the people in the image (masked out).
         focal_range: a v1 is taken only if its focal with v0 is within this x the width.
     Returns:
         (edges {'parallel', 'perpendicular', 'vertical': (N, 2, 2)}, info {'segments',
-        'focal_px' or None, counts}).
+        'focal_px' and 'v1' (homogeneous) or None, counts}).
     """
     h, w = image.shape[:2]
     centre = (w / 2, h / 2)
-    segs = detect_segments(image, boxes=boxes)
-    info = {'segments': len(segs), 'focal_px': None}
+    segs = detect_segments(image, boxes=people_boxes(people))
+    info = {'segments': len(segs), 'focal_px': None, 'v1': None}
     empty = np.zeros((0, 2, 2))
     edges = {'parallel': empty, 'perpendicular': empty, 'vertical': empty}
     if len(segs) < 2:
@@ -82,7 +95,7 @@ def scene_edges(image, v0, boxes=(), threshold_px=3.0, min_inliers=4, focal_rang
             f = None
         if f is not None and focal_range[0] * w <= f <= focal_range[1] * w:
             edges['parallel'] = rest[vp.inliers]
-            info['focal_px'] = float(f)
+            info['focal_px'], info['v1'] = float(f), vp.v.tolist()
             break
         rest = rest[~vp.inliers]  # another direction (a wall's diagonal, a bench)
     info.update({k: len(v) for k, v in edges.items()})

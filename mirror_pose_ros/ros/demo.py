@@ -67,12 +67,11 @@ def _render(scene, out, rate, log):
 
 def _first_frame(video, out):
     import cv2
-    cap = cv2.VideoCapture(str(video))
-    ok, frame = cap.read()
-    cap.release()
+
+    from mirror_pose_ros.detect.source import FrameSource
+    _, _, rgb = next(iter(FrameSource(video)))
     path = out / 'scene.png'
-    if ok:
-        cv2.imwrite(str(path), frame)
+    cv2.imwrite(str(path), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
     return path
 
 

@@ -114,23 +114,16 @@ class MirrorCalibration(Node):
         import cv2
 
         from mirror_pose_ros.geometry.lines import scene_edges
-        from mirror_pose_ros.io.annotations import bbox_of
         self.lines_tried = True
         bgr = cv2.imread(self.p['scene_image'])
         if bgr is None:
             self.get_logger().warning(f'{self.p["scene_image"]}: not a readable image')
             return
-        boxes = []
-        for kp in (obs.real, obs.mirror):
-            x0, y0, x1, y1, ok = bbox_of(kp)
-            pad = 0.15 * max(x1 - x0, y1 - y0)
-            if ok:
-                boxes.append((x0 - pad, y0 - pad, x1 + pad, y1 + pad))
-        edges, info = scene_edges(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), v0, boxes)
+        _, info = scene_edges(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), v0,
+                              [obs.real, obs.mirror])
         self.get_logger().info(f'scene lines: {info}')
-        if info['focal_px'] is not None:
-            self.v1 = estimate_vanishing_point(edges['parallel'][:, 0],
-                                               edges['parallel'][:, 1]).v
+        if info['v1'] is not None:
+            self.v1 = np.asarray(info['v1'])
 
     def _warn(self, stamp, text):
         self.ignored += 1

@@ -15,6 +15,7 @@ person and 1 the reflection; ``frames[t]`` the matching (25, 3) keypoints.
 from dataclasses import dataclass
 from typing import List, Tuple
 
+import cv2
 import numpy as np
 import torch
 
@@ -36,12 +37,6 @@ class Crowd:
     truth: List[List[Tuple[int, int]]]  # per frame: (person, view) of each detection
 
 
-def _rot_about(axis, angle):
-    axis = axis / np.linalg.norm(axis)
-    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-    return np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * k @ k
-
-
 def make_crowd(model, rng, people=3, frames=60, fps=30.0, noise=None, crossing=True):
     """A scene with ``people`` people (2-4 is what the bench uses)."""
     noise = noise or NoiseConfig()
@@ -55,8 +50,9 @@ def make_crowd(model, rng, people=3, frames=60, fps=30.0, noise=None, crossing=T
     for k in range(1, people):
         betas = betas_for_stature(model, rng.uniform(1.5, 1.95), rng)
         pose, lift = motion_sequence(rng.choice(sorted(MOTIONS)), frames, fps, rng)
-        yaw = _rot_about(up, rng.uniform(-np.pi, np.pi))
-        rot = np.stack([yaw @ _rot(scene.global_orient[t]) for t in range(frames)])
+        yaw = cv2.Rodrigues(up / np.linalg.norm(up) * rng.uniform(-np.pi, np.pi))[0]
+        rot = np.stack([yaw @ cv2.Rodrigues(scene.global_orient[t])[0]
+                        for t in range(frames)])
         f32 = dict(dtype=torch.float32)
         with torch.no_grad():
             out = model(betas=torch.as_tensor(betas, **f32).expand(frames, -1),
@@ -97,13 +93,6 @@ def make_crowd(model, rng, people=3, frames=60, fps=30.0, noise=None, crossing=T
         frames_out.append([items[i][1] for i in order])
         truth.append([items[i][0] for i in order])
     return Crowd(scene, kp3d, mkp3d, frames_out, truth)
-
-
-def _rot(axis_angle):
-    theta = np.linalg.norm(axis_angle)
-    if theta < 1e-12:
-        return np.eye(3)
-    return _rot_about(axis_angle / theta, theta)
 
 
 def score_pairing(crowd, pairings):
