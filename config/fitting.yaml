@@ -24,6 +24,19 @@ weights:
 # reflect starts from: the formulations then differ in their objective only) or
 # 'single-view' (each body from its own view, as with a per-view CNN in the paper).
 paper_init: triangulation
+# The solver. analytic (default): the reflect and single objectives with analytic
+# Jacobians in numpy (fitting/fast.py), ~1 evaluation per step; differences: the torch
+# path, forward differences in one batched call (the paper formulations always use it).
+solver: analytic
+# Levenberg-Marquardt damping of the analytic solver: classic (/3 on success, x4 on
+# failure) or nielsen (lambda follows the gain ratio: 10% fewer evaluations in cold
+# starts, but one single-frame cold-start test lands 61.8 mm, over its 60 mm bar).
+damping: classic
+blas_threads: 1           # BLAS threads of the process (0: leave them); see fast.py
+# Warm starts at constant velocity: this fraction of the last frame-to-frame change is
+# added to the previous solution (0: start from it). Measured no fewer steps on the
+# bench's clips (docs/benchmarks.md), so off by default.
+warm_velocity: 0.0
 shape_every: 5            # frames between beta refinements in sequences
 reinit_every: 5           # the track check (and a re-initialization) at most every N frames
 spike_factor: 10.0       # a frame costing this many times the recent median is refitted cold
@@ -50,10 +63,11 @@ stages:
   # reflect: run from each root hypothesis (torso / legs alignment), the best is kept.
   reflect_init:
     - {name: triangulated-3d, params: [global_orient, transl, body_pose], iters: 15, data3d: true}
+  # (the pose stage before the shape stage was dropped with the analytic solver: the same
+  # accuracy in 20% less time, docs/benchmarks.md)
   reflect:
     - {name: root-plane, params: [global_orient, transl, plane], iters: 6}
-    - {name: pose, params: [global_orient, transl, body_pose, plane], iters: 10}
-    - {name: shape, params: [global_orient, transl, body_pose, plane, betas], iters: 10}
+    - {name: shape, params: [global_orient, transl, body_pose, plane, betas], iters: 12}
   paper:
     - {name: root, params: [global_orient, transl, mirror_orient, mirror_transl], iters: 8}
     - {name: pose, params: [global_orient, transl, mirror_orient, mirror_transl, body_pose], iters: 12}
@@ -66,7 +80,8 @@ stages:
   # Sequences refine beta (one per stream, through its running mean) every
   # `shape_every` frames; the frames between keep it fixed.
   reflect_warm:
-    - {name: warm, params: [global_orient, transl, body_pose, plane], iters: 4, rel_tol: 1.0e-3, broyden: true}
+    # (analytic solver: two exact Gauss-Newton steps; 4 fitted noise more, docs/benchmarks.md)
+    - {name: warm, params: [global_orient, transl, body_pose, plane], iters: 2, rel_tol: 1.0e-3, broyden: true}
   reflect_warm_shape:
     - {name: warm-shape, params: [global_orient, transl, body_pose, plane, betas], iters: 4}
   paper_warm:

@@ -175,17 +175,28 @@ def test_render_draws_both_bodies_on_their_keypoints(body_model, clip, run, tmp_
     assert count == FRAMES and missing == 0
     img = cv2.imread(str(tmp_path / 'png' / '000005.png'))
     assert img.shape == (1080, 1920, 3)
-    bodies = ((scene.clean2d[5], (60, 200, 60)), (scene.mirror_clean2d[5], (30, 140, 255)))
-    for kp, colour in bodies:
+    real_colour, mirror_colour = (60, 200, 60), (30, 140, 255)
+    bodies = ((scene.clean2d[5], real_colour, None),
+              (scene.mirror_clean2d[5], mirror_colour, real_colour))
+
+    def matches(patch, colour):
+        """Whether a pixel of the patch has the body colour's hue (shaded)."""
+        target = np.array(colour, float) / max(colour)
+        ratio = patch / np.maximum(patch.max(-1, keepdims=True), 1)
+        return bool((np.abs(ratio - target).max(-1) < 0.25).any())
+    for kp, colour, in_front in bodies:
         idx = [kpfmt.BODY25.index(n) for n in ('neck', 'mid_hip', 'left_knee', 'right_knee')]
-        hits = 0
+        hits = seen = 0
         for x, y in np.round(kp[idx]).astype(int):
             patch = img[max(y - 6, 0):y + 7, max(x - 6, 0):x + 7].astype(int)
-            # Shaded body colour: a pixel whose hue matches the body's colour.
-            target = np.array(colour, float) / max(colour)
-            ratio = patch / np.maximum(patch.max(-1, keepdims=True), 1)
-            hits += bool((np.abs(ratio - target).max(-1) < 0.25).any())
-        assert hits >= 3
+            centre = patch[min(y, 6), min(x, 6)][None, None]
+            # The person is drawn over the reflection: a reflection joint under the
+            # person's colour is hidden, not missed.
+            if in_front is not None and matches(centre, in_front):
+                continue
+            seen += 1
+            hits += matches(patch, colour)
+        assert seen >= 2 and hits >= seen - 1, (colour, seen, hits)
     background = img[5:60, 5:60]
     assert (background == 40).all()  # blank canvas away from the bodies
     render_run(out, body_model, tmp_path / 'skel', skeleton=True, side=True)

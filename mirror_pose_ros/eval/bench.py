@@ -75,13 +75,15 @@ def run_method(model, scene, row, normal_prior):
 def summarize(row, per_scene):
     """Metrics of one row over all scenes: per_scene = [(scene, results, seconds)]."""
     errs = {k: [] for k in ('mpjpe', 'pa', 'n', 'mrpe', 'mrpe_s', 'reproj')}
-    normals, frames, seconds, skipped, warm_ms = [], 0, 0.0, 0, []
+    normals, frames, seconds, skipped, warm_ms, cold_ms = [], 0, 0.0, 0, [], []
     for scene, results, secs in per_scene:
         ok = [i for i, r in enumerate(results) if r is not None]
         skipped += len(results) - len(ok)
         seconds += secs
         frames += len(results)
         warm_ms += [r.time_ms for r in results[1:] if r is not None]
+        if results and results[0] is not None:
+            cold_ms.append(results[0].time_ms)
         if not ok:
             continue
         pred = np.stack([results[i].keypoints for i in ok])
@@ -109,7 +111,10 @@ def summarize(row, per_scene):
             'ms_per_frame': 1000.0 * seconds / max(frames, 1),
             # frames after each sequence's first (warm-started for the -seq rows)
             'ms_per_frame_after_first': float(np.mean(warm_ms)) if warm_ms else None,
-            'ms_p99_after_first': float(np.percentile(warm_ms, 99)) if warm_ms else None}
+            'ms_p50_after_first': float(np.median(warm_ms)) if warm_ms else None,
+            'ms_p99_after_first': float(np.percentile(warm_ms, 99)) if warm_ms else None,
+            # each sequence's first frame (a cold start for every row)
+            'ms_first_frame': float(np.median(cold_ms)) if cold_ms else None}
 
 
 def run_bench(model, config, progress=None):
@@ -148,15 +153,19 @@ def format_table(report):
         return '     n/a' if x is None or (isinstance(x, float) and np.isnan(x)) else \
             fmt.format(x)
     lines = [f'{"method":<20}{"frames":>7}{"MPJPE":>8}{"PA-MPJPE":>9}{"N-MPJPE":>8}{"MRPE":>8}'
-             f'{"MRPE-s":>8}{"normal":>8}{"reproj":>8}{"ms/frame":>9}{"warm ms":>9}',
+             f'{"MRPE-s":>8}{"normal":>8}{"reproj":>8}{"ms/frame":>9}{"warm ms":>9}'
+             f'{"p50":>7}{"p99":>7}{"first":>7}',
              f'{"":<20}{"":>7}{"mm":>8}{"mm":>9}{"mm":>8}{"mm":>8}{"mm":>8}{"deg":>8}{"px":>8}'
-             f'{"":>9}{"":>9}']
+             f'{"":>9}{"mean":>9}{"ms":>7}{"ms":>7}{"ms":>7}']
     for r in report['rows']:
         lines.append(f'{r["method"]:<20}{r["frames"]:>7d}{f(r["mpjpe_mm"])}'
                      f'{f(r["pa_mpjpe_mm"], "{:9.1f}")}{f(r["n_mpjpe_mm"])}{f(r["mrpe_mm"])}'
                      f'{f(r["mrpe_scaled_mm"])}{f(r["normal_err_deg"], "{:8.2f}")}'
                      f'{f(r["reproj_px"])}{f(r["ms_per_frame"], "{:9.1f}")}'
-                     f'{f(r["ms_per_frame_after_first"], "{:9.1f}")}')
+                     f'{f(r["ms_per_frame_after_first"], "{:9.1f}")}'
+                     f'{f(r.get("ms_p50_after_first"), "{:7.1f}")}'
+                     f'{f(r.get("ms_p99_after_first"), "{:7.1f}")}'
+                     f'{f(r.get("ms_first_frame"), "{:7.1f}")}')
     return '\n'.join(lines)
 
 

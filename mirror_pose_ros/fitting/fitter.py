@@ -18,6 +18,7 @@ import numpy as np
 import torch
 
 from mirror_pose_ros.body.limits import body_pose_limits, neutral_body_pose
+from mirror_pose_ros.fitting import fast
 from mirror_pose_ros.fitting.cold_start import ColdStart
 from mirror_pose_ros.fitting.formulations import FORMULATIONS, METHODS, unit
 from mirror_pose_ros.fitting.sequence import prefers_reverse, Sequence
@@ -60,6 +61,7 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
         self.form = FORMULATIONS[method]  # what is optimised (formulations.py)
         self.config = config or load_config()
         self.w = self.config['weights']
+        fast.limit_blas_threads(int(self.config.get('blas_threads', 1)))
         self.K = torch.as_tensor(camera.K, dtype=torch.float32)
         self.K64 = torch.as_tensor(camera.K, dtype=torch.float64)
         self.model64 = model.double_precision()
@@ -100,6 +102,7 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
         self.seq_plane = None
         self.seq_count = 0
         self.previous_state = None
+        self._before_previous = None
         self._recent_costs = collections.deque(maxlen=30)
         self._last_reinit_check = -10 ** 9
         window = self._window_config()
@@ -114,7 +117,9 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
         def copy_(v):
             return None if v is None else {k: t.clone() for k, t in v.items()} \
                 if isinstance(v, dict) else v.clone()
-        return {'previous_state': copy_(self.previous_state), 'seq_betas': copy_(self.seq_betas),
+        return {'previous_state': copy_(self.previous_state),
+                'before_previous': copy_(self._before_previous),
+                'seq_betas': copy_(self.seq_betas),
                 'seq_plane': copy_(self.seq_plane), 'seq_count': self.seq_count,
                 'recent_costs': list(self._recent_costs),
                 'last_reinit_check': self._last_reinit_check,
@@ -128,6 +133,7 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
     def restore_stream_state(self, saved: dict) -> None:
         """Continue a stream from :meth:`stream_state`."""
         self.previous_state = saved['previous_state']
+        self._before_previous = saved.get('before_previous')
         self.seq_betas, self.seq_plane = saved['seq_betas'], saved['seq_plane']
         self.seq_count = int(saved['seq_count'])
         self._recent_costs = collections.deque(saved['recent_costs'], maxlen=30)
@@ -179,6 +185,8 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
         window = False
         if self._window_config() is not None:
             window = self._shape_window(state, data)
+        # the state before: the warm start's velocity (stages._warm_start), unless refitted
+        self._before_previous = None if reinit else previous
         self.previous_state = {k: v.detach().clone() for k, v in state.items()}
         result = self._result(state, obs, iterations, (time.perf_counter() - t0) * 1000.0)
         result.extras['reinitialized'] = reinit
@@ -212,7 +220,22 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
             self.seq_plane = plane if self.seq_plane is None else \
                 (1 - a) * self.seq_plane + a * plane
 
+    def _keypoints_np(self, state, i=0):
+        """BODY_25 keypoints (25, 3) float64 of batch row i of a state."""
+        if fast.supports(self.form):
+            s = fast.state_row(state, i)
+            return fast.body(fast.kinematics_of(self.model64), s['betas'], s['global_orient'],
+                             s['body_pose'], s['transl'])[0]
+        with torch.no_grad():
+            return self.model(betas=state['betas'][i:i + 1],
+                              body_pose=state['body_pose'][i:i + 1],
+                              global_orient=state['global_orient'][i:i + 1],
+                              transl=state['transl'][i:i + 1]).keypoints[0].numpy().astype(
+                                  np.float64)
+
     def _result(self, state, obs, iterations, time_ms):
+        if fast.supports(self.form):
+            return self._result_np(state, obs, iterations, time_ms)
         with torch.no_grad():
             s = {k: v.detach() for k, v in state.items()}
             out = self.model(betas=s['betas'], body_pose=s['body_pose'],
@@ -244,6 +267,37 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
                          mirror_joints=joints_m[0].numpy().astype(np.float64),
                          mirror_keypoints=kp_m[0].numpy().astype(np.float64),
                          reproj_px_real=res_real, reproj_px_mirror=res_m,
+                         iterations=iterations, time_ms=time_ms, method=self.method)
+
+
+    def _result_np(self, state, obs, iterations, time_ms):
+        """:meth:`_result` of the reflect and single formulations, in numpy."""
+        s = fast.state_row(state)
+        kin = fast.kinematics_of(self.model64)
+        kp, joints, rest_root = fast.body(kin, s['betas'], s['global_orient'], s['body_pose'],
+                                          s['transl'])
+        f32 = np.float32
+        real = BodyParams(s['betas'].astype(f32), s['global_orient'].astype(f32),
+                          s['body_pose'].astype(f32), s['transl'].astype(f32))
+        k = self.camera.K
+        res_real = _median_px(fast.project(kp, k), obs.real)
+        if not self.form.has_plane:
+            return FitResult(real=real, mirror=None, plane_normal=None, plane_offset=None,
+                             joints=joints, keypoints=kp, mirror_joints=None,
+                             mirror_keypoints=None, reproj_px_real=res_real,
+                             reproj_px_mirror=None, iterations=iterations, time_ms=time_ms,
+                             method=self.method)
+        v = s['plane'][:3]
+        n, d = v / max(np.linalg.norm(v), 1e-9), float(s['plane'][3])
+        m_orient, m_pose, m_transl = fast.mirror_body(s['global_orient'], s['body_pose'],
+                                                      s['transl'], rest_root, n, d)
+        kp_m, joints_m, _ = fast.body(kin, s['betas'], m_orient, m_pose, m_transl)
+        mirror = BodyParams(s['betas'].astype(f32), m_orient.astype(f32), m_pose.astype(f32),
+                            m_transl.astype(f32))
+        return FitResult(real=real, mirror=mirror, plane_normal=n, plane_offset=d,
+                         joints=joints, keypoints=kp, mirror_joints=joints_m,
+                         mirror_keypoints=kp_m, reproj_px_real=res_real,
+                         reproj_px_mirror=_median_px(fast.project(kp_m, k), obs.mirror),
                          iterations=iterations, time_ms=time_ms, method=self.method)
 
 

@@ -17,6 +17,7 @@ import math
 import numpy as np
 import torch
 
+from mirror_pose_ros.fitting import fast
 from mirror_pose_ros.fitting.formulations import FLIP25, unit
 from mirror_pose_ros.fitting.residuals import reprojection
 from mirror_pose_ros.fitting.solver import LevenbergMarquardt
@@ -299,6 +300,25 @@ class ShapePolicy:
         height = self.height
 
         shared = nb + 4  # beta and plane; then per frame: orient (3), transl (3)
+        if self._analytic(self.form) and __import__('os').environ.get('WINFD') != '1':
+            stature = None
+            if height is not None:
+                top, bottom = self._stature_ids
+                m = self.model64
+                stature = (float(m.v_template[top, 1] - m.v_template[bottom, 1]),
+                           (m.shapedirs[top, 1] - m.shapedirs[bottom, 1]).numpy())
+            problem = fast.WindowProblem(
+                fast.kinematics_of(self.model64), K.numpy(), real.numpy(), mirror.numpy(),
+                sc_r.numpy(), sc_m.numpy(), pose.double().numpy(), w,
+                None if normal_prior is None else normal_prior.numpy(), height, stature)
+
+            def residual_np(x):
+                return torch.from_numpy(np.stack([problem.evaluate(row) for row in
+                                                  x.numpy()]))
+
+            def jacobian_np(x, r0):
+                return torch.from_numpy(problem.evaluate(x.numpy(), True)[1])
+            return x0, residual_np, jacobian_np
 
         def residual_fn(x):
             r = x.shape[0]

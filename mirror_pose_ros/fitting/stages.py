@@ -18,6 +18,7 @@ from pathlib import Path
 import torch
 import yaml
 
+from mirror_pose_ros.fitting import fast
 from mirror_pose_ros.fitting.formulations import prior_terms
 from mirror_pose_ros.fitting.solver import levenberg_marquardt, levenberg_marquardt_rows
 
@@ -84,7 +85,7 @@ class StageRunner:
             state, iterations = self._cold_start(obs, data)
             stages = self.config['stages'][self.form.family]
         else:
-            state = {k: v.detach().clone() for k, v in previous.items()}
+            state = self._warm_start(previous)
             shape_frame = self.seq_count % int(self.config.get('shape_every', 1)) == 0 and \
                 self._window_config() is None
             stages = self.config['stages'][self.form.family + ('_warm_shape' if shape_frame
@@ -92,11 +93,30 @@ class StageRunner:
         prev = None if previous is None else {k: v.detach() for k, v in previous.items()}
         self._init_pose = state['body_pose'].detach().clone() if \
             self.form.family == 'paper' and previous is None else None
+        self._last_fast_cost = None
         for stage in stages:
             iterations += self._run_stage(state, data, stage, prev)
+        if self._last_fast_cost is not None:  # the last stage's residuals, less the temporal
+            return state, iterations, self._last_fast_cost
         with torch.no_grad():
             cost, _ = self._objective(state, data, {}, None)
         return state, iterations, float(cost[0])
+
+    def _warm_start(self, previous):
+        """Where a warm frame starts: ``previous`` moved on at constant velocity (config
+        ``warm_velocity``, the fraction of the last frame-to-frame change of root rotation,
+        translation and pose added; 0 starts from ``previous`` itself). Only when
+        ``previous`` is the stream's last state and the one before it has the same beta;
+        otherwise (a new beta, a refit, a restart) ``previous`` as is."""
+        state = {k: v.detach().clone() for k, v in previous.items()}
+        older = getattr(self, '_before_previous', None)
+        gain = float(self.config.get('warm_velocity', 1.0))
+        if gain == 0 or older is None or previous is not self.previous_state or \
+                not torch.equal(older['betas'], previous['betas']):
+            return state
+        for k in ('global_orient', 'body_pose', 'transl'):
+            state[k] = state[k] + gain * (state[k] - older[k])
+        return state
 
     def _run_stage(self, state, data, stage, prev, per_row=False, form=None):
         """One stage: Levenberg-Marquardt over the stage's parameters (float64).
@@ -109,6 +129,9 @@ class StageRunner:
             p == 'betas' and self.fixed_betas is not None)]
         if not names:
             return 0
+        form = form or self.form
+        if self._analytic(form):
+            return self._run_stage_fast(state, data, stage, prev, names, form)
         fixed = {k: v.detach().double() for k, v in state.items()}
         sizes = [fixed[k].shape[1] for k in names]
         x0 = torch.cat([fixed[k] for k in names], dim=1)  # (R, P)
@@ -138,8 +161,51 @@ class StageRunner:
             state[k][keep] = part[keep].to(state[k].dtype)
         return n
 
+    def _analytic(self, form):
+        """Whether stages of ``form`` run on the analytic path (config ``solver``:
+        ``analytic``, the default, or ``differences``, the torch forward-difference path)."""
+        return self.config.get('solver', 'analytic') == 'analytic' and fast.supports(form)
+
+    def _run_stage_fast(self, state, data, stage, prev, names, form):
+        """The stage on the analytic path (:mod:`.fast`), one problem per batch row."""
+        rows = next(iter(state.values())).shape[0]
+        iters, rel_tol = int(stage['iters']), float(stage.get('rel_tol', 1e-7))
+        nielsen = self.config.get('damping', 'classic') == 'nielsen'
+        evaluations = 0
+        self._last_fast_cost = None
+        arrays = {k: v.detach().double().numpy() for k, v in state.items()}
+        for i in range(rows):
+            problem = fast.Problem(self, form, stage, names,
+                                   {k: a[i] for k, a in arrays.items()}, data, i, prev)
+            x, cost, n = fast.levenberg_marquardt(problem, problem.x0(), iters,
+                                                  rel_tol=rel_tol, nielsen=nielsen)
+            evaluations += n
+            if not math.isfinite(cost):
+                LOG.warning('stage %s: non-finite cost, parameters kept', stage.get('name'))
+                continue
+            for k, sl in problem.slices.items():
+                state[k] = state[k].clone()
+                state[k][i] = torch.as_tensor(x[sl], dtype=state[k].dtype)
+            if rows == 1 and not (stage.get('data3d') or stage.get('torso_only')):
+                # the cost _solve reports (all terms but the temporal ones), for free
+                r = problem.final_r
+                self._last_fast_cost = float(r[:len(r) - problem.temporal_rows] @
+                                             r[:len(r) - problem.temporal_rows])
+        return evaluations
+
     def _objective(self, state, data, stage, prev, form=None):
-        """Total cost per batch row (B,) = sum of squared residuals, and the terms' costs."""
+        """Total cost per batch row (B,) = sum of squared residuals, and the terms' costs
+        (None on the analytic path, which gives the total only)."""
+        form = form or self.form
+        if self._analytic(form):
+            rows = next(iter(state.values())).shape[0]
+            costs = []
+            for i in range(rows):
+                problem = fast.Problem(self, form, stage, [], fast.state_row(state, i), data,
+                                       i, prev)
+                r = problem.evaluate(problem.x0())
+                costs.append(float(r @ r))
+            return torch.tensor(costs, dtype=torch.float64), None
         terms = self._residuals({k: v.double() for k, v in state.items()}, data, stage, prev,
                                 form)
         costs = {k: (v ** 2).sum(-1) for k, v in terms.items()}

@@ -5,6 +5,7 @@ far from this frame's mirror triangulation) refitted from scratch."""
 import numpy as np
 import torch
 
+from mirror_pose_ros.fitting import fast
 from mirror_pose_ros.fitting import init as finit
 from mirror_pose_ros.fitting.formulations import FLIP25, unit
 from mirror_pose_ros.fitting.state import person_scale
@@ -13,6 +14,8 @@ from mirror_pose_ros.geometry.vanishing import epipolar_distance
 from mirror_pose_ros.types import Observation
 
 FLIP25_PAIRS = [(i, j) for i, j in enumerate(FLIP25) if i < j]
+PAIR_A = np.array([i for i, _ in FLIP25_PAIRS])
+PAIR_B = np.array([j for _, j in FLIP25_PAIRS])
 
 
 class Tracking:
@@ -36,18 +39,19 @@ class Tracking:
             views = [(real, pred_real, FLIP25_PAIRS)]
             if mirror is not None and pred_mirror is not None:
                 views.append((mirror, pred_mirror, FLIP25_PAIRS))
-            for kp, pred, pairs in views:
+            a, b = PAIR_A, PAIR_B
+            for kp, pred, _ in views:
                 margin = 60.0 * person_scale(kp)  # px: 60 per 1000 px of body height
-                for a, b in pairs:
-                    if kp[a, 2] <= 0 or kp[b, 2] <= 0:
-                        continue
-                    as_is = (np.linalg.norm(kp[a, :2] - pred[a]) +
-                             np.linalg.norm(kp[b, :2] - pred[b]))
-                    swapped = (np.linalg.norm(kp[b, :2] - pred[a]) +
-                               np.linalg.norm(kp[a, :2] - pred[b]))
-                    if swapped + margin < as_is and swapped < 0.5 * as_is:
-                        kp[[a, b]] = kp[[b, a]]
-                        count += 1
+                seen = (kp[a, 2] > 0) & (kp[b, 2] > 0)
+                as_is = np.linalg.norm(kp[a, :2] - pred[a], axis=1) + \
+                    np.linalg.norm(kp[b, :2] - pred[b], axis=1)
+                swapped = np.linalg.norm(kp[b, :2] - pred[a], axis=1) + \
+                    np.linalg.norm(kp[a, :2] - pred[b], axis=1)
+                swap = seen & (swapped + margin < as_is) & (swapped < 0.5 * as_is)
+                if swap.any():  # the pairs are disjoint: all swapped at once
+                    sa, sb = a[swap], b[swap]
+                    kp[np.concatenate([sa, sb])] = kp[np.concatenate([sb, sa])]
+                    count += int(swap.sum())
         elif mirror is not None:
             n = self._mirror_view_hint(obs)
             v0 = self.camera.K @ n
@@ -69,6 +73,14 @@ class Tracking:
 
     def _predict_2d(self, state):
         """Projected BODY_25 keypoints of a state: real (25, 2), mirror (25, 2) or None."""
+        if fast.supports(self.form):
+            kp = self._keypoints_np(state)
+            real = fast.project(kp, self.camera.K)
+            if not self.form.has_plane:
+                return real, None
+            v = fast.state_row(state)['plane']
+            n = v[:3] / max(np.linalg.norm(v[:3]), 1e-9)
+            return real, fast.project(fast.reflect_points(kp, n, v[3])[FLIP25], self.camera.K)
         with torch.no_grad():
             kp = self.model(betas=state['betas'], body_pose=state['body_pose'],
                             global_orient=state['global_orient'],
@@ -129,11 +141,7 @@ class Tracking:
             return 0
         X, _, _ = finit.triangulate_with_mirror(obs.real[both, :2], mirror_as_real[both, :2],
                                                 self.camera.K, n)
-        with torch.no_grad():
-            kp = self.model(betas=state['betas'], body_pose=state['body_pose'],
-                            global_orient=state['global_orient'],
-                            transl=state['transl']).keypoints[0].numpy().astype(np.float64)
-        fit = kp[both]
+        fit = self._keypoints_np(state)[both]
         scale = float((X * fit).sum() / max((X * X).sum(), 1e-12))
         return int((np.linalg.norm(scale * X - fit, axis=1) > far_m).sum())
 
@@ -142,10 +150,7 @@ class Tracking:
         frame's triangulated keypoints, then the warm stage. Returns (state, evals, cost)."""
         data = self._data(obs)
         n = unit(state['plane'][:, :3])[0].double().numpy()
-        with torch.no_grad():
-            ref = self.model(betas=state['betas'], body_pose=state['body_pose'],
-                             global_orient=state['global_orient'],
-                             transl=state['transl']).keypoints[0].numpy().astype(np.float64)
+        ref = self._keypoints_np(state)
         self._triangulate(obs, data, n, ref)  # scaled like the current fit
         refit = {k: v.detach().clone() for k, v in state.items()}
         evals = 0

@@ -97,17 +97,26 @@ def _window_inputs(body_model, scene):
     return fitter, list(fitter._shape_buf), fitter.previous_state
 
 
-def test_shape_window_structured_jacobian_equals_dense(body_model, clean_scene):
+@pytest.mark.parametrize('solver', ['analytic', 'differences'])
+def test_shape_window_structured_jacobian_equals_dense(body_model, clean_scene, solver):
+    """The window's Jacobian (analytic, or forward differences exploiting the frames'
+    independence) against the dense differences of every column: central ones for the
+    analytic Jacobian, the same forward ones for the structured differences."""
     import torch
     fitter, frames, state = _window_inputs(body_model, clean_scene)
     assert len(frames) == 4
+    fitter.config = dict(fitter.config, solver=solver)
     x0, residual_fn, jacobian_fn = fitter._window_problem(frames, state)
     x0 = x0 + 0.01 * torch.randn(x0.shape, generator=torch.Generator().manual_seed(0),
                                  dtype=x0.dtype)
     r0 = residual_fn(x0[None])[0]
     h = 1e-6 * (1.0 + x0.abs())
-    dense = ((residual_fn(x0[None].repeat(len(x0), 1) + torch.diag(h)) - r0[None])
-             / h[:, None]).T
+    plus = residual_fn(x0[None].repeat(len(x0), 1) + torch.diag(h))
+    if solver == 'analytic':
+        minus = residual_fn(x0[None].repeat(len(x0), 1) - torch.diag(h))
+        dense = ((plus - minus) / (2 * h[:, None])).T
+    else:
+        dense = ((plus - r0[None]) / h[:, None]).T
     # 10 betas + 4 plane + 6 per frame; 2 views x 25 keypoints x 2 per frame + priors.
     assert dense.shape == (4 * 100 + 1 + 10 + 3, 10 + 4 + 6 * 4)
     assert float((jacobian_fn(x0, r0) - dense).abs().max()) < 1e-6 * float(dense.abs().max())

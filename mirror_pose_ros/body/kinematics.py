@@ -1,0 +1,208 @@
+"""Keypoint-only skinning and its analytic Jacobian, in numpy float64 (no autograd).
+
+The hot path of the fitter: a warm frame is a few Gauss-Newton steps on ~80 unknowns, and
+what used to cost was the overhead around the arithmetic (a batched torch forward of P + 1
+points for each forward-difference Jacobian). Here one call gives the keypoints and their
+derivatives with respect to the 72 pose components, the translation and the shape.
+
+The derivation (same keypoints as :meth:`BodyModel._fast_keypoints`): keypoint k is
+sum_p g_kp (G_j(p) q_p + c_p t_j(p)) + transl (+ joint terms), with G_j, t_j the world
+rotation and translation of joint j. Rotating joint i by d(theta_i) moves every point of
+its subtree about the joint's world position p_i with angular velocity
+omega_ia = G_parent(i) J_l(theta_i) e_a (J_l the left Jacobian of SO(3)), so
+
+    d kp_k / d theta_ia = omega_ia x (S_ki - C_ki p_i),
+
+with S_ki = sum over the subtree's pairs of g_kp posed_p and C_ki their weights: two
+constant matrices (K*24, P) and one cross product for all 72 columns. Shape enters
+linearly through the rest joints and the pair points; its columns are propagated down the
+tree with the same rotations. Pose correctives (SMPL's posedirs), when the model has them,
+are in the keypoints but not in the Jacobian (a Gauss-Newton approximation: the steps stay
+descent directions, the minimum is the same). The embedded model has none.
+
+Shapes: B batch rows; K keypoints; S shape coefficients; pose (B, 72) = global orient and
+the 23 body joints' axis-angle.
+"""
+
+import numpy as np
+
+from mirror_pose_ros.body.lbs import kinematic_levels
+
+
+def rodrigues(r, jacobian=False):
+    """Rotation matrices (and left Jacobians of SO(3)) of axis-angle vectors.
+
+    R = I + a [r]x + b [r]x^2 and J_l = I + b [r]x + c [r]x^2 with a = sin t / t,
+    b = (1 - cos t) / t^2, c = (t - sin t) / t^3, t = |r| (Taylor series near 0), written
+    out entry by entry ([r]x^2 = r r^T - t^2 I).
+
+    Args:
+        r: (..., 3) radians.
+    Returns:
+        R (..., 3, 3); with ``jacobian`` also J_l (..., 3, 3), dR/dr_a = [J_l e_a]x R.
+    """
+    x, y, z = r[..., 0], r[..., 1], r[..., 2]
+    xx, yy, zz, xy, xz, yz = x * x, y * y, z * z, x * y, x * z, y * z
+    sq = xx + yy + zz
+    small = sq < 1e-6
+    t = np.sqrt(np.where(small, 1.0, sq))
+    sin, cos = np.sin(t), np.cos(t)
+    a = np.where(small, 1.0 - sq / 6.0, sin / t)
+    b = np.where(small, 0.5 - sq / 24.0, (1.0 - cos) / (t * t))
+
+    def compose(p, q):
+        """I + p [r]x + q [r]x^2, entry by entry."""
+        return np.stack([1.0 - q * (yy + zz), q * xy - p * z, q * xz + p * y,
+                         q * xy + p * z, 1.0 - q * (xx + zz), q * yz - p * x,
+                         q * xz - p * y, q * yz + p * x, 1.0 - q * (xx + yy)],
+                        -1).reshape(r.shape[:-1] + (3, 3))
+    rot = compose(a, b)
+    if not jacobian:
+        return rot
+    c = np.where(small, 1.0 / 6.0 - sq / 120.0, (t - sin) / (t * t * t))
+    return rot, compose(b, c)
+
+
+class KeypointKinematics:
+    """The keypoint path of a :class:`~mirror_pose_ros.body.model.BodyModel` as numpy
+    arrays, with analytic Jacobians.
+
+    Args:
+        model: the body model (any dtype; copied to float64 once).
+        fmt: keypoint format ('body25' or 'coco17').
+    """
+
+    def __init__(self, model, fmt='body25'):
+        def g(name):
+            return getattr(model, f'kp_{fmt}_{name}').detach().double().numpy()
+        self.parents = [int(p) for p in model._parents]
+        self.levels = kinematic_levels(self.parents)
+        n_j = len(self.parents)
+        self.j_template = model.J_template.detach().double().numpy()        # (24, 3)
+        self.j_dirs = model.J_dirs.detach().double().numpy()                # (24, 3, S)
+        self.pair_joint = g('pair_joint').astype(np.int64)                  # (P,)
+        self.q0, self.qs, self.c = g('pair_q0'), g('pair_qs'), g('pair_c')  # (P,3) (P,3,S)
+        self.gather, self.vw_sum, self.jw = g('pair_gather'), g('vw_sum'), g('jw')
+        self.qp = g('pair_qp') if model.posedirs is not None else None     # (P*3, 207)
+        self.has_joint_terms = bool(np.any(self.jw))
+        # subtree[i, j]: joint j is joint i or below it.
+        sub = np.eye(n_j, dtype=bool)
+        for j in range(n_j):
+            i = self.parents[j]
+            while i >= 0:
+                sub[i, j] = True
+                i = self.parents[i]
+        k = self.gather.shape[0]
+        mp = self.gather[:, None, :] * sub[None, :, self.pair_joint]        # (K, 24, P)
+        self.m_pairs = mp.reshape(k * n_j, -1)
+        self.root_rows = np.arange(k) * n_j                                 # (k, i = 0)
+        mj = self.jw[:, None, :] * sub[None]                                # (K, 24, 24)
+        self.m_joints = mj.reshape(k * n_j, n_j)
+        self.weight_below = (mp @ self.c + mj.sum(-1))                      # (K, 24)
+        self.transl_weight = self.vw_sum + self.jw.sum(1)                   # (K,)
+        self.num_betas = self.j_dirs.shape[2]
+        self.num_keypoints = k
+        self.parent_index = np.array([max(p, 0) for p in self.parents])
+        # level plan: (joints, their parents) per depth below the root
+        self.plan = [(np.array(lvl), np.array([self.parents[i] for i in lvl]))
+                     for lvl in self.levels[1:]]
+
+    def forward(self, betas, pose, transl, jacobian=False, shape_jacobian=False):
+        """Keypoints (and their Jacobians) of shaped, posed bodies.
+
+        Args:
+            betas: (B, S); pose: (B, 72); transl: (B, 3).
+            jacobian: also d kp / d pose (B, K, 3, 72); ``'root'``: of the root rotation
+                only (B, K, 3, 3).
+            shape_jacobian: also d kp / d betas (B, K, 3, S).
+        Returns:
+            dict: keypoints (B, K, 3), joints (B, 24, 3), and with the flags d_pose,
+            d_betas. d kp / d transl is ``transl_weight`` (K,) times the identity.
+        """
+        b = pose.shape[0]
+        n_j = len(self.parents)
+        r = pose.reshape(b, n_j, 3)
+        rot, jl = rodrigues(r, True)
+        rest, offsets, q_rest = self._shaped(betas)
+        # local transforms [R_j | J_j - J_parent] as 4 x 4, composed one tree level at a
+        # time: one gather and one matmul per level
+        local = np.zeros((b, n_j, 4, 4))
+        local[..., :3, :3] = rot
+        local[..., :3, 3] = offsets
+        local[..., 3, 3] = 1.0
+        tf = local.copy()
+        for lvl, par in self.plan:
+            tf[:, lvl] = tf[:, par] @ local[:, lvl]
+        world, pos = tf[..., :3, :3], tf[..., :3, 3]
+        if self.qp is not None:
+            feature = (rot[:, 1:] - np.eye(3)).reshape(b, -1)
+            q_rest = q_rest + (feature @ self.qp.T).reshape(b, -1, 3)
+        # G_j q_p + c_p t_j with t_j = p_j - G_j J_j: G_j (q_p - c_p J_j) + c_p p_j
+        posed = (world[:, self.pair_joint] @ q_rest[..., None])[..., 0] + \
+            self.c[:, None] * pos[:, self.pair_joint]
+        kp = self.gather @ posed + self.vw_sum[:, None] * transl[:, None]
+        if self.has_joint_terms:
+            kp = kp + self.jw @ (pos + transl[:, None])
+        out = {'keypoints': kp, 'joints': pos + transl[:, None],
+               'cache': (world, pos, posed, jl, rest, betas)}
+        self.add_jacobians(out, jacobian, shape_jacobian)
+        return out
+
+    def add_jacobians(self, out, jacobian=True, shape_jacobian=False):
+        """Add d_pose (``jacobian``: True or 'root') and d_betas to a :meth:`forward`
+        output, from its cached intermediates (no second forward)."""
+        world, pos, posed, jl, rest, betas = out['cache']
+        b, n_j = pos.shape[:2]
+        if jacobian:
+            joints_used = 1 if jacobian == 'root' else n_j
+            parent_rot = world[:, self.parent_index[:joints_used]]             # G_parent(i)
+            parent_rot[:, 0] = np.eye(3)
+            omega = parent_rot @ jl[:, :joints_used]  # (B, J, 3, a): G_parent J_l e_a
+            k = self.num_keypoints
+            rows = k * n_j if joints_used == n_j else self.root_rows
+            s = self.m_pairs[rows] @ posed if joints_used == 1 else self.m_pairs @ posed
+            if self.has_joint_terms:
+                s = s + (self.m_joints[rows] if joints_used == 1 else self.m_joints) @ pos
+            d = s.reshape(b, k, joints_used, 3) - \
+                self.weight_below[None, :, :joints_used, None] * pos[:, None, :joints_used]
+            # omega_ia x d_ki for every (k, i, a), component by component
+            ox, oy, oz = (omega[:, None, :, c, :] for c in range(3))          # (B,1,24,a)
+            dx, dy, dz = (d[..., c, None] for c in range(3))                  # (B,K,24,1)
+            cr = np.stack([oy * dz - oz * dy, oz * dx - ox * dz, ox * dy - oy * dx], 2)
+            out['d_pose'] = cr.reshape(b, k, 3, joints_used * 3)              # (B,K,3,72)
+        if shape_jacobian:
+            out['d_betas'] = self._shape_jacobian(world, rest, betas)
+
+    def _shaped(self, betas):
+        """Rest joints (B, 24, 3), their offsets from their parents (B, 24, 3) and the
+        pair points relative to their joints q_p - c_p J_j (B, P, 3) of ``betas`` (B, S):
+        the shape-only part of :meth:`forward`, kept for the last betas seen (a warm frame
+        changes the pose, not the shape)."""
+        key = (betas.shape, betas.tobytes())
+        cached = self.__dict__.get('_shape_cache')
+        if cached is not None and cached[0] == key:
+            return cached[1]
+        rest = self.j_template + np.einsum('jcs,bs->bjc', self.j_dirs, betas)
+        offsets = rest - rest[:, self.parent_index]
+        offsets[:, 0] = rest[:, 0]
+        q = self.q0 + np.einsum('pcs,bs->bpc', self.qs, betas)
+        value = (rest, offsets, q - self.c[:, None] * rest[:, self.pair_joint])
+        self._shape_cache = (key, value)
+        return value
+
+    def _shape_jacobian(self, world, rest, betas):
+        """D kp / d betas (B, K, 3, S): the rest joints and pair points are linear in beta;
+        their derivatives are carried through the posed tree (pose correctives left out)."""
+        b = world.shape[0]
+        jd = np.broadcast_to(self.j_dirs, (b,) + self.j_dirs.shape)          # (B, 24, 3, S)
+        dpos = np.empty_like(jd)
+        dpos[:, 0] = jd[:, 0]
+        for lvl, par in self.plan:
+            dpos[:, lvl] = dpos[:, par] + world[:, par] @ (jd[:, lvl] - jd[:, par])
+        dtrans = dpos - world @ jd                                            # (B, 24, 3, S)
+        wj = world[:, self.pair_joint]                                        # (B, P, 3, 3)
+        dposed = wj @ self.qs + self.c[:, None, None] * dtrans[:, self.pair_joint]
+        out = np.einsum('kp,bpcs->bkcs', self.gather, dposed)
+        if self.has_joint_terms:
+            out = out + np.einsum('kj,bjcs->bkcs', self.jw, dpos)
+        return out
