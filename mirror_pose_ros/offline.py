@@ -8,6 +8,8 @@ so that ``--resume`` continues exactly where an interrupted run stopped.
 """
 
 import logging
+import signal
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,6 +30,7 @@ from mirror_pose_ros.types import Camera, Observation
 LOG = logging.getLogger(__name__)
 MODES = {'reflect': 'reflect', 'paper': 'paper', 'single': 'single'}
 CHECKPOINT = '.checkpoint.pt'
+CHECKPOINT_PERIOD_S = 2.0  # at most this much work is lost when the process is killed
 
 
 @dataclass
@@ -36,6 +39,8 @@ class FitOptions:
     mode: str = 'reflect'
     independent: bool = False
     resume: bool = False
+    checkpoint_period_s: float = CHECKPOINT_PERIOD_S  # 0: after every frame
+    workers: int = 1  # 2: the reverse pass in a second process (same results)
     focal: Optional[float] = None
     fov: Optional[float] = None          # horizontal field of view (deg), instead of focal
     K: Optional[np.ndarray] = None
@@ -186,7 +191,7 @@ def fit_folder(input_dir, out_dir, model, opts: FitOptions, progress: bool = Tru
     run = SequenceRun(fitter, [Observation(real=by_name[fr.name][0], mirror=by_name[fr.name][1],
                                            image_size=size, frame=fr.name) for fr in order],
                       independent=opts.independent, backward=False if opts.forward_only
-                      else None)
+                      else None, workers=opts.workers)
     by_frame = {fr.name: fr for fr in order}
     per_frame, ckpt = {}, out / CHECKPOINT
     if opts.resume and ckpt.is_file():
@@ -206,19 +211,40 @@ def fit_folder(input_dir, out_dir, model, opts: FitOptions, progress: bool = Tru
         writer.keep(obs.frame, res)
         skipped[:] = [s for s in skipped if s['frame'] != obs.frame]
 
+    # The checkpoint (it holds every fit so far) is written after the first frame, then at
+    # most every CHECKPOINT_PERIOD_S, and always at a frame boundary: Ctrl-C is deferred
+    # to the end of the frame being fitted, which is then checkpointed, so an interrupted
+    # run loses nothing and a killed one at most the period.
+    last_save, interrupted = [None], []
+
     def step():
-        checkpoints.save(ckpt, {**run.state_dict(), 'per_frame': list(per_frame.values()),
-                                'skipped': skipped})
+        now = time.perf_counter()
+        if interrupted or last_save[0] is None or \
+                now - last_save[0] >= opts.checkpoint_period_s:
+            checkpoints.save(ckpt, {**run.state_dict(), 'per_frame': list(per_frame.values()),
+                                    'skipped': skipped})
+            last_save[0] = now
         if bar and run.steps_done > bar.n:
             bar.update(run.steps_done - bar.n)
+        if interrupted:
+            raise KeyboardInterrupt
 
     def skip(obs, reason):
         skipped.append({'frame': obs.frame, 'reason': reason})
 
     t_fit = time.perf_counter()
+    previous_handler = None
+    if threading.current_thread() is threading.main_thread():
+        def on_sigint(*_):
+            if interrupted:  # a second Ctrl-C: stop now
+                raise KeyboardInterrupt
+            interrupted.append(True)
+        previous_handler = signal.signal(signal.SIGINT, on_sigint)
     try:
         run.run(keep, skip=skip, step=step)
     finally:
+        if previous_handler is not None:
+            signal.signal(signal.SIGINT, previous_handler)
         if bar:
             bar.close()
         rows = [per_frame[fr.name] for fr in order if fr.name in per_frame]

@@ -232,11 +232,47 @@ def test_resume_inside_the_reverse_pass_gives_the_same_outputs(body_model, clip,
         return real_fit(self, obs, previous)
     monkeypatch.setattr(fitter_mod.MirrorFitter, 'fit_frame', interrupted)
     out = tmp_path / 'resumed'
-    with pytest.raises(KeyboardInterrupt):
-        fit_folder(annots, out, body_model, FitOptions(), progress=False)
+    with pytest.raises(KeyboardInterrupt):  # (a checkpoint after every frame)
+        fit_folder(annots, out, body_model, FitOptions(checkpoint_period_s=0), progress=False)
     saved = checkpoints.load(out / '.checkpoint.pt')
     assert saved['phase'] == 'backward' and len(saved['done_back']) == 3
     monkeypatch.setattr(fitter_mod.MirrorFitter, 'fit_frame', real_fit)
+    summary = fit_folder(annots, out, body_model, FitOptions(resume=True), progress=False)
+    assert summary['frames_fitted'] == FRAMES
+    for sub in ('smpl', 'keypoints3d'):
+        for path in sorted((out_ref / sub).glob('*.json')):
+            assert json.load(open(out / sub / path.name)) == json.load(open(path)), path.name
+
+
+def test_checkpoints_are_throttled_and_a_crash_resumes_from_the_last(body_model, clip, run,
+                                                                     tmp_path, monkeypatch):
+    """With the default period the checkpoint (which holds every fit so far) is written
+    after the first frame and then at most every 2 s, not after each of the 2 x 12 + shape
+    pass frames; a crash after the last frame of the forward pass resumes from the last
+    checkpoint written and still gives the uninterrupted run's files."""
+    from mirror_pose_ros.fitting import fitter as fitter_mod
+    _, annots = clip
+    out_ref, _ = run
+    saves = []
+    real_save = checkpoints.save
+    monkeypatch.setattr(checkpoints, 'save', lambda path, obj: (saves.append(len(
+        obj.get('done', []))), real_save(path, obj)))
+    real_fit = fitter_mod.MirrorFitter.fit_frame
+    calls = {'n': 0}
+
+    def crash(self, obs, previous=None):
+        calls['n'] += 1
+        if calls['n'] == min(15, FRAMES) + FRAMES + 1:  # the first reverse frame
+            raise RuntimeError('crash')
+        return real_fit(self, obs, previous)
+    monkeypatch.setattr(fitter_mod.MirrorFitter, 'fit_frame', crash)
+    out = tmp_path / 'crashed'
+    with pytest.raises(RuntimeError):
+        fit_folder(annots, out, body_model, FitOptions(checkpoint_period_s=1e6),
+                   progress=False)
+    assert saves == [1]  # the first frame's only
+    monkeypatch.setattr(fitter_mod.MirrorFitter, 'fit_frame', real_fit)
+    monkeypatch.setattr(checkpoints, 'save', real_save)
     summary = fit_folder(annots, out, body_model, FitOptions(resume=True), progress=False)
     assert summary['frames_fitted'] == FRAMES
     for sub in ('smpl', 'keypoints3d'):

@@ -1,49 +1,163 @@
 #!/usr/bin/env python3
-"""Throughput of `mirror-pose fit` on a synthetic 300-frame clip: frames per second of the
-fitting loop and of the whole command (reading, calibration, writing). Prints figures;
-compare runs made on the same machine."""
+"""Fitting speed and accuracy, optionally side by side with another commit in one sitting.
+
+On synthetic clips (one per seed, `--frames` long, fast motions by default) it measures:
+  * offline: `fit_folder` (what `mirror-pose fit` runs: shape pass, forward and reverse
+    passes, files written), frames/s of the fit loop and of the whole call, and MPJPE /
+    PA-MPJPE / N-MPJPE against ground truth;
+  * live-like: the clip fitted frame by frame, each warm-started from the last (what the
+    pose_fitting node does): ms per warm frame p50 / p99;
+  * cold starts: every 5th frame fitted from nothing, ms median / p90.
+
+    python tools/bench_fit.py                       # this tree
+    python tools/bench_fit.py --against HEAD~1      # and another commit, alternating
+
+`--against REV` checks REV out in a temporary git worktree and runs this same script on it
+(PYTHONPATH set to it) before and after this tree's run, so both see the same load; the
+table gives both and the ratio. This machine is shared and noisy: compare ratios from one
+sitting, not figures from different days.
+"""
 
 import argparse
+import json
+import os
+import subprocess
 import sys
 import tempfile
 import time
 
 import numpy as np
-import torch
 
-from mirror_pose_ros.body.io import load_body_model
-from mirror_pose_ros.eval import metrics
-from mirror_pose_ros.offline import fit_folder, FitOptions
-from mirror_pose_ros.synth.scene import make_scene
-from mirror_pose_ros.synth.write import write_scene
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+MOTIONS = ('jumping_jack', 'squat', 'torso_twist', 'bending')
+
+
+def measure(args):
+    """The figures of the mirror_pose_ros on sys.path, as a dict."""
+    import torch
+
+    from mirror_pose_ros.body.io import load_body_model
+    from mirror_pose_ros.eval import metrics
+    from mirror_pose_ros.fitting.fitter import MirrorFitter, observations_from_scene
+    from mirror_pose_ros.offline import fit_folder, FitOptions
+    from mirror_pose_ros.synth.scene import make_scene
+    from mirror_pose_ros.synth.write import write_scene
+    from mirror_pose_ros.types import Camera
+
+    torch.set_num_threads(1)
+    model = load_body_model()
+    out = {'fps_loop': [], 'fps_whole': [], 'mpjpe': [], 'pa': [], 'n': [], 'warm_ms': [],
+           'cold_ms': []}
+    for k, seed in enumerate(args.seeds):
+        motion = MOTIONS[k % len(MOTIONS)]
+        scene = make_scene(model, np.random.default_rng(seed), frames=args.frames,
+                           motion=motion)
+        with tempfile.TemporaryDirectory() as tmp:
+            annots = write_scene(scene, f'{tmp}/clip')
+            opts = FitOptions()
+            if args.workers > 1:
+                opts.workers = args.workers
+            t0 = time.perf_counter()
+            summary = fit_folder(annots, f'{tmp}/run', model, opts, progress=False)
+            total = time.perf_counter() - t0
+            kp = np.stack([np.array(json.load(open(f'{tmp}/run/keypoints3d/{t:06d}.json'))[0]
+                                    ['keypoints3d'])[:, :3] for t in range(args.frames)])
+        out['fps_loop'].append(summary['fps'])
+        out['fps_whole'].append(args.frames / total)
+        out['mpjpe'].append(float(metrics.mpjpe(kp, scene.kp3d).mean()))
+        out['pa'].append(float(metrics.pa_mpjpe(kp, scene.kp3d).mean()))
+        out['n'].append(float(metrics.n_mpjpe(kp, scene.kp3d).mean()))
+        obs = observations_from_scene(scene)
+        fitter = MirrorFitter(model, Camera(scene.K), 'reflect',
+                              normal_prior=scene.plane_normal)
+        fitter.fit_frame(obs[0])  # (warm-up: caches, first calls)
+        fitter.reset()
+        for i, o in enumerate(obs):
+            t = time.perf_counter()
+            fitter.fit_frame(o, fitter.previous_state)
+            if i:
+                out['warm_ms'].append(1000 * (time.perf_counter() - t))
+        for o in obs[::5]:
+            fitter.reset()
+            t = time.perf_counter()
+            fitter.fit_frame(o)
+            out['cold_ms'].append(1000 * (time.perf_counter() - t))
+    return {'fps_loop': float(np.mean(out['fps_loop'])),
+            'fps_whole': float(np.mean(out['fps_whole'])),
+            'mpjpe_mm': float(np.mean(out['mpjpe'])), 'pa_mpjpe_mm': float(np.mean(out['pa'])),
+            'n_mpjpe_mm': float(np.mean(out['n'])),
+            'warm_p50_ms': float(np.median(out['warm_ms'])),
+            'warm_p99_ms': float(np.percentile(out['warm_ms'], 99)),
+            'cold_p50_ms': float(np.median(out['cold_ms'])),
+            'cold_p90_ms': float(np.percentile(out['cold_ms'], 90))}
+
+
+ROWS = [('fit loop, frames/s', 'fps_loop', '{:.1f}'), ('whole fit, frames/s', 'fps_whole',
+                                                        '{:.1f}'),
+        ('warm frame p50, ms', 'warm_p50_ms', '{:.2f}'), ('warm frame p99, ms', 'warm_p99_ms',
+                                                           '{:.2f}'),
+        ('cold start p50, ms', 'cold_p50_ms', '{:.1f}'), ('cold start p90, ms', 'cold_p90_ms',
+                                                           '{:.1f}'),
+        ('MPJPE, mm', 'mpjpe_mm', '{:.2f}'), ('PA-MPJPE, mm', 'pa_mpjpe_mm', '{:.2f}'),
+        ('N-MPJPE, mm', 'n_mpjpe_mm', '{:.2f}')]
+
+
+def _run_tree(tree, args, json_path):
+    """This script's --measure-only on the tree ``tree`` (its package first on the path)."""
+    cmd = [sys.executable, os.path.abspath(__file__), '--measure-only', '--json', json_path,
+           '--frames', str(args.frames), '--workers', str(args.workers), '--seeds',
+           *map(str, args.seeds)]
+    env = dict(os.environ, PYTHONPATH=tree)
+    subprocess.run(cmd, check=True, cwd=tree, env=env)
+    with open(json_path) as fh:
+        return json.load(fh)
 
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     parser.add_argument('--frames', type=int, default=300)
-    parser.add_argument('--seed', type=int, default=0)
-    parser.add_argument('--motion', default='jumping_jack')
-    parser.add_argument('--threads', type=int, default=1)
-    parser.add_argument('--forward-only', action='store_true', help='skip the reverse pass')
+    parser.add_argument('--seeds', type=int, nargs='+', default=[0, 1])
+    parser.add_argument('--workers', type=int, default=1,
+                        help='fit_folder workers (2: the reverse pass in a second process)')
+    parser.add_argument('--against', metavar='REV', default=None,
+                        help='also run commit REV (a git worktree), before and after this tree')
+    parser.add_argument('--json', default=None, help='write the figures here')
+    parser.add_argument('--measure-only', action='store_true', help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
-    torch.set_num_threads(args.threads)
-    model = load_body_model()
-    scene = make_scene(model, np.random.default_rng(args.seed), frames=args.frames,
-                       motion=args.motion)
+    if args.measure_only or args.against is None:
+        figures = measure(args)
+        if args.json:
+            with open(args.json, 'w') as fh:
+                json.dump(figures, fh)
+        if not args.measure_only:
+            for label, key, fmt in ROWS:
+                print(f'{label:<22}{fmt.format(figures[key]):>10}')
+        return 0
     with tempfile.TemporaryDirectory() as tmp:
-        annots = write_scene(scene, f'{tmp}/clip')
-        t0 = time.perf_counter()
-        opts = FitOptions(forward_only=args.forward_only)
-        summary = fit_folder(annots, f'{tmp}/run', model, opts, progress=False)
-        total = time.perf_counter() - t0
-        import json
-        kp = np.stack([np.array(json.load(open(f'{tmp}/run/keypoints3d/{t:06d}.json'))[0]
-                                ['keypoints3d'])[:, :3] for t in range(args.frames)])
-    passes = 'forward only' if args.forward_only else 'forward + reverse'
-    print(f'{args.frames} frames ({args.motion}, {passes}), torch threads {args.threads}: '
-          f'fit loop {summary["fps"]:.1f} frames/s, whole command {args.frames / total:.1f} '
-          f'frames/s; MPJPE {metrics.mpjpe(kp, scene.kp3d).mean():.1f} mm, PA-MPJPE '
-          f'{metrics.pa_mpjpe(kp, scene.kp3d).mean():.1f} mm')
+        tree = os.path.join(tmp, 'tree')
+        subprocess.run(['git', '-C', ROOT, 'worktree', 'add', '--detach', tree, args.against],
+                       check=True, capture_output=True)
+        try:
+            print(f'running {args.against} ...', file=sys.stderr)
+            old = [_run_tree(tree, args, os.path.join(tmp, 'old1.json'))]
+            print('running this tree ...', file=sys.stderr)
+            new = _run_tree(ROOT, args, os.path.join(tmp, 'new.json'))
+            print(f'running {args.against} again ...', file=sys.stderr)
+            old.append(_run_tree(tree, args, os.path.join(tmp, 'old2.json')))
+        finally:
+            subprocess.run(['git', '-C', ROOT, 'worktree', 'remove', '--force', tree],
+                           capture_output=True)
+    old_mean = {k: 0.5 * (old[0][k] + old[1][k]) for k in old[0]}
+    print(f'{len(args.seeds)} clips x {args.frames} frames, workers {args.workers}; '
+          f'{args.against} = mean of its runs before and after')
+    print(f'{"":<22}{args.against:>12}{"this tree":>12}{"ratio":>8}')
+    for label, key, fmt in ROWS:
+        ratio = new[key] / old_mean[key] if old_mean[key] else float('nan')
+        print(f'{label:<22}{fmt.format(old_mean[key]):>12}{fmt.format(new[key]):>12}'
+              f'{ratio:>8.2f}')
+    if args.json:
+        with open(args.json, 'w') as fh:
+            json.dump({'against': args.against, 'old': old, 'new': new}, fh, indent=1)
     return 0
 
 

@@ -45,6 +45,9 @@ def add_arguments(p):
     p.add_argument('--quiet', action='store_true', help='no progress bar')
     p.add_argument('--threads', type=int, default=1,
                    help='torch threads (default 1: fastest for per-frame fitting)')
+    p.add_argument('--workers', type=int, default=1, choices=(1, 2),
+                   help='2: fit the reverse pass in a second process, on another core (the '
+                   'same results; default 1)')
     from mirror_pose_ros.cli.detect import add_detector_args
     g = p.add_argument_group('video and image input (the detector)')
     add_detector_args(g)
@@ -104,7 +107,7 @@ def run(args):
                       height=args.height, auto_focal=not args.no_auto_focal,
                       image_size=size, scene_image=scene[0], scene_frame=scene[1],
                       focal_ignored=ignored,
-                      forward_only=args.forward_only)
+                      forward_only=args.forward_only, workers=args.workers)
     try:
         summary = fit_folder(source, args.out, model, opts, progress=not args.quiet)
     except KeyboardInterrupt:

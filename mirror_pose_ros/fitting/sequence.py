@@ -32,8 +32,10 @@ class SequenceRun:
     """
 
     def __init__(self, fitter, observations: List[Observation], independent: bool = False,
-                 shape_first: Optional[int] = None, backward: Optional[bool] = None):
+                 shape_first: Optional[int] = None, backward: Optional[bool] = None,
+                 workers: int = 1):
         cfg = fitter.config
+        self.workers = max(int(workers), 1)
         self.fitter, self.obs, self.independent = fitter, list(observations), independent
         seq = not independent
         self.shape_first = int(cfg.get('shape_first', 0) if shape_first is None
@@ -91,21 +93,32 @@ class SequenceRun:
             f.reset()
         elif not self._resumed:
             f.reset()
+        reverse = fits = None
         if self.phase == 'forward':
             todo = [o for o in self.obs if o.frame not in self.done]
             self._forward_now = {o.frame for o in todo}
-            for obs in todo:
-                self._forward_frame(obs, keep, skip)
-                if step:
-                    step()
-            if self.backward:
-                self.phase = 'backward'
-                f.reset()  # (keeps the fixed beta)
-                if step:
-                    step()
+            if self.backward and self.workers > 1 and not self.done_back:
+                reverse = ReversePass(self)  # the reverse pass in a second process
+            try:
+                for obs in todo:
+                    self._forward_frame(obs, keep, skip)
+                    if step:
+                        step()
+                if self.backward:
+                    self.phase = 'backward'
+                    f.reset()  # (keeps the fixed beta)
+                    if step:
+                        step()
+                fits = None if reverse is None else reverse.results()
+            finally:
+                if reverse is not None:
+                    reverse.close()
         if self.phase == 'backward':
             for obs in [o for o in self.obs[::-1] if o.frame not in self.done_back]:
-                self._backward_frame(obs, keep)
+                if fits is not None and obs.frame in fits:
+                    self._backward_frame(obs, keep, fitted=fits[obs.frame])
+                else:
+                    self._backward_frame(obs, keep)
                 if step:
                     step()
 
@@ -128,10 +141,17 @@ class SequenceRun:
             f.reset()
         self.done.add(obs.frame)
 
-    def _backward_frame(self, obs, keep):
+    def _backward_frame(self, obs, keep, fitted=False):
+        """One reverse frame; ``fitted``: its fit from a :class:`ReversePass` (None where
+        it could not be fitted) instead of fitting it here."""
         f = self.fitter
         try:
-            res = f.fit_frame(obs, f.previous_state)
+            if fitted is False:
+                res = f.fit_frame(obs, f.previous_state)
+            elif fitted is None:
+                raise ValueError('not fitted')
+            else:
+                res = fitted
         except ValueError:
             f.previous_state = None  # the forward pass's outcome stands
         else:
@@ -160,6 +180,80 @@ class SequenceRun:
             keep(self.obs[i], res)
 
 
+def reverse_fits(fitter, observations):
+    """The reverse pass alone: {frame: FitResult or None}, from a reset stream (the fixed
+    beta kept), exactly as :meth:`SequenceRun.run` fits it after the forward pass."""
+    fitter.reset()
+    fits = {}
+    for obs in observations[::-1]:
+        try:
+            fits[obs.frame] = fitter.fit_frame(obs, fitter.previous_state)
+        except ValueError:
+            fitter.previous_state = None
+            fits[obs.frame] = None
+    return fits
+
+
+class ReversePass:
+    """The reverse pass of a :class:`SequenceRun` in a forked process, while this one
+    fits the forward pass. After the shape pass the two passes share nothing but the fixed
+    beta (the reverse one starts from a reset stream), so the fits are the ones a single
+    process makes, on two cores. Fork only (the child inherits the fitter, nothing is
+    pickled but the results); :meth:`results` is None where fork is unavailable or the
+    child failed, and the caller then fits the pass itself."""
+
+    def __init__(self, run):
+        import multiprocessing as mp
+        self.proc = self.conn = None
+        try:
+            ctx = mp.get_context('fork')
+        except ValueError:
+            return
+        parent, child = ctx.Pipe(duplex=False)
+        obs = list(run.obs)
+        fitter = run.fitter
+
+        def target():
+            import os
+            import signal
+            signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides
+            try:
+                child.send(('ok', reverse_fits(fitter, obs)))
+            except BaseException as exc:  # noqa: BLE001 - reported to the parent
+                child.send(('error', repr(exc)))
+            finally:
+                child.close()
+                os._exit(0)
+        self.proc = ctx.Process(target=target, daemon=True)
+        self.proc.start()
+        child.close()
+        self.conn = parent
+
+    def results(self):
+        """{frame: FitResult or None}, or None (fit the pass here)."""
+        if self.proc is None:
+            return None
+        try:
+            status, value = self.conn.recv()
+        except (EOFError, OSError):
+            LOG.warning('reverse pass worker died: fitting the pass here')
+            return None
+        if status != 'ok':
+            LOG.warning('reverse pass worker failed (%s): fitting the pass here', value)
+            return None
+        return value
+
+    def close(self):
+        """Stop the worker (if still running) and reap it."""
+        if self.proc is None:
+            return
+        if self.proc.is_alive():
+            self.proc.terminate()
+        self.proc.join(timeout=5)
+        self.conn.close()
+        self.proc = None
+
+
 class Sequence:
     """:meth:`fit_sequence`, mixed into :class:`~mirror_pose_ros.fitting.fitter.
     MirrorFitter`."""
@@ -167,7 +261,8 @@ class Sequence:
     def fit_sequence(self, observations: List[Observation], independent: bool = False,
                      progress: Optional[Callable[[], None]] = None,
                      shape_first: Optional[int] = None,
-                     backward: Optional[bool] = None) -> List[Optional[FitResult]]:
+                     backward: Optional[bool] = None,
+                     workers: int = 1) -> List[Optional[FitResult]]:
         """Fit frames in order; warm-started unless ``independent``. Returns FitResults
         (None for a frame that cannot be fitted: the warm start resets there).
 
@@ -183,12 +278,13 @@ class Sequence:
         window switches passes less often, so fewer seams). A warm start carries a wrong
         early solution forward for many frames (a cold fit of an ambiguous first frame);
         the reverse pass starts from frames where the track has settled. Doubles the
-        fitting time; ``extras['pass']`` says which pass a frame took.
+        fitting time; ``extras['pass']`` says which pass a frame took. ``workers`` 2 fits
+        the reverse pass in a second process (:class:`ReversePass`), with the same results.
         """
         if len({o.frame for o in observations}) != len(observations) or \
                 not all(o.frame for o in observations):
             observations = [_named(o, i) for i, o in enumerate(observations)]
-        run = SequenceRun(self, observations, independent, shape_first, backward)
+        run = SequenceRun(self, observations, independent, shape_first, backward, workers)
         results = [None] * len(observations)
         given = self.fixed_betas
 

@@ -212,14 +212,15 @@ def read_folder(folder):
     return frames, errors
 
 
-def atomic_write_json(path, obj):
-    """Write JSON through a temporary file in the same folder, then rename."""
+def atomic_write_json(path, obj, indent=1):
+    """Write JSON through a temporary file in the same folder, then rename. ``indent``
+    None writes one line with the C encoder (per-frame files: 10x faster to write)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f'.{path.name}.', suffix='.tmp', dir=path.parent)
     try:
         with os.fdopen(fd, 'w') as fh:
-            json.dump(obj, fh, indent=1)
+            fh.write(json.dumps(obj, indent=indent))
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

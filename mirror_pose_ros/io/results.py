@@ -48,8 +48,8 @@ def write_frame_results(out_dir, name, result, rest_root, rest_root_mirror=None)
                                             is None else rest_root_mirror))
         kps.append({'id': 1, 'keypoints3d': np.c_[result.mirror_keypoints,
                                                   np.ones(25)].round(6).tolist()})
-    atomic_write_json(out / 'smpl' / f'{name}.json', entries)
-    atomic_write_json(out / 'keypoints3d' / f'{name}.json', kps)
+    atomic_write_json(out / 'smpl' / f'{name}.json', entries, indent=None)
+    atomic_write_json(out / 'keypoints3d' / f'{name}.json', kps, indent=None)
 
 
 def read_json(path):
