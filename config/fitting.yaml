@@ -63,11 +63,12 @@ stages:
   # reflect: run from each root hypothesis (torso / legs alignment), the best is kept.
   reflect_init:
     - {name: triangulated-3d, params: [global_orient, transl, body_pose], iters: 15, data3d: true}
-  # (the pose stage before the shape stage was dropped with the analytic solver: the same
-  # accuracy in 20% less time, docs/benchmarks.md)
+  # (without the pose stage, one shape stage of 12: cold starts 20% faster, per-frame
+  # accuracy the same, but sequences 2-8% worse on seeds 0-3: kept, docs/benchmarks.md)
   reflect:
     - {name: root-plane, params: [global_orient, transl, plane], iters: 6}
-    - {name: shape, params: [global_orient, transl, body_pose, plane, betas], iters: 12}
+    - {name: pose, params: [global_orient, transl, body_pose, plane], iters: 10}
+    - {name: shape, params: [global_orient, transl, body_pose, plane, betas], iters: 10}
   paper:
     - {name: root, params: [global_orient, transl, mirror_orient, mirror_transl], iters: 8}
     - {name: pose, params: [global_orient, transl, mirror_orient, mirror_transl, body_pose], iters: 12}

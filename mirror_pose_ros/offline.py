@@ -211,40 +211,16 @@ def fit_folder(input_dir, out_dir, model, opts: FitOptions, progress: bool = Tru
         writer.keep(obs.frame, res)
         skipped[:] = [s for s in skipped if s['frame'] != obs.frame]
 
-    # The checkpoint (it holds every fit so far) is written after the first frame, then at
-    # most every CHECKPOINT_PERIOD_S, and always at a frame boundary: Ctrl-C is deferred
-    # to the end of the frame being fitted, which is then checkpointed, so an interrupted
-    # run loses nothing and a killed one at most the period.
-    last_save, interrupted = [None], []
-
-    def step():
-        now = time.perf_counter()
-        if interrupted or last_save[0] is None or \
-                now - last_save[0] >= opts.checkpoint_period_s:
-            checkpoints.save(ckpt, {**run.state_dict(), 'per_frame': list(per_frame.values()),
-                                    'skipped': skipped})
-            last_save[0] = now
-        if bar and run.steps_done > bar.n:
-            bar.update(run.steps_done - bar.n)
-        if interrupted:
-            raise KeyboardInterrupt
+    step = _Steps(ckpt, run, per_frame, skipped, opts.checkpoint_period_s, bar)
 
     def skip(obs, reason):
         skipped.append({'frame': obs.frame, 'reason': reason})
 
     t_fit = time.perf_counter()
-    previous_handler = None
-    if threading.current_thread() is threading.main_thread():
-        def on_sigint(*_):
-            if interrupted:  # a second Ctrl-C: stop now
-                raise KeyboardInterrupt
-            interrupted.append(True)
-        previous_handler = signal.signal(signal.SIGINT, on_sigint)
     try:
-        run.run(keep, skip=skip, step=step)
+        with step:
+            run.run(keep, skip=skip, step=step)
     finally:
-        if previous_handler is not None:
-            signal.signal(signal.SIGINT, previous_handler)
         if bar:
             bar.close()
         rows = [per_frame[fr.name] for fr in order if fr.name in per_frame]
@@ -257,6 +233,50 @@ def fit_folder(input_dir, out_dir, model, opts: FitOptions, progress: bool = Tru
         summary['scene_lines'] = cal.scene_lines
         _write_run_files(out, summary, camera, size, fitter, cal, normal_prior)
     return summary
+
+
+class _Steps:
+    """The fit loop's ``step()``: the checkpoint, the progress bar, a deferred Ctrl-C.
+
+    The checkpoint (it holds every fit so far) is written after the first frame, then at
+    most every ``period`` seconds, and always at a frame boundary: inside ``with``, Ctrl-C
+    is deferred to the end of the frame being fitted, which is then checkpointed, so an
+    interrupted run loses nothing and a killed one at most the period. A second Ctrl-C
+    stops at once.
+    """
+
+    def __init__(self, path, run, per_frame, skipped, period, bar):
+        self.path, self.run, self.per_frame, self.skipped = path, run, per_frame, skipped
+        self.period, self.bar = period, bar
+        self.last_save, self.interrupted, self._handler = None, False, None
+
+    def __call__(self):
+        now = time.perf_counter()
+        if self.interrupted or self.last_save is None or now - self.last_save >= self.period:
+            checkpoints.save(self.path, {**self.run.state_dict(),
+                                         'per_frame': list(self.per_frame.values()),
+                                         'skipped': self.skipped})
+            self.last_save = now
+        if self.bar and self.run.steps_done > self.bar.n:
+            self.bar.update(self.run.steps_done - self.bar.n)
+        if self.interrupted:
+            raise KeyboardInterrupt
+
+    def _on_sigint(self, *_):
+        if self.interrupted:
+            raise KeyboardInterrupt
+        self.interrupted = True
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            self._handler = signal.signal(signal.SIGINT, self._on_sigint)
+        return self
+
+    def __exit__(self, *exc):
+        if self._handler is not None:
+            signal.signal(signal.SIGINT, self._handler)
+            self._handler = None
+        return False
 
 
 class _FrameWriter:

@@ -20,7 +20,7 @@ from mirror_pose_ros.export import export_dataset
 from mirror_pose_ros.fitting import checkpoint as checkpoints
 from mirror_pose_ros.io.results import params_from_easymocap
 from mirror_pose_ros.offline import fit_folder, FitOptions
-from mirror_pose_ros.render.run import render_run
+from mirror_pose_ros.render.run import load_run, render_frame, render_run
 from mirror_pose_ros.synth.scene import make_scene
 from mirror_pose_ros.synth.write import write_scene
 
@@ -176,27 +176,27 @@ def test_render_draws_both_bodies_on_their_keypoints(body_model, clip, run, tmp_
     img = cv2.imread(str(tmp_path / 'png' / '000005.png'))
     assert img.shape == (1080, 1920, 3)
     real_colour, mirror_colour = (60, 200, 60), (30, 140, 255)
-    bodies = ((scene.clean2d[5], real_colour, None),
-              (scene.mirror_clean2d[5], mirror_colour, real_colour))
 
-    def matches(patch, colour):
-        """Whether a pixel of the patch has the body colour's hue (shaded)."""
+    def hits(image, kp, colour):
+        """Of four joints, how many have a pixel of the body colour's hue (shaded) near."""
         target = np.array(colour, float) / max(colour)
-        ratio = patch / np.maximum(patch.max(-1, keepdims=True), 1)
-        return bool((np.abs(ratio - target).max(-1) < 0.25).any())
-    for kp, colour, in_front in bodies:
         idx = [kpfmt.BODY25.index(n) for n in ('neck', 'mid_hip', 'left_knee', 'right_knee')]
-        hits = seen = 0
+        count = 0
         for x, y in np.round(kp[idx]).astype(int):
-            patch = img[max(y - 6, 0):y + 7, max(x - 6, 0):x + 7].astype(int)
-            centre = patch[min(y, 6), min(x, 6)][None, None]
-            # The person is drawn over the reflection: a reflection joint under the
-            # person's colour is hidden, not missed.
-            if in_front is not None and matches(centre, in_front):
-                continue
-            seen += 1
-            hits += matches(patch, colour)
-        assert seen >= 2 and hits >= seen - 1, (colour, seen, hits)
+            patch = image[max(y - 6, 0):y + 7, max(x - 6, 0):x + 7].astype(int)
+            ratio = patch / np.maximum(patch.max(-1, keepdims=True), 1)
+            count += bool((np.abs(ratio - target).max(-1) < 0.25).any())
+        return count
+    # The person is drawn last, over the reflection (which is behind them in this clip,
+    # blended under them): the person's joints in the run's picture, the reflection's in
+    # the same frame drawn alone by the same function.
+    assert hits(img, scene.clean2d[5], real_colour) >= 3
+    _, K, size, frames = load_run(out, body_model)
+    name, _, real, mirror, plane = frames[5]
+    assert name == '000005' and real is not None and mirror is not None
+    alone = render_frame(body_model, K, size, None, mirror, plane)
+    assert hits(alone, scene.mirror_clean2d[5], mirror_colour) >= 3
+    assert hits(alone, scene.clean2d[5], real_colour) == 0  # (only the reflection drawn)
     background = img[5:60, 5:60]
     assert (background == 40).all()  # blank canvas away from the bodies
     render_run(out, body_model, tmp_path / 'skel', skeleton=True, side=True)
@@ -358,3 +358,20 @@ def test_fit_skips_malformed_files_names_them_and_goes_on(clip, tmp_path):
     assert 'annots: expected a list' in reasons[Path(names[2]).stem]
     assert 'width: expected an integer' in reasons[Path(names[5]).stem]
     assert "keypoints: expected numbers, found str '1'" in reasons[Path(names[7]).stem]
+
+
+def test_two_workers_give_the_files_of_one(body_model, clip, run, tmp_path):
+    """--workers 2 fits the reverse pass in a forked process while this one fits the forward
+    pass: after the shape pass they share nothing but the beta, so every file is the one
+    worker's, to the last digit."""
+    _, annots = clip
+    out_ref, summary_ref = run
+    out = tmp_path / 'two'
+    summary = fit_folder(annots, out, body_model, FitOptions(workers=2), progress=False)
+    assert summary['frames_fitted'] == summary_ref['frames_fitted'] == FRAMES
+    assert [p['pass'] for p in summary['per_frame']] == \
+        [p['pass'] for p in summary_ref['per_frame']]
+    assert 'backward' in {p['pass'] for p in summary['per_frame']}
+    for sub in ('smpl', 'keypoints3d'):
+        for path in sorted((out_ref / sub).glob('*.json')):
+            assert json.load(open(out / sub / path.name)) == json.load(open(path)), path.name

@@ -105,6 +105,7 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
         self._before_previous = None
         self._recent_costs = collections.deque(maxlen=30)
         self._last_reinit_check = -10 ** 9
+        self._reinit_interval = int(self.config.get('reinit_every', 1))
         window = self._window_config()
         self._shape_buf = collections.deque(maxlen=window['span'] if window else 1)
         self._shape_windows = 0
@@ -123,6 +124,7 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
                 'seq_plane': copy_(self.seq_plane), 'seq_count': self.seq_count,
                 'recent_costs': list(self._recent_costs),
                 'last_reinit_check': self._last_reinit_check,
+                'reinit_interval': self._reinit_interval,
                 'shape_buf': [(copy.copy(d), copy_(st)) for d, st in self._shape_buf],
                 'shape_windows': self._shape_windows, 'last_window': self._last_window,
                 'window_job': None if self._window_job is None else {
@@ -138,6 +140,8 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
         self.seq_count = int(saved['seq_count'])
         self._recent_costs = collections.deque(saved['recent_costs'], maxlen=30)
         self._last_reinit_check = saved['last_reinit_check']
+        self._reinit_interval = int(saved.get('reinit_interval',
+                                              self.config.get('reinit_every', 1)))
         self._shape_buf.extend(saved.get('shape_buf', []))
         self._shape_windows = int(saved.get('shape_windows', 0))
         self._last_window = int(saved.get('last_window', 0))
@@ -198,6 +202,35 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
             n = self.seq_plane[:3].double()
             result.extras['stream_plane'] = ((n / n.norm()).numpy(), float(self.seq_plane[3]))
         return result
+
+    def warm_up(self, warm_frames: int = 3) -> float:
+        """Fit a synthetic observation (the rest body 3 m away before a mirror 1.5 m
+        behind it, through this camera) cold and then warm, and forget it (:meth:`reset`):
+        first calls (imports, caches, BLAS buffers) are paid here, not by a stream's first
+        frames. Returns the milliseconds it took."""
+        t0 = time.perf_counter()
+        kp = self.rest_kp + np.array([0.0, 0.0, 3.0]) - self.rest_kp.mean(0) * [1, 1, 0]
+        n = np.array([0.0, 0.0, 1.0]) if self.normal_prior is None else self.normal_prior
+        d = float(n @ kp.mean(0)) + 1.5 * (1.0 if n[2] > 0 else -1.0)
+        mirror = kp - 2.0 * (kp @ n - d)[:, None] * n
+        k = self.camera.K
+
+        def pixels(points):
+            uv = points @ k.T
+            return np.c_[uv[:, :2] / uv[:, 2:3], np.ones(len(points))]
+        w, h = int(round(2 * k[0, 2])), int(round(2 * k[1, 2]))
+        obs = Observation(real=pixels(kp), mirror=pixels(mirror)[fast.FLIP25],
+                          image_size=(w, h), stamp=0.0, frame='warm-up')
+        self.warmed_up = False
+        try:
+            self.fit_frame(obs)
+            for _ in range(warm_frames):
+                res = self.fit_frame(obs, self.previous_state)
+            self.warmed_up = res.reproj_px_real < 5.0
+        except ValueError:
+            pass  # an odd camera: nothing to warm, nothing lost
+        self.reset()
+        return 1000.0 * (time.perf_counter() - t0)
 
     def _data(self, obs):
         return Data.of(obs)

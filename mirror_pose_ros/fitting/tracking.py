@@ -104,8 +104,9 @@ class Tracking:
             cost > float(self.config.get('spike_factor', 10.0)) * float(
                 np.median(self._recent_costs))
         far = 0
-        if self.form.has_plane and self.seq_count - self._last_reinit_check >= \
-                int(self.config.get('reinit_every', 1)):
+        base = int(self.config.get('reinit_every', 1))
+        interval = getattr(self, '_reinit_interval', base)
+        if self.form.has_plane and self.seq_count - self._last_reinit_check >= interval:
             self._last_reinit_check = self.seq_count  # checked at most every N frames
             far = self._far_from_triangulation(obs, state)
         if not spike and far < 3:
@@ -122,6 +123,12 @@ class Tracking:
                 full_warm = float(self._objective(state, data, {}, prev)[0][0])
                 full_cold = float(self._objective(cold, data, {}, prev)[0][0])
             better = full_cold < full_warm and self._far_from_triangulation(obs, cold) < far
+        if not spike:
+            # A refit the track kept refusing is not retried every N frames: the interval
+            # doubles (to reinit_backoff x N) while refits are refused, back to N once one is
+            # taken.
+            cap = int(self.config.get('reinit_backoff', 8)) * base
+            self._reinit_interval = base if better else min(2 * interval, cap)
         if better:
             return cold, cold_cost, True, iters
         return state, cost, False, iters

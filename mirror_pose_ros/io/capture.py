@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mirror_pose_ros.io import observations as obs_layout
 from mirror_pose_ros.io.annotations import write_easymocap_frame
 
 BODY25 = 25
@@ -89,14 +90,22 @@ def read_capture(path, topic: str = '/observation',
             continue
         t = _stamp(msg.header)
         pts = np.array([(p.x, p.y, p.z) for p in msg.polygon.points], dtype=np.float64)
-        if len(pts) != 2 * BODY25:
+        if len(pts) != 2 * BODY25 and (not len(pts) or len(pts) % obs_layout.BLOCK):
             skipped.append((t, f'{len(pts)} points, not two BODY_25 people'))
         elif not np.all(np.isfinite(pts)):
             skipped.append((t, 'keypoints contain NaN or inf'))
         elif t in by_stamp:
             skipped.append((t, 'duplicate stamp'))
         else:
-            by_stamp[t] = pts.reshape(2, BODY25, 3)
+            try:  # several people: the pair of the lowest track id
+                pair = obs_layout.primary(obs_layout.decode(pts))
+            except ValueError as exc:
+                skipped.append((t, str(exc)))
+                continue
+            if pair is None:
+                skipped.append((t, 'no person/reflection pair'))
+                continue
+            by_stamp[t] = np.stack([pair.real, pair.mirror])
     if not by_stamp:
         raise ValueError(f'{path}: no usable {topic} message (PolygonStamped, two BODY_25 '
                          'people)' + (' (the file is cut short)' if truncated else ''))

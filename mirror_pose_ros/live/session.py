@@ -163,6 +163,7 @@ class LiveSession:
         self.fitter = MirrorFitter(self.model, self.camera, self.p.method,
                                    normal_prior=self.normal, height=self.p.height or None,
                                    config=config)
+        self.fitter.warm_up()  # first calls off the stream's first frames
         if self.shape is not None:
             self.shape.reset()  # a new stream (new intrinsics): its own first frames
         normal = None if self.normal is None else np.round(self.normal, 3)

@@ -3,9 +3,10 @@
 Conventions (see msg_docs/):
 * 2D keypoints ride in geometry_msgs/PolygonStamped: points x, y in pixels, z = confidence
   (0 = missing), people in consecutive blocks of the format's size (BODY_25: 25, COCO-17:
-  17). The paired ``observation`` topic carries exactly two blocks of 25: the real person,
-  then the reflection in the labels a detector gives it. header.frame_id = camera optical
-  frame; header.stamp = the image's stamp.
+  17). The paired ``observation`` topic carries two blocks of 25: the real person, then
+  the reflection in the labels a detector gives it; or, for several people, blocks of 51
+  (a header point with the track id, then the pair: io/observations.py).
+  header.frame_id = camera optical frame; header.stamp = the image's stamp.
 * fit/smpl is sensor_msgs/JointState with named scalar entries (``betas_0``..``betas_9``,
   ``global_orient_x/y/z``, ``body_pose_0``..``body_pose_68``, ``transl_x/y/z``; the
   reflection under ``mirror/`` names), in ``position``.
@@ -18,6 +19,7 @@ from geometry_msgs.msg import Point, Point32, Polygon, PolygonStamped, Pose, Pos
 from sensor_msgs.msg import CameraInfo, JointState
 from std_msgs.msg import Header
 
+from mirror_pose_ros.io import observations as obs_layout
 from mirror_pose_ros.types import BodyParams, Camera, Observation
 from mirror_pose_ros.validation import check_camera, check_keypoints, normal_from_quaternion
 
@@ -106,16 +108,32 @@ def polygon_to_people(msg, fmt='body25', max_people=None, image_size=None):
 
 
 def observation_to_msg(obs, stamp, frame_id='camera_optical'):
-    """The observation topic's PolygonStamped of an Observation."""
+    """The observation topic's PolygonStamped of an Observation (one pair: 50 points)."""
     return people_to_polygon([obs.real, obs.mirror], stamp, frame_id)
 
 
+def entries_to_msg(entries, stamp, frame_id='camera_optical'):
+    """The observation topic's PolygonStamped of tracked entries
+    (:class:`~mirror_pose_ros.io.observations.Entry`; msg_docs/observation.md)."""
+    pts = [Point32(x=float(x), y=float(y), z=float(c)) for x, y, c in obs_layout.encode(entries)]
+    return PolygonStamped(header=Header(stamp=stamp, frame_id=frame_id),
+                          polygon=Polygon(points=pts))
+
+
+def msg_to_entries(msg, image_size=None):
+    """The tracked entries of an observation message (one pair or several); ValueError
+    naming the problem."""
+    pts = np.array([(p.x, p.y, p.z) for p in msg.polygon.points], dtype=np.float64)
+    return obs_layout.decode(pts.reshape(-1, 3), image_size)
+
+
 def msg_to_observation(msg, image_size):
-    """An Observation from the observation topic; ValueError naming the problem."""
-    people = polygon_to_people(msg, image_size=image_size)
-    if len(people) != 2:
-        raise ValueError(f'an observation holds 2 people (real, reflection), got {len(people)}')
-    return Observation(real=people[0], mirror=people[1], image_size=image_size,
+    """An Observation from the observation topic: its pair, or with several people the
+    pair of the lowest track id; ValueError naming the problem (none paired included)."""
+    pair = obs_layout.primary(msg_to_entries(msg, image_size))
+    if pair is None:
+        raise ValueError('observation: no person/reflection pair in it')
+    return Observation(real=pair.real, mirror=pair.mirror, image_size=image_size,
                        stamp=stamp_to_sec(msg.header.stamp), frame=msg.header.frame_id)
 
 

@@ -117,3 +117,14 @@ def test_analytic_and_difference_solvers_fit_a_clip_alike(body_model):
         errors[solver] = float(metrics.pa_mpjpe(kp, scene.kp3d).mean())
     assert errors['analytic'] < 1.15 * errors['differences'] + 1.0, errors
     assert np.abs(keypoints['analytic'] - keypoints['differences']).max() > 1e-6
+
+
+def test_warm_up_fits_a_synthetic_frame_and_forgets_it(body_model):
+    from mirror_pose_ros.geometry.intrinsics import intrinsics_from_focal
+    from mirror_pose_ros.types import Camera
+    for normal in (None, np.array([0.2, 0.0, -1.0])):
+        fitter = MirrorFitter(body_model, Camera(intrinsics_from_focal(1400, (960, 540))),
+                              'reflect', normal_prior=normal)
+        assert fitter.warm_up() > 0 and fitter.warmed_up  # fitted: on its pixels
+        assert fitter.previous_state is None and fitter.seq_count == 0
+        assert fitter.seq_betas is None and fitter.seq_plane is None

@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
 
+from mirror_pose_ros.io.observations import decode, encode, Entry
 from mirror_pose_ros.ros import convert
 from mirror_pose_ros.types import BodyParams, Camera, Observation
 
@@ -25,8 +26,52 @@ def test_bad_keypoint_messages_are_refused_with_a_reason():
     with pytest.raises(ValueError, match='NaN'):
         convert.polygon_to_people(convert.people_to_polygon([nan], convert.sec_to_stamp(0)))
     three = convert.people_to_polygon([np.ones((25, 3))] * 3, convert.sec_to_stamp(0))
-    with pytest.raises(ValueError, match='2 people'):
+    with pytest.raises(ValueError, match='75 points: neither one pair'):
         convert.msg_to_observation(three, (10, 10))
+
+
+def _entry(track, kind, seed):
+    rng = np.random.default_rng(seed)
+    kp = np.c_[rng.uniform(0, 600, (25, 2)), rng.uniform(0.2, 1.0, 25)]
+    mirror = np.c_[rng.uniform(0, 600, (25, 2)), rng.uniform(0.2, 1.0, 25)]
+    return Entry(track, kind, kp, mirror if kind == 'pair' else None)
+
+
+def test_several_people_ride_in_51_point_blocks_and_one_pair_keeps_50():
+    stamp = convert.sec_to_stamp(2.5)
+    one = convert.entries_to_msg([_entry(0, 'pair', 0)], stamp)
+    assert len(one.polygon.points) == 50  # what every existing consumer reads
+    entries = [_entry(7, 'pair', 1), _entry(3, 'pair', 2), _entry(9, 'unpaired', 3)]
+    msg = convert.entries_to_msg(entries, stamp)
+    assert len(msg.polygon.points) == 3 * 51
+    back = convert.msg_to_entries(msg, (640, 480))
+    assert [(e.track, e.kind) for e in back] == [(7, 'pair'), (3, 'pair'), (9, 'unpaired')]
+    for a, b in zip(entries, back):
+        assert np.allclose(a.real, b.real, atol=1e-4)
+        assert (a.mirror is None) == (b.mirror is None)
+    # a single-pair consumer takes the pair of the lowest track id
+    obs = convert.msg_to_observation(msg, (640, 480))
+    assert np.allclose(obs.real, entries[1].real, atol=1e-4) and obs.stamp == 2.5
+    # one pair of another track keeps its id (blocks, not the 50-point form)
+    assert len(convert.entries_to_msg([_entry(4, 'pair', 0)], stamp).polygon.points) == 51
+
+
+@pytest.mark.parametrize('edit, match', [
+    (lambda p: p.__setitem__((0, 2), 0.5), 'header z'),
+    (lambda p: p.__setitem__((51, 0), 7.0), 'twice'),
+    (lambda p: p.__setitem__((0, 1), 4.0), 'kind'),
+    (lambda p: p.__setitem__((0, 0), -2.0), 'integers'),
+    (lambda p: p.__setitem__((0, 0), 1.5), 'integers'),
+    (lambda p: p.__setitem__((5, 2), 3.0), 'confidence'),
+])
+def test_malformed_blocks_are_refused_naming_the_field(edit, match):
+    pts = encode([_entry(7, 'pair', 1), _entry(3, 'pair', 2)])
+    edit(pts)
+    with pytest.raises(ValueError, match=match):
+        decode(pts, (640, 480))
+    only_unpaired = convert.entries_to_msg([_entry(2, 'unpaired', 0)], convert.sec_to_stamp(0))
+    with pytest.raises(ValueError, match='no person/reflection pair'):
+        convert.msg_to_observation(only_unpaired, (640, 480))
 
 
 def test_plane_roundtrip_and_camera_info():

@@ -1,0 +1,107 @@
+"""Several people before one mirror, end to end against ground truth: shuffled ID-less
+detections (synth/crowd.py) -> :class:`~mirror_pose_ros.detect.pairing.RoleTracker`
+(frame by frame, causal) -> :class:`~mirror_pose_ros.fitting.scene.SceneFitter` (one
+body per track, one mirror normal) -> pairing accuracy, identity switches, per-person
+MPJPE / PA-MPJPE / N-MPJPE and the mirror normal's error.
+
+A track is scored against the person it was paired with in most of its frames; its frames
+paired with someone else count as wrong pairings (score_pairing) and are scored against
+that frame's truth anyway, so a wrong pairing shows in the MPJPE too.
+"""
+
+import time
+
+import numpy as np
+
+from mirror_pose_ros.body import keypoints as kpfmt
+from mirror_pose_ros.eval import metrics
+from mirror_pose_ros.geometry.intrinsics import normal_from_vp
+from mirror_pose_ros.geometry.vanishing import estimate_vanishing_point, mirror_correspondences
+from mirror_pose_ros.types import Camera, Observation
+
+FLIP25 = kpfmt.FLIP['body25']
+
+
+def scene_normal_prior(crowd, pairings, frames=30):
+    """The mirror normal from the vanishing point of every pair's correspondences in the
+    first ``frames`` frames (what mirror_calibration does live): (3,) or None."""
+    real, mirror = [], []
+    for t, answer in enumerate(pairings[:frames]):
+        for p in answer:
+            real.append(crowd.frames[t][p.real])
+            mirror.append(p.mirror_kp)
+    if not real:
+        return None
+    a, b, w = mirror_correspondences(np.array(real), np.array(mirror), FLIP25)
+    try:
+        v0 = estimate_vanishing_point(a, b, w).v
+    except ValueError:
+        return None
+    return normal_from_vp(v0, crowd.scene.K)
+
+
+def run_crowd(model, crowd, config=None, fps=30.0):
+    """Pair and fit a crowd. Returns (pairings per frame, fits per frame {track:
+    FitResult}, ms per frame, normal prior)."""
+    from mirror_pose_ros.detect.pairing import RoleTracker
+    from mirror_pose_ros.fitting.fitter import load_config, MirrorFitter
+    from mirror_pose_ros.fitting.scene import SceneFitter
+
+    tracker = RoleTracker()
+    pairings = [tracker.update(f) for f in crowd.frames]
+    prior = scene_normal_prior(crowd, pairings)
+    cfg = config or load_config()
+    camera = Camera(crowd.scene.K)
+    scene = SceneFitter(lambda: MirrorFitter(model, camera, 'reflect', normal_prior=prior,
+                                             config=cfg))
+    fits, ms = [], []
+    for t, answer in enumerate(pairings):
+        pairs = {p.real_track: Observation(real=crowd.frames[t][p.real], mirror=p.mirror_kp,
+                                           image_size=crowd.scene.image_size, stamp=t / fps,
+                                           frame=f'{t:06d}') for p in answer}
+        t0 = time.perf_counter()
+        fits.append(scene.fit(pairs, t / fps))
+        ms.append(1000 * (time.perf_counter() - t0))
+    return pairings, fits, ms, prior
+
+
+def score_crowd(crowd, pairings, fits):
+    """Per-person accuracy of the fits: {mpjpe_mm, pa_mpjpe_mm, n_mpjpe_mm (one scale per
+    track), fitted person-frames, normal_err_deg (mean over frames of the scene normal),
+    tracks}."""
+    by_track = {}
+    for t, (answer, fit) in enumerate(zip(pairings, fits)):
+        for p in answer:
+            if p.real_track not in fit:
+                continue
+            person, view = crowd.truth[t][p.real]
+            by_track.setdefault(p.real_track, []).append((t, person, view, fit[p.real_track]))
+    mp, pa, nm, normals = [], [], [], []
+    for items in by_track.values():
+        pred = np.stack([res.keypoints for _, _, _, res in items])
+        gt = np.stack([crowd.kp3d[k, t] for t, k, _, _ in items])
+        mp.append(metrics.mpjpe(pred, gt))
+        pa.append(metrics.pa_mpjpe(pred, gt))
+        nm.append(metrics.n_mpjpe(pred, gt))
+        normals += [metrics.normal_angle_deg(
+            res.extras.get('stream_plane', (res.plane_normal,))[0], crowd.scene.plane_normal)
+            for _, _, _, res in items]
+
+    def cat(v):
+        return float(np.mean(np.concatenate(v))) if v else float('nan')
+    return {'mpjpe_mm': cat(mp), 'pa_mpjpe_mm': cat(pa), 'n_mpjpe_mm': cat(nm),
+            'fitted': int(sum(len(v) for v in by_track.values())),
+            'normal_err_deg': float(np.mean(normals)) if normals else float('nan'),
+            'tracks': len(by_track)}
+
+
+def alone(crowd, person):
+    """The crowd with only ``person``'s detections (their person and reflection, the same
+    noisy keypoints): what fitting them on their own gives, for per-person comparisons."""
+    import dataclasses
+    frames, truth = [], []
+    for dets, tr in zip(crowd.frames, crowd.truth):
+        keep = [i for i, (k, _) in enumerate(tr) if k == person]
+        frames.append([dets[i] for i in keep])
+        truth.append([tr[i] for i in keep])
+    return dataclasses.replace(crowd, frames=frames, truth=truth)

@@ -1,0 +1,112 @@
+"""Several people before one mirror: one :class:`~.fitter.MirrorFitter` per tracked
+person/reflection pair, one camera and one mirror plane shared by all of them.
+
+Each track keeps its own body, beta and warm start. The mirror's normal is the scene's:
+after every frame the tracks' running normals are averaged (weighted by how many frames
+each has fitted and how large its reflection looks) and every track's fit is pulled
+towards that one normal (the fitter's stream-plane term, ``seq_plane``), so more people
+give a better mirror, not several disagreeing ones. The offset stays each track's own:
+one camera cannot see metric scale, and each track's scene is scaled by its own stature
+estimate (a shared offset in metres would contradict the image of every body whose
+stature is off). A track unseen for longer than ``reset_gap_s`` restarts cold when it
+comes back (keeping its beta and the scene's normal); one unseen for longer than
+``forget_s`` is forgotten.
+
+Shapes: an observation holds real (25, 3) and mirror (25, 3) BODY_25 pixels and
+confidence, as for one pair.
+"""
+
+from dataclasses import dataclass
+from typing import Callable, Dict, List, Optional
+
+import numpy as np
+import torch
+
+from mirror_pose_ros.fitting.state import person_scale
+from mirror_pose_ros.types import FitResult, Observation
+
+
+@dataclass
+class Track:
+    """One tracked pair: its fitter, when it was last seen and how many frames it fitted."""
+
+    fitter: object
+    last_seen: float
+    frames: int = 0
+    size: float = 0.0  # summed apparent size (px / 1000) of the reflection, per frame
+
+
+class SceneFitter:
+    """Fit every pair of a frame with a shared mirror plane.
+
+    Args:
+        make_fitter: () -> a new MirrorFitter (camera, normal prior, config of the scene).
+        reset_gap_s: a track unseen this long restarts cold (beta kept).
+        forget_s: a track unseen this long is forgotten.
+    """
+
+    def __init__(self, make_fitter: Callable[[], object], reset_gap_s: float = 1.0,
+                 forget_s: float = 5.0):
+        self.make_fitter = make_fitter
+        self.reset_gap_s, self.forget_s = reset_gap_s, forget_s
+        self.tracks: Dict[int, Track] = {}
+        self.normal: Optional[np.ndarray] = None  # (3,) the mirror's, shared
+
+    def fit(self, pairs: Dict[int, Observation], stamp: float) -> Dict[int, FitResult]:
+        """Fit this frame's pairs {track id: Observation}. Returns {track id: FitResult};
+        a pair that cannot be fitted (too few keypoints) is left out, its warm start
+        reset."""
+        for tid in [t for t, tr in self.tracks.items() if stamp - tr.last_seen > self.forget_s]:
+            del self.tracks[tid]
+        results = {}
+        for tid in sorted(pairs):
+            track = self.tracks.get(tid)
+            if track is None:
+                track = self.tracks[tid] = Track(self.make_fitter(), stamp)
+            elif stamp - track.last_seen > self.reset_gap_s:
+                track.fitter.previous_state = None  # back after a while: cold, same beta
+            track.last_seen = stamp
+            f = track.fitter
+            if self.normal is not None and f.seq_plane is not None:
+                plane = f.seq_plane.clone()
+                plane[:3] = torch.as_tensor(self.normal, dtype=plane.dtype)
+                f.seq_plane = plane
+            try:
+                results[tid] = f.fit_frame(pairs[tid], f.previous_state)
+            except ValueError:
+                f.previous_state = None
+                continue
+            track.frames += 1
+            track.size += person_scale(pairs[tid].mirror)
+        self._share_plane()
+        for tid, res in results.items():
+            if self.normal is not None:
+                own = self.tracks[tid].fitter.seq_plane
+                res.extras['stream_plane'] = (self.normal.copy(), float(own[3]))
+            res.extras['track'] = tid
+        return results
+
+    def _share_plane(self):
+        """The scene's normal: the tracks' running normals, averaged by frames fitted times
+        the square of the reflection's apparent size."""
+        normals, weights = [], []
+        for track in self.tracks.values():
+            p = track.fitter.seq_plane
+            if p is None or not track.frames:
+                continue
+            n = p[:3].detach().double().numpy()
+            normals.append(n / max(np.linalg.norm(n), 1e-12))
+            # a small far reflection says less about the mirror: pixel noise is a larger
+            # fraction of it (weight: frames x mean size squared)
+            weights.append(track.size ** 2 / track.frames)
+        if not normals:
+            return
+        normals = np.array(normals)
+        ref = normals[int(np.argmax(weights))]
+        normals[normals @ ref < 0] *= -1.0  # one orientation
+        mean = (np.array(weights)[:, None] * normals).sum(0)
+        self.normal = mean / np.linalg.norm(mean)
+
+    def tracked(self) -> List[int]:
+        """Ids of the tracks with a fitter, in order."""
+        return sorted(self.tracks)

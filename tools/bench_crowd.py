@@ -1,0 +1,88 @@
+#!/usr/bin/env python3
+"""Several people before one mirror, pairing and fitting (issue 17's bench): per people
+count, pairing accuracy, identity switches per 1,000 person-frames, per-person MPJPE /
+PA-MPJPE / N-MPJPE, the mirror normal's error and ms per frame (all people of a frame).
+
+Synthetic crowds (synth/crowd.py: the bench scene's person plus others on the same floor,
+one crossing, people leaving the view, reflections cut by the image edge; default noise),
+ID-less shuffled detections paired frame by frame (RoleTracker) and fitted by a
+SceneFitter (one body per track, one mirror normal). The 1-person rows are the same
+scenes with only their first person; with --alone, rows "N alone" fit each person of the
+N-person crowds on their own (their detections only): the per-person reference.
+
+    python tools/bench_crowd.py --seeds 0 1 2 3 --people 1 2 3 4 --frames 60
+"""
+
+import argparse
+import json
+import sys
+
+import numpy as np
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    p.add_argument('--seeds', type=int, nargs='+', default=[0, 1, 2, 3])
+    p.add_argument('--people', type=int, nargs='+', default=[1, 2, 3, 4])
+    p.add_argument('--frames', type=int, default=60)
+    p.add_argument('--alone', action='store_true', help='also fit each person of a crowd on '
+                   'their own (rows "N alone"): the per-person reference on the same noise')
+    p.add_argument('--json', help='write the rows here')
+    args = p.parse_args(argv)
+
+    import torch
+
+    from mirror_pose_ros.body.io import load_body_model
+    from mirror_pose_ros.eval.crowd import alone, run_crowd, score_crowd
+    from mirror_pose_ros.synth.crowd import make_crowd, score_pairing
+
+    torch.set_num_threads(1)
+    model = load_body_model()
+    rows = []
+    for people in args.people:
+        for seed in args.seeds:
+            crowd = make_crowd(model, np.random.default_rng(seed), people=people,
+                               frames=args.frames)
+            pairings, fits, ms, _ = run_crowd(model, crowd)
+            answers = [[(q.real, q.mirror, q.real_track) for q in a] for a in pairings]
+            row = {'people': people, 'seed': seed, **score_pairing(crowd, answers),
+                   **score_crowd(crowd, pairings, fits),
+                   'ms_p50': float(np.median(ms[1:])), 'ms_p99': float(np.percentile(ms[1:], 99))}
+            rows.append(row)
+            print(json.dumps({k: round(v, 3) if isinstance(v, float) else v
+                              for k, v in row.items()}), flush=True)
+            if people > 1 and args.alone:  # the same people, each fitted on their own
+                for k in range(people):
+                    solo = alone(crowd, k)
+                    pairings, fits, ms, _ = run_crowd(model, solo)
+                    answers = [[(q.real, q.mirror, q.real_track) for q in a] for a in pairings]
+                    rows.append({'people': f'{people} alone', 'seed': seed, 'person': k,
+                                 **score_pairing(solo, answers),
+                                 **score_crowd(solo, pairings, fits),
+                                 'ms_p50': float(np.median(ms[1:])),
+                                 'ms_p99': float(np.percentile(ms[1:], 99))})
+    print(f'{"people":>8}{"paired":>9}{"switch/1k":>10}{"MPJPE":>8}{"PA":>7}{"N":>7}'
+          f'{"normal":>8}{"ms p50":>8}{"ms p99":>8}')
+    labels = [p for p in args.people] + ([f'{p} alone' for p in args.people if p > 1]
+                                         if args.alone else [])
+    for people in labels:
+        sel = [r for r in rows if r['people'] == people]
+        pairable = sum(r['pairable'] for r in sel)
+        right = sum(r['right'] for r in sel)
+        w = np.array([r['fitted'] for r in sel], float)
+
+        def avg(k, sel=sel, w=w):
+            return float((w * np.array([r[k] for r in sel])).sum() / max(w.sum(), 1))
+        print(f'{str(people):>8}{100 * right / max(pairable, 1):>8.1f}%'
+              f'{1000 * sum(r["id_switches"] for r in sel) / max(right, 1):>10.2f}'
+              f'{avg("mpjpe_mm"):>8.1f}{avg("pa_mpjpe_mm"):>7.1f}{avg("n_mpjpe_mm"):>7.1f}'
+              f'{avg("normal_err_deg"):>8.2f}{np.median([r["ms_p50"] for r in sel]):>8.1f}'
+              f'{max(r["ms_p99"] for r in sel):>8.1f}')
+    if args.json:
+        with open(args.json, 'w') as fh:
+            json.dump(rows, fh, indent=1)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
