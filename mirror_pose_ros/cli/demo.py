@@ -1,6 +1,7 @@
 """`mirror-pose demo`: the live ROS 2 pipeline end to end on a synthetic clip."""
 
 import json
+import sys
 import time
 
 NAME = 'demo'
@@ -28,6 +29,9 @@ def add_arguments(p):
     p.add_argument('--pixels', action='store_true', help='render the clip and stream it as '
                    'a camera (video_publisher, JPEG) through keypoint_detector: pixels end '
                    'to end (use --rate 10 on 2 cores; the render takes ~0.2 s a frame)')
+    p.add_argument('--people', type=int, default=1, help='N > 1: a crowd of N people (2-4) '
+                   'before the mirror, ID-less detections on keypoints, every person paired '
+                   'and fitted (humans/bodies/<id>/... topics); per-body figures')
     p.add_argument('--json', metavar='PATH', help='write the figures as JSON')
 
 
@@ -36,6 +40,23 @@ def run(args):
     from mirror_pose_ros.ros.demo import format_report, run_demo
 
     t0 = time.perf_counter()
+    if args.people < 1 or args.people > 6:
+        print('mirror-pose demo: error: --people must be 1 to 6', file=sys.stderr)
+        return 2
+    if args.people > 1:
+        from mirror_pose_ros.ros.demo_crowd import format_crowd, run_crowd_demo
+        if args.annots or args.pixels:
+            print('mirror-pose demo: error: --people takes neither --annots nor --pixels',
+                  file=sys.stderr)
+            return 2
+        report = run_crowd_demo(args.out, args.people, seed=args.seed, frames=args.frames,
+                                rate=args.rate, log=lambda m: print(m, flush=True))
+        print(format_crowd(report))
+        print(f'demo finished in {time.perf_counter() - t0:.0f} s')
+        if args.json:
+            with open(args.json, 'w') as fh:
+                json.dump(report, fh, indent=2)
+        return 0 if report['frames_out'] else 1
     report = run_demo(args.out, args.annots, seed=args.seed, frames=args.frames,
                       rate=args.rate, log=lambda m: print(m, flush=True),
                       offline=not args.no_offline, refit=not args.no_refit,

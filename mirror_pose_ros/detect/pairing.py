@@ -51,6 +51,48 @@ def keypoint_distance(a, b):
     return min(joints, float(centre + abs(np.log(_height(a) / _height(b)))))
 
 
+def _heights(kp):
+    """:func:`_height` of many: kp (N, K, 3) -> (N,)."""
+    vis = kp[..., 2] > 0
+    big, small = np.where(vis[..., None], kp[..., :2], -np.inf), \
+        np.where(vis[..., None], kp[..., :2], np.inf)
+    ext = np.where((vis.sum(1) > 1)[:, None], big.max(1) - small.min(1), 0.0)  # (N, 2)
+    return np.maximum(ext.max(1), 1.0)
+
+
+def keypoint_distances(a, b):
+    """:func:`keypoint_distance` of every detection in ``a`` (N, K, 3) to every one in
+    ``b`` (M, K, 3), in a few array operations: (N, M)."""
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    if not len(a) or not len(b):
+        return np.zeros((len(a), len(b)))
+    va, vb = a[..., 2] > 0, b[..., 2] > 0                                    # (N, K) (M, K)
+    na, nb = va.sum(1), vb.sum(1)
+    ha, hb = _heights(a), _heights(b)
+    h = np.maximum(ha[:, None], hb[None])                                   # (N, M)
+    mean_a = (a[..., :2] * va[..., None]).sum(1) / np.maximum(na, 1)[:, None]
+    mean_b = (b[..., :2] * vb[..., None]).sum(1) / np.maximum(nb, 1)[:, None]
+    means = np.linalg.norm(mean_a[:, None] - mean_b[None], axis=-1) / h
+    ok = va[:, None] & vb[None]                                             # (N, M, K)
+    d = np.linalg.norm(a[:, None, :, :2] - b[None, :, :, :2], axis=-1)
+    d = np.where(ok, d, np.nan)
+    n_ok = ok.sum(-1)
+    with np.errstate(all='ignore'):
+        joints = np.nanmedian(np.where(n_ok[..., None] > 0, d, 0.0), axis=-1) / h
+
+    def box_centre(kp, vis):
+        lo = np.where(vis[..., None], kp[..., :2], np.inf).min(1)
+        hi = np.where(vis[..., None], kp[..., :2], -np.inf).max(1)
+        return (lo + hi) / 2
+    with np.errstate(all='ignore'):  # (a detection with no joint: inf, masked below)
+        centre = np.linalg.norm(box_centre(a, va)[:, None] - box_centre(b, vb)[None],
+                                axis=-1) / h + np.abs(np.log(ha[:, None] / hb[None]))
+    out = np.minimum(joints, centre)
+    few = (n_ok < 3) | (na < 3)[:, None] | (nb < 3)[None]
+    out = np.where(few, means, out)
+    return np.where((na == 0)[:, None] | (nb == 0)[None], np.inf, out)
+
+
 def frame_v0(people):
     """v0 of one frame with several people: the vanishing point of the candidate pair whose
     correspondence lines meet best. A person and their own reflection meet exactly at v0
@@ -80,12 +122,15 @@ class Associator:
     def __call__(self, people: Sequence[np.ndarray]) -> List[int]:
         """A track id per person of this frame ((25, 3) each)."""
         costs = []
-        for i, kp in enumerate(people):
-            for tid, t in self.tracks.items():
-                pred = t['kp'].copy()
-                pred[:, :2] += t['vel'] * (t['missing'] + 1)
-                cost = keypoint_distance(kp, pred) / (1 + t['missing'])
-                costs.append((cost, i, tid))
+        if len(people) and self.tracks:
+            tids = list(self.tracks)
+            preds = np.stack([self.tracks[t]['kp'] for t in tids]).copy()
+            missing = np.array([self.tracks[t]['missing'] for t in tids], dtype=np.float64)
+            preds[..., :2] += np.stack([self.tracks[t]['vel'] for t in tids]) * \
+                (missing + 1)[:, None, None]
+            dist = keypoint_distances(np.stack(people), preds) / (1 + missing)[None]
+            costs = [(float(dist[i, k]), i, tid) for i in range(len(people))
+                     for k, tid in enumerate(tids)]
         ids, used = [None] * len(people), set()
         for cost, i, tid in sorted(costs):
             if cost > self.max_distance or ids[i] is not None or tid in used:
@@ -144,6 +189,7 @@ class RoleTracker:
         self._corr: List[Tuple[np.ndarray, np.ndarray, np.ndarray]] = []
         self.frames = self._since = 0
         self.unpaired: List[int] = []
+        self.last_ids: List[int] = []  # the last frame's track id of each person
 
     def __call__(self, people, track_ids=None) -> Optional[Pairing]:
         """This frame's pairing with the most evidence, or None; ``track_ids``: one per
@@ -158,6 +204,7 @@ class RoleTracker:
         someone just come in)."""
         people = [np.asarray(p, dtype=np.float64) for p in people]
         ids = list(track_ids) if track_ids is not None else self.associator(people)
+        self.last_ids = ids  # this frame's track id of each person
         self.frames += 1
         here = set(ids)
         for key in list(self.pairs):

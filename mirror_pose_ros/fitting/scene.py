@@ -52,13 +52,23 @@ class SceneFitter:
         self.tracks: Dict[int, Track] = {}
         self.normal: Optional[np.ndarray] = None  # (3,) the mirror's, shared
 
-    def fit(self, pairs: Dict[int, Observation], stamp: float) -> Dict[int, FitResult]:
+    def fit(self, pairs: Dict[int, Observation], stamp: float,
+            fitted: Optional[dict] = None) -> Dict[int, FitResult]:
         """Fit this frame's pairs {track id: Observation}. Returns {track id: FitResult};
         a pair that cannot be fitted (too few keypoints) is left out, its warm start
-        reset."""
+        reset. ``fitted``: {track id: (fitter, Observation)} of tracks the caller fitted
+        with fitters of its own this frame (a live stream's primary track): they share the
+        normal too."""
         for tid in [t for t, tr in self.tracks.items() if stamp - tr.last_seen > self.forget_s]:
             del self.tracks[tid]
         results = {}
+        for tid, (fitter, obs) in (fitted or {}).items():
+            track = self.tracks.get(tid)
+            if track is None or track.fitter is not fitter:
+                track = self.tracks[tid] = Track(fitter, stamp)
+            track.last_seen = stamp
+            track.frames += 1
+            track.size += person_scale(obs.mirror)
         for tid in sorted(pairs):
             track = self.tracks.get(tid)
             if track is None:
@@ -67,10 +77,6 @@ class SceneFitter:
                 track.fitter.previous_state = None  # back after a while: cold, same beta
             track.last_seen = stamp
             f = track.fitter
-            if self.normal is not None and f.seq_plane is not None:
-                plane = f.seq_plane.clone()
-                plane[:3] = torch.as_tensor(self.normal, dtype=plane.dtype)
-                f.seq_plane = plane
             try:
                 results[tid] = f.fit_frame(pairs[tid], f.previous_state)
             except ValueError:
@@ -79,6 +85,12 @@ class SceneFitter:
             track.frames += 1
             track.size += person_scale(pairs[tid].mirror)
         self._share_plane()
+        for track in self.tracks.values():  # every track's next fit pulled to the normal
+            f = track.fitter
+            if self.normal is not None and f.seq_plane is not None:
+                plane = f.seq_plane.clone()
+                plane[:3] = torch.as_tensor(self.normal, dtype=plane.dtype)
+                f.seq_plane = plane
         for tid, res in results.items():
             if self.normal is not None:
                 own = self.tracks[tid].fitter.seq_plane

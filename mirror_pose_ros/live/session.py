@@ -19,6 +19,7 @@ import numpy as np
 
 from mirror_pose_ros.fitting.fitter import MirrorFitter
 from mirror_pose_ros.fitting.stages import load_config
+from mirror_pose_ros.io.observations import Entry
 from mirror_pose_ros.live.timing import CalibrationSchedule, StreamTiming
 from mirror_pose_ros.types import Camera, FitResult, Observation
 from mirror_pose_ros.validation import check_keypoints
@@ -66,7 +67,8 @@ class SessionParams:
 class Event:
     """One answer of the session.
 
-    kind: ``fitted`` (``result`` set), ``queued`` (held until a camera arrives), ``warn``
+    kind: ``fitted`` (``result`` set; the primary track's), ``fitted_body`` (another
+    tracked person's fit, ``values['track']``), ``queued`` (held until a camera arrives), ``warn``
     (an input refused, a frame skipped or not fitted, a shape pass that failed) or ``info``
     (log only). ``counted``: a warn that drops a frame. ``throttle``: log it at most once a
     second (stale frames).
@@ -105,6 +107,8 @@ class LiveSession:
         self.waiting = []         # (people, stamp, received, tag, frame) before a camera
         self.flush_at = None      # when the held ones are fitted without a plane
         self.worker, self.shape = worker, None
+        self.primary = self.primary_seen = None  # the track the stream's fitter follows
+        self.scene = None         # the other tracks' fitters (several people)
         self.startup = []         # events of the constructor (for the caller's log)
         if p.shape == 'worker' and p.method == 'reflect' and worker is not None:
             from mirror_pose_ros.fitting.shape_worker import LiveShape
@@ -139,6 +143,8 @@ class LiveSession:
             if self.fitter is None:
                 return []
             self.fitter.normal_prior = value  # a new prior; the warm start stays
+            for track in (self.scene.tracks.values() if self.scene else ()):
+                track.fitter.normal_prior = value
             return self._flush_waiting(now) if self.waiting else []
         camera, size = value
         if self.camera is not None and self.size == size:
@@ -149,11 +155,14 @@ class LiveSession:
             self.camera = camera
             if not big:  # a refined focal: keep the stream
                 self.fitter.set_camera(camera)
+                for track in (self.scene.tracks.values() if self.scene else ()):
+                    track.fitter.set_camera(camera)
                 return []
         self.camera, self.size = camera, size
         return self._new_fitter(now)
 
     def _new_fitter(self, now):
+        self.scene = None  # (the other tracks' fitters: remade with the new camera)
         config = load_config()
         window = config.get('shape_window') or {}
         if self.p.shape == 'per_frame':
@@ -195,8 +204,12 @@ class LiveSession:
     # ------------------------------------------------------------------ observations
     def on_observation(self, people, stamp: float, received: float, now: float, tag=None,
                        frame: str = '') -> List[Event]:
-        """One paired observation: ``people`` [real (25, 3), reflection (25, 3)] pixels and
-        confidence (checked against the image size here)."""
+        """One observation: ``people`` [real (25, 3), reflection (25, 3)] pixels and
+        confidence (checked against the image size here), or the tracked entries of several
+        people (:class:`~mirror_pose_ros.io.observations.Entry`). The pair of the primary
+        track goes through the stream's fitter (``fitted`` events, as with one pair); the
+        other pairs are fitted by per-track fitters sharing the mirror normal
+        (``fitted_body`` events)."""
         if self.fitter is None:
             if len(self.waiting) < self.p.max_waiting:
                 self.waiting.append((people, stamp, received, tag, frame))
@@ -208,7 +221,7 @@ class LiveSession:
 
     def _observe(self, people, stamp, received, now, tag, frame):
         try:
-            obs = self._observation(people, stamp, frame)
+            obs, primary, others, unpaired = self._observation(people, stamp, frame)
         except ValueError as exc:
             return [self._warn(tag, f'observation dropped: {exc}')]
         verdict = self.timing.admit(stamp, received, now)
@@ -226,26 +239,89 @@ class LiveSession:
             events += self._shape_event(tag, self.shape.observe(self.fitter, obs))
         if verdict.stale:
             return events + [self._warn(tag, verdict.reason, throttle=True)]
+        fitter = self.fitter if primary == self.primary else None
+        res = None
+        if fitter is None:  # the primary track is briefly gone: the others only
+            return events + self._fit_others(primary, None, {primary: obs, **others},
+                                             stamp, tag, unpaired)
         try:
-            res = self.fitter.fit_frame(obs, self.fitter.previous_state)
+            res = fitter.fit_frame(obs, fitter.previous_state)
         except ValueError as exc:
-            self.fitter.previous_state = None
-            return events + [self._warn(tag, f'frame not fitted: {exc}')]
+            fitter.previous_state = None
+            return events + [self._warn(tag, f'frame not fitted: {exc}')] + \
+                self._fit_others(primary, None, others, stamp, tag, unpaired)
         self.frames += 1
+        res.extras['track'] = primary
         shape, stature = self.fitter.shape_status()
-        return events + [Event('fitted', 'fitted', tag, self._counts(
-            shape=shape, stature_m=f'{stature:.3f}',
-            residual_px_real=f'{res.reproj_px_real:.2f}',
-            residual_px_mirror=f'{res.reproj_px_mirror or 0:.2f}',
-            iterations=res.iterations, fit_ms=f'{res.time_ms:.1f}'), result=res)]
+        values = self._counts(shape=shape, stature_m=f'{stature:.3f}',
+                              residual_px_real=f'{res.reproj_px_real:.2f}',
+                              residual_px_mirror=f'{res.reproj_px_mirror or 0:.2f}',
+                              iterations=res.iterations, fit_ms=f'{res.time_ms:.1f}')
+        if others or unpaired or self.scene is not None:
+            values.update(track=primary, bodies=1 + len(others), unpaired=unpaired)
+        return events + [Event('fitted', 'fitted', tag, values, result=res)] + \
+            self._fit_others(primary, obs, others, stamp, tag, unpaired)
 
     def _observation(self, people, stamp, frame):
-        if len(people) != 2:
+        """(the primary pair's Observation, its track id, the other pairs {track:
+        Observation}, unpaired count) of an observation's people or entries."""
+        if people and isinstance(people[0], Entry):
+            entries = people
+        elif len(people) != 2:
             raise ValueError(f'an observation holds 2 people (real, reflection), got '
                              f'{len(people)}')
-        real, mirror = (check_keypoints(kp, self.size) for kp in people)
-        return Observation(real=real, mirror=mirror, image_size=self.size, stamp=stamp,
-                           frame=frame)
+        else:
+            entries = [Entry(0, 'pair', people[0], people[1])]
+        pairs = {e.track: Observation(real=check_keypoints(e.real, self.size),
+                                      mirror=check_keypoints(e.mirror, self.size),
+                                      image_size=self.size, stamp=stamp, frame=frame)
+                 for e in entries if e.kind == 'pair'}
+        if not pairs:
+            raise ValueError('no person/reflection pair in it')
+        unpaired = sum(e.kind == 'unpaired' for e in entries)
+        primary = self._primary_track(pairs, stamp)
+        others = {t: o for t, o in pairs.items() if t != primary}
+        return pairs[primary], primary, others, unpaired
+
+    def _primary_track(self, pairs, stamp):
+        """The track the stream's fitter follows: the same one while it is seen; once it
+        has been gone for reset_gap_s, the lowest track id here (the stream restarts)."""
+        if self.primary in pairs:
+            self.primary_seen = stamp
+            return self.primary
+        if self.primary is None or stamp - self.primary_seen > self.p.reset_gap_s:
+            if self.primary is not None and self.fitter is not None:
+                self.fitter.reset()  # someone else now: their own stream
+                if self.shape is not None:
+                    self.shape.reset()
+            self.primary, self.primary_seen = min(pairs), stamp
+            return self.primary
+        return min(pairs)  # (the primary is briefly gone: this frame's lowest id)
+
+    def _fit_others(self, primary, obs, others, stamp, tag, unpaired):
+        """The other pairs of the frame (one fitter each, the mirror normal shared with
+        the primary's): ``fitted_body`` events."""
+        if self.scene is None:
+            if not others:
+                return []
+            from mirror_pose_ros.fitting.scene import SceneFitter
+            self.scene = SceneFitter(self._body_fitter, self.p.reset_gap_s)
+        fitted = {} if obs is None or primary != self.primary else \
+            {primary: (self.fitter, obs)}
+        results = self.scene.fit(others, stamp, fitted)
+        return [Event('fitted_body', 'fitted', tag, {
+            'track': tid, 'residual_px_real': f'{res.reproj_px_real:.2f}',
+            'fit_ms': f'{res.time_ms:.1f}', 'bodies': len(results) + len(fitted),
+            'unpaired': unpaired}, result=res) for tid, res in sorted(results.items())]
+
+    def _body_fitter(self):
+        """A fitter for another tracked person: the stream's camera and normal prior, its
+        beta from its shape windows, locked after shape_frames frames."""
+        config = load_config()
+        window = config.get('shape_window') or {}
+        config['shape_window'] = {**window, 'lock_after': self.p.shape_frames}
+        return MirrorFitter(self.model, self.camera, self.p.method, normal_prior=self.normal,
+                            height=self.p.height or None, config=config)
 
     def _shape_event(self, tag, event):
         if event is None:

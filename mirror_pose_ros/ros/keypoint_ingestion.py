@@ -9,6 +9,7 @@ from mirror_pose_ros.body.keypoints import coco17_to_body25
 from mirror_pose_ros.detect.pairing import RoleTracker
 from mirror_pose_ros.geometry.calibration import pairs_from_frames
 from mirror_pose_ros.io.annotations import read_folder
+from mirror_pose_ros.io.observations import Entry
 from mirror_pose_ros.live.timing import StreamTiming
 from mirror_pose_ros.ros import common, convert
 
@@ -35,6 +36,9 @@ class KeypointIngestion(Node):
                            common.positive),
             'max_ahead_s': (5.0, 'keypoints stamped more than this ahead of the clock are '
                             'refused', common.positive),
+            'multi_person': (True, 'topic source: publish every person/reflection pair and '
+                             'everyone unpaired, with track ids (msg_docs/observation.md); '
+                             'off: the best pair only, as 50 points', None),
         })
         self.pub = self.create_publisher(PolygonStamped, 'observation', common.STREAM)
         self.diag = self.create_publisher(common.DiagnosticArray, 'diagnostics', 10)
@@ -42,6 +46,7 @@ class KeypointIngestion(Node):
         self.roles = RoleTracker()
         self.dropped = 0
         self.published = 0
+        self.unpaired = 0  # people published unpaired (multi_person)
         # Order only (no stale skipping here): refuses stamps far ahead of the clock and
         # starts a new timeline after a few stamps before the latest.
         self.timing = StreamTiming(reset_gap_s=float('inf'), skip_stale=False,
@@ -112,12 +117,23 @@ class KeypointIngestion(Node):
         if len(people) < 2:
             return self._drop(msg, f'{len(people)} person(s) with keypoints: need the person '
                               'and the reflection')
+        frame_id = msg.header.frame_id or self.p['frame_id']
+        if self.p['multi_person']:
+            pairs = self.roles.update(people)
+            if not pairs:
+                return self._drop(msg, 'no person/reflection pair found')
+            ids = self.roles.last_ids
+            entries = [Entry(p.real_track, 'pair', people[p.real], p.mirror_kp) for p in pairs]
+            entries += [Entry(ids[i], 'unpaired', people[i], None) for i in self.roles.unpaired]
+            self.unpaired += len(self.roles.unpaired)
+            self.pub.publish(convert.entries_to_msg(entries, msg.header.stamp, frame_id))
+            self.published += 1
+            return
         pair = self.roles(people)
         if pair is None:
             return self._drop(msg, 'no person/reflection pair found')
         real, mirror = people[pair.real], pair.mirror_kp
-        self.pub.publish(convert.people_to_polygon([real, mirror], msg.header.stamp,
-                                                   msg.header.frame_id or self.p['frame_id']))
+        self.pub.publish(convert.people_to_polygon([real, mirror], msg.header.stamp, frame_id))
         self.published += 1
 
     def _report(self):
@@ -125,7 +141,7 @@ class KeypointIngestion(Node):
         self.diag.publish(common.diagnostic(
             self, self.get_clock().now().to_msg(), common.OK, 'ingesting',
             {'published': self.published, 'dropped': self.dropped,
-             'subscribers': self.pub.get_subscription_count()}))
+             'unpaired': self.unpaired, 'subscribers': self.pub.get_subscription_count()}))
 
     def _drop(self, msg, reason):
         self.dropped += 1

@@ -10,6 +10,7 @@ from geometry_msgs.msg import PolygonStamped, PoseArray, PoseStamped
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, JointState
+from std_msgs.msg import Header
 from visualization_msgs.msg import MarkerArray
 
 from mirror_pose_ros.body.io import load_body_model
@@ -75,6 +76,7 @@ class PoseFitting(Node):
                 error = exc
         model = load_body_model(self.p['model'] or None)
         self.session = LiveSession(model, params, worker=worker, worker_error=error)
+        self.bodies = {}  # track -> its humans/bodies/<id>/ publishers
         self._handle(self.session.startup)
         self.mesh = markers.MeshMarker(model, self.p['mesh_faces'])
         self.pub = {
@@ -85,6 +87,10 @@ class PoseFitting(Node):
             'markers': self.create_publisher(MarkerArray, 'fit/markers', common.STREAM),
             'plane': self.create_publisher(PoseStamped, 'fit/mirror_plane', common.KEPT),
             'diag': self.create_publisher(common.DiagnosticArray, 'diagnostics', 10),
+            # REP-155's /humans/bodies/tracked (hri_msgs/IdsList: header, string[] ids) in a
+            # stock type: a JointState of names only
+            'tracked': self.create_publisher(JointState, 'humans/bodies/tracked',
+                                             common.KEPT),
         }
         self.create_subscription(CameraInfo, 'camera_info', self.on_camera, common.LATCHED)
         self.create_subscription(PoseStamped, 'mirror/plane', self.on_plane, common.LATCHED)
@@ -135,7 +141,7 @@ class PoseFitting(Node):
         t0 = time.perf_counter()
         now = self._now()
         try:
-            people = convert.polygon_to_people(msg)
+            people = convert.msg_to_entries(msg)  # one pair, or several people
         except ValueError as exc:
             events = [self.session.refuse(msg.header.stamp, f'observation dropped: {exc}',
                                           counted=True)]
@@ -149,12 +155,18 @@ class PoseFitting(Node):
     def _handle(self, events, t0=None):
         """Publish the session's answers: fits, diagnostics, log lines. ``t0``: when the
         callback started (perf_counter), for ``callback_ms``."""
+        bodies = []
         for ev in events:
             if ev.kind == 'info':
                 self.get_logger().info(ev.message)
                 continue
             level = common.OK
             values = dict(ev.values)
+            if 'track' in values and ev.kind in ('fitted', 'fitted_body'):
+                self._publish_body(values['track'], ev.tag, ev.result)
+                bodies.append(values['track'])
+            if ev.kind == 'fitted_body':
+                continue  # (its figures ride on the frame's diagnostics below)
             if ev.kind == 'fitted':
                 self._publish(ev.tag, ev.result)
                 values['latency_ms'] = \
@@ -170,10 +182,33 @@ class PoseFitting(Node):
             stamp = ev.tag if ev.tag is not None else self.get_clock().now().to_msg()
             self.pub['diag'].publish(common.diagnostic(self, stamp, level, ev.message,
                                                        values))
+        if bodies:  # REP-155's tracked-ids list, after every body of the frame
+            tag = next(ev.tag for ev in events if ev.kind in ('fitted', 'fitted_body'))
+            self.pub['tracked'].publish(JointState(
+                header=Header(stamp=tag, frame_id=self.p['frame_id']),
+                name=[body_id(t) for t in sorted(bodies)]))
 
     def close(self):
         """Stop the session (its shape worker)."""
         self.session.close()
+
+    def _publish_body(self, track, stamp, res):
+        """One tracked body's topics, REP-155 style (msg_docs/humans_bodies.md)."""
+        pubs = self.bodies.get(track)
+        if pubs is None:
+            base = f'humans/bodies/{body_id(track)}'
+            pubs = self.bodies[track] = {
+                'joint_states': self.create_publisher(JointState, f'{base}/joint_states',
+                                                      common.KEPT),
+                'joints3d': self.create_publisher(PoseArray, f'{base}/joints3d', common.KEPT),
+                'reflection': self.create_publisher(PoseArray, f'{base}/reflection/joints3d',
+                                                    common.KEPT)}
+        fid = self.p['frame_id']
+        pubs['joint_states'].publish(convert.smpl_to_msg(res.real, res.mirror, stamp, fid))
+        pubs['joints3d'].publish(convert.points_to_pose_array(res.keypoints, stamp, fid))
+        if res.mirror_keypoints is not None:
+            pubs['reflection'].publish(convert.points_to_pose_array(res.mirror_keypoints,
+                                                                    stamp, fid))
 
     def _publish(self, stamp, res):
         fid = self.p['frame_id']
@@ -192,6 +227,11 @@ class PoseFitting(Node):
             self.pub['markers'].publish(self.mesh.serialize(2, res.real, markers.REAL,
                                                             stamp, fid))
         self.pub['markers'].publish(markers.markers_of(res, stamp, fid))
+
+
+def body_id(track):
+    """The REP-155 body id of a track: ``b<track>``."""
+    return f'b{int(track)}'
 
 
 def main(args=None):

@@ -93,3 +93,24 @@ def test_two_people_crossing(base):
     right, wrong, _ = _run(frames, [(0, 0), (0, 1), (1, 0), (1, 1)], rng)
     assert wrong == 0
     assert right >= 0.9 * 2 * base.frames
+
+
+def test_batched_distances_equal_the_pairwise_ones():
+    """The associator's cost matrix in one go: the same numbers as keypoint_distance pair by
+    pair, with missing joints, detections of fewer than 3 joints and of none."""
+    from mirror_pose_ros.detect.pairing import keypoint_distance, keypoint_distances
+    rng = np.random.default_rng(0)
+    a = np.c_[rng.uniform(0, 500, (150, 2)), rng.uniform(0, 1, 150)].reshape(6, 25, 3)
+    b = np.c_[rng.uniform(0, 500, (125, 2)), rng.uniform(0, 1, 125)].reshape(5, 25, 3)
+    a[a[..., 2] < 0.4] = 0
+    b[b[..., 2] < 0.3] = 0
+    a[1, :, 2] = 0          # nothing seen
+    a[2, 3:, 2] = 0         # three joints
+    b[0, 2:, 2] = 0         # two joints
+    b[4] = a[5] + np.r_[3.0, 4.0, 0.0]  # the same person, moved 5 px
+    got = keypoint_distances(a, b)
+    want = np.array([[keypoint_distance(x, y) for y in b] for x in a])
+    assert np.array_equal(np.isinf(got), np.isinf(want)) and np.isinf(want[1]).all()
+    fin = np.isfinite(want)
+    assert np.allclose(got[fin], want[fin], rtol=1e-12, atol=1e-12)
+    assert got[5, 4] < 0.05

@@ -1,0 +1,101 @@
+"""Several people in a live session and in the scene fitter: every pair fitted under its
+own track, the mirror normal shared, tracks that leave and come back, one-pair streams
+unchanged."""
+
+import numpy as np
+import pytest
+
+from mirror_pose_ros.detect.pairing import RoleTracker
+from mirror_pose_ros.eval import metrics
+from mirror_pose_ros.eval.crowd import run_crowd, score_crowd
+from mirror_pose_ros.fitting.fitter import MirrorFitter
+from mirror_pose_ros.fitting.scene import SceneFitter
+from mirror_pose_ros.io.observations import Entry
+from mirror_pose_ros.live.session import LiveSession, SessionParams
+from mirror_pose_ros.synth.crowd import make_crowd, score_pairing
+from mirror_pose_ros.types import Camera, Observation
+
+
+@pytest.fixture(scope='module')
+def crowd(body_model):
+    return make_crowd(body_model, np.random.default_rng(1), people=3, frames=40)
+
+
+def _entries(tracker, dets):
+    pairs = tracker.update(dets)
+    return [Entry(p.real_track, 'pair', dets[p.real], p.mirror_kp) for p in pairs] + \
+        [Entry(tracker.last_ids[i], 'unpaired', dets[i], None) for i in tracker.unpaired]
+
+
+def test_a_session_fits_every_pair_under_its_track(body_model, crowd):
+    session = LiveSession(body_model, SessionParams(shape='windows', skip_stale=False))
+    session.on_camera(Camera(crowd.scene.K), crowd.scene.image_size, 0.0, 0.0)
+    tracker = RoleTracker()
+    per_frame = []
+    for t, dets in enumerate(crowd.frames):
+        entries = _entries(tracker, dets)
+        if not any(e.kind == 'pair' for e in entries):
+            continue
+        events = session.on_observation(entries, t / 30, t / 30, t / 30, tag=t)
+        fits = [e for e in events if e.kind in ('fitted', 'fitted_body')]
+        per_frame.append(sorted(e.values['track'] for e in fits))
+        assert sum(e.kind == 'fitted' for e in events) <= 1  # the primary track's only
+    # three tracks, each fitted in (almost) every frame from the fifth on
+    tracks = {t for frame in per_frame for t in frame}
+    assert len(tracks) == 3
+    assert sum(len(f) == 3 for f in per_frame[4:]) >= 0.9 * len(per_frame[4:])
+    # one mirror: every track's fit pulled to the scene's normal, near the true one
+    assert session.scene is not None and session.scene.normal is not None
+    assert metrics.normal_angle_deg(session.scene.normal, crowd.scene.plane_normal) < 1.0
+
+
+def test_a_one_pair_stream_is_unchanged(body_model, crowd):
+    """Two arrays (the 50-point observation): 'fitted' events without track values, no
+    scene, as before several people."""
+    session = LiveSession(body_model, SessionParams(shape='windows', skip_stale=False))
+    session.on_camera(Camera(crowd.scene.K), crowd.scene.image_size, 0.0, 0.0)
+    s = crowd.scene
+    for t in range(5):
+        events = session.on_observation([s.kp2d[t], s.mirror_kp2d[t]], t / 30, t / 30, t / 30)
+        fitted = [e for e in events if e.kind == 'fitted']
+        assert len(fitted) == 1 and 'track' not in fitted[0].values
+    assert session.scene is None
+
+
+def test_a_track_that_leaves_and_comes_back_keeps_its_beta(body_model, crowd):
+    s = crowd.scene
+    made = []
+
+    def make():
+        made.append(MirrorFitter(body_model, Camera(s.K), 'reflect',
+                                 normal_prior=s.plane_normal))
+        return made[-1]
+    scene = SceneFitter(make, reset_gap_s=0.5, forget_s=3.0)
+
+    def obs(t):
+        return Observation(real=s.kp2d[t], mirror=s.mirror_kp2d[t], image_size=s.image_size,
+                           stamp=t / 30, frame=f'{t:06d}')
+    for t in range(10):
+        scene.fit({4: obs(t)}, t / 30)
+    fitter = scene.tracks[4].fitter
+    betas = fitter.seq_betas.clone()
+    assert fitter.previous_state is not None
+    res = scene.fit({4: obs(10)}, 10 / 30 + 1.0)  # back after 1 s (> reset_gap_s)
+    assert len(made) == 1 and scene.tracks[4].fitter is fitter  # the same track, same fitter
+    assert res[4].iterations > 0 and fitter.seq_betas is not None
+    assert float((fitter.seq_betas - betas).abs().max()) < 0.5  # its beta, not a new one
+    scene.fit({5: obs(11)}, 10 / 30 + 5.0)  # 4 unseen for 4 s (> forget_s): forgotten
+    assert scene.tracked() == [5] and len(made) == 2
+
+
+def test_the_crowd_pipeline_pairs_and_fits_every_person(body_model, crowd):
+    """ID-less shuffled detections -> pairs -> one fitter per track: at least 97% of the
+    person-frames paired right, no identity switch, every person fitted within 80 mm."""
+    pairings, fits, ms, prior = run_crowd(body_model, crowd)
+    answers = [[(q.real, q.mirror, q.real_track) for q in a] for a in pairings]
+    pairing = score_pairing(crowd, answers)
+    assert pairing['accuracy'] >= 0.97 and pairing['id_switches'] == 0
+    score = score_crowd(crowd, pairings, fits)
+    assert score['tracks'] == 3 and score['fitted'] >= 0.9 * pairing['pairable']
+    assert score['mpjpe_mm'] < 80.0 and score['pa_mpjpe_mm'] < 40.0
+    assert score['normal_err_deg'] < 1.0

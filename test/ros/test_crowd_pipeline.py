@@ -1,0 +1,25 @@
+"""Several people through the nodes as separate processes (DDS on loopback): ID-less
+keypoints of 3 people -> ingestion pairs them with their reflections -> the fitting node
+fits each tracked pair and publishes humans/bodies/<id>/... and humans/bodies/tracked."""
+
+import pytest
+
+from mirror_pose_ros.ros.demo_crowd import run_crowd_demo
+
+pytestmark = pytest.mark.ros
+
+
+def test_three_people_each_fitted_under_their_own_body_id(tmp_path):
+    # 10 fps: every frame fitted on a loaded machine (rates: mirror-pose demo --people 3)
+    report = run_crowd_demo(tmp_path, people=3, seed=1, frames=40, rate=10.0,
+                            log=lambda m: None)
+    assert report['frames_in'] == 40
+    assert report['frames_out_steady'] >= report['frames_steady'] - 1
+    bodies = report['bodies']
+    assert len(bodies) == 3 and all(name.startswith('b') for name in bodies)
+    assert sorted(b['person'] for b in bodies.values()) == [0, 1, 2]  # one each
+    for b in bodies.values():
+        # (MPJPE carries each track's stature guess; the live path's ran 28-100 mm on this
+        # clip depending on which frames the stream skipped; PA-MPJPE 12-36 mm)
+        assert b['frames'] >= 35 and b['mpjpe_mm'] < 150.0 and b['pa_mpjpe_mm'] < 45.0
+    assert (tmp_path / 'capture.mcap').stat().st_size > 0
