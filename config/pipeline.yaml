@@ -27,6 +27,7 @@ keypoint_ingestion:
     min_confidence: 0.1
     frame_id: camera_optical
     wait_for_subscribers: 0
+    multi_person: true       # every pair with track ids (false: the best pair, 50 points)
 mirror_calibration:
   ros__parameters:
     image_width: 1920

@@ -232,7 +232,50 @@ def fit_folder(input_dir, out_dir, model, opts: FitOptions, progress: bool = Tru
         summary['focal_info'] = cal.focal_info
         summary['scene_lines'] = cal.scene_lines
         _write_run_files(out, summary, camera, size, fitter, cal, normal_prior)
+    slots = slot_pairs(kept) if not opts.independent else {}
+    if slots:  # several people: each further pair fitted as its own sequence
+        summary['bodies'] = {'0': len(per_frame), **{
+            str(k): _fit_slot(out, model, camera, normal_prior, opts, k, pairs, size)
+            for k, pairs in sorted(slots.items())}}
+        _write_run_files(out, summary, camera, size, fitter, cal, normal_prior)
     return summary
+
+
+def slot_pairs(frames):
+    """The further pairs of a several-people folder ({slot k >= 1: [(frame, real (25, 3),
+    mirror (25, 3))]}: personIDs 2k and 2k + 1, detect/run.py's PairSlots)."""
+    slots = {}
+    for fr in frames:
+        by_id = {p.person_id: p.keypoints for p in fr.people if p.person_id is not None}
+        for pid in by_id:
+            if 2 <= pid < 100 and pid % 2 == 0 and pid + 1 in by_id:
+                slots.setdefault(pid // 2, []).append((fr.name, by_id[pid], by_id[pid + 1]))
+    return slots
+
+
+def _fit_slot(out, model, camera, normal_prior, opts, slot, pairs, size):
+    """Fit one further pair's frames as a sequence (its own beta, the clip's camera and
+    mirror normal) and add it to their smpl/ and keypoints3d/ files as ids 2k and 2k + 1.
+    Returns the frames fitted."""
+    from mirror_pose_ros.io.results import add_frame_results
+    fitter = MirrorFitter(model, camera, MODES[opts.mode], normal_prior=normal_prior,
+                          height=opts.height)
+    obs = [Observation(real=real, mirror=mirror, image_size=size, frame=name)
+           for name, real, mirror in pairs]
+    results = fitter.fit_sequence(obs, backward=False if opts.forward_only else None,
+                                  workers=opts.workers)
+    done = 0
+    for o, res in zip(obs, results):
+        if res is None:
+            continue
+        with torch.no_grad():
+            root = model(betas=torch.as_tensor(res.real.betas, dtype=torch.float32)[None]) \
+                .rest_root[0].numpy().astype(np.float64)
+        add_frame_results(out, o.frame, res, root, 2 * slot)
+        done += 1
+    LOG.info('pair %d (ids %d, %d): %d of %d frames fitted', slot, 2 * slot, 2 * slot + 1,
+             done, len(obs))
+    return done
 
 
 class _Steps:

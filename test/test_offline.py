@@ -375,3 +375,41 @@ def test_two_workers_give_the_files_of_one(body_model, clip, run, tmp_path):
     for sub in ('smpl', 'keypoints3d'):
         for path in sorted((out_ref / sub).glob('*.json')):
             assert json.load(open(out / sub / path.name)) == json.load(open(path)), path.name
+
+
+def test_several_people_each_pair_fitted_under_its_own_ids(body_model, tmp_path):
+    """A crowd's detections paired and slotted as `mirror-pose detect` writes them (pair k:
+    personIDs 2k and 2k + 1), then `fit`: each pair fitted as its own sequence, the files
+    holding one id per person and per reflection, each id following one person."""
+    from mirror_pose_ros.detect.pairing import RoleTracker
+    from mirror_pose_ros.detect.run import PairSlots
+    from mirror_pose_ros.io.annotations import write_easymocap_frame
+    from mirror_pose_ros.synth.crowd import make_crowd
+    crowd = make_crowd(body_model, np.random.default_rng(2), people=3, frames=24)
+    tracker, slots = RoleTracker(), PairSlots()
+    annots = tmp_path / 'annots'
+    truth = {}
+    for t, dets in enumerate(crowd.frames):
+        people = []
+        for slot, pair in slots.assign(tracker.update(dets)):
+            people += [(2 * slot, dets[pair.real]), (2 * slot + 1, pair.mirror_kp)]
+            truth.setdefault(slot, []).append((t, crowd.truth[t][pair.real][0]))
+        write_easymocap_frame(annots / f'{t:06d}.json', f'{t:06d}', crowd.scene.image_size,
+                              people, K=crowd.scene.K)
+    assert len(truth) == 3
+    out = tmp_path / 'run'
+    summary = fit_folder(annots, out, body_model, FitOptions(K=crowd.scene.K),
+                         progress=False)
+    assert set(summary['bodies']) == {'0', '1', '2'}
+    for slot, seen in truth.items():
+        person = np.bincount([k for _, k in seen]).argmax()
+        assert sum(k == person for _, k in seen) >= 0.95 * len(seen)  # one person a slot
+        pred, gt = [], []
+        for t, _ in seen:
+            entries = {e['id']: e for e in json.load(open(out / 'keypoints3d' / f'{t:06d}.json'))}
+            assert 2 * slot in entries and 2 * slot + 1 in entries
+            pred.append(np.array(entries[2 * slot]['keypoints3d'])[:, :3])
+            gt.append(crowd.kp3d[person, t])
+        assert metrics.pa_mpjpe(np.stack(pred), np.stack(gt)).mean() < 40.0
+    smpl = json.load(open(out / 'smpl' / '000012.json'))
+    assert sorted(e['id'] for e in smpl) == [0, 1, 2, 3, 4, 5]

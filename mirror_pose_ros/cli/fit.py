@@ -127,6 +127,10 @@ def run(args):
           f'{focal} ({summary["focal_source"]}'
           f'{focal_uncertainty(summary.get("focal_info"), width)}'
           f'); wrote {args.out}')
+    if summary.get('bodies'):
+        print('several people: ' + ', '.join(
+            f'pair {k} (ids {2 * int(k)}, {2 * int(k) + 1}) {n} frames'
+            for k, n in summary['bodies'].items()))
     for s in summary['skipped'][:10]:
         print(f'  skipped {s["frame"]}: {s["reason"]}')
-    return 0 if summary['frames_fitted'] else 1
+    return 0 if summary['frames_fitted'] or summary.get('bodies') else 1

@@ -1,10 +1,12 @@
 """A clip (video or image folder) -> EasyMocap annotation JSONs with roles.
 
 ``annots/NNNNNN.json`` per frame: personID 0 the person, 1 the reflection (its keypoints as
-the detector labels a reflection, what the fitter takes), and people not in the pair as
-100 + their track id; ``detect_summary.json`` beside it, and ``scene.png``: a paired frame
-from the middle of the clip, whose lines ``fit`` uses for the focal length. Frames are
-written as they are done (atomic), so an interrupted run keeps what it did.
+the detector labels a reflection, what the fitter takes); with several people each further
+pair in a slot k of its own, 2k the person and 2k + 1 the reflection
+(:class:`PairSlots`); people in no pair as 100 + their track id; ``detect_summary.json``
+beside it, and ``scene.png``: a paired frame from the middle of the clip, whose lines
+``fit`` uses for the focal length. Frames are written as they are done (atomic), so an
+interrupted run keeps what it did.
 """
 
 import json
@@ -18,6 +20,32 @@ from mirror_pose_ros.detect.source import FrameSource
 from mirror_pose_ros.io.annotations import atomic_write_json, write_easymocap_frame
 
 UNPAIRED_ID = 100
+
+
+class PairSlots:
+    """Pair slots for the annotation ids (slot k: personID 2k the person, 2k + 1 the
+    reflection): a pair keeps its slot while it is tracked; a new pair takes the lowest slot
+    not in use this frame (so one person whose track broke keeps slot 0, and a clip of one
+    pair is written 0 / 1 throughout)."""
+
+    def __init__(self):
+        self.slot_of = {}  # pair (the person's track id) -> slot
+
+    def assign(self, pairs):
+        """[(slot, pairing)] for this frame's pairings (detect.pairing.Pairing)."""
+        here = {p.real_track for p in pairs}
+        taken = {self.slot_of[t] for t in here if t in self.slot_of}
+        out = []
+        for p in pairs:
+            slot = self.slot_of.get(p.real_track)
+            if slot is None:
+                slot = next(k for k in range(len(pairs) + len(taken) + 1) if k not in taken)
+                for track in [t for t, k in self.slot_of.items() if k == slot]:
+                    del self.slot_of[track]  # (a pair gone: its slot passes on)
+                self.slot_of[p.real_track] = slot
+                taken.add(slot)
+            out.append((slot, p))
+        return sorted(out, key=lambda item: item[0])
 
 
 def detect_clip(source, out, detector, progress=True, limit=None, fps=None):
@@ -38,7 +66,7 @@ def detect_clip(source, out, detector, progress=True, limit=None, fps=None):
         bar = tqdm(total=total, unit='frame', desc='detect', leave=False)
     if hasattr(detector, 'reset'):
         detector.reset()
-    pairing = RoleTracker()
+    pairing, slots = RoleTracker(), PairSlots()
     # One frame kept for the scene's lines (the focal): the middle one, or the first.
     scene_at = (min(src.count, limit) if limit and src.count else src.count) // 2
     scene_frame = None
@@ -52,14 +80,16 @@ def detect_clip(source, out, detector, progress=True, limit=None, fps=None):
         people = detector(rgb)
         kps = [p.body25 for p in people]
         ids = [p.track_id for p in people]
-        pair = pairing(kps, None if any(x is None for x in ids) else ids)
+        pairs = pairing.update(kps, None if any(x is None for x in ids) else ids)
         ms.append((time.perf_counter() - t) * 1e3)
-        written = []
-        if pair is not None:
-            written = [(0, kps[pair.real]), (1, pair.mirror_kp)]
+        written, used = [], set()
+        for slot, pair in slots.assign(pairs):
+            written += [(2 * slot, kps[pair.real]), (2 * slot + 1, pair.mirror_kp)]
+            used |= {pair.real, pair.mirror}
+        if pairs:
             paired += 1
-            cues[pair.cue] += 1
-        used = {pair.real, pair.mirror} if pair is not None else set()
+            cues[pairs[0].cue] += 1
+        pair = pairs[0] if pairs else None
         written += [(UNPAIRED_ID + (ids[k] if ids[k] is not None else k), kps[k])
                     for k in range(len(kps)) if k not in used]
         write_easymocap_frame(annots / f'{name}.json', f'{name}', src.size, written,

@@ -110,6 +110,11 @@ def pairs_from_frames(frames):
             i, j = ids.index(0), ids.index(1)
             pairs.append((fr.name, fr.people[i].keypoints, fr.people[j].keypoints))
             roles[fr.name] = {'real': i, 'mirror': j, 'source': 'ids'}
+        elif any(2 <= i < 100 for i in ids if i is not None):
+            # several people, paired already (slots 2k / 2k + 1): the first pair is not in
+            # this frame; the others are fitted on their own (offline.slot_pairs)
+            errors.append({'frame': fr.name, 'reason': 'pair 0/1 not in this frame (other '
+                           'pairs are)'})
         else:
             need_roles.append(fr)
     if need_roles:

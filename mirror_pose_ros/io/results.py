@@ -52,6 +52,25 @@ def write_frame_results(out_dir, name, result, rest_root, rest_root_mirror=None)
     atomic_write_json(out / 'keypoints3d' / f'{name}.json', kps, indent=None)
 
 
+def add_frame_results(out_dir, name, result, rest_root, person_id):
+    """Add one more pair's fit to smpl/NAME.json and keypoints3d/NAME.json (ids
+    ``person_id`` the person, ``person_id + 1`` the reflection), replacing entries of those
+    ids; the files are made when the frame has none yet."""
+    out = Path(out_dir)
+    ids = {person_id, person_id + 1}
+    smpl = [easymocap_smpl_entry(person_id, result.real, rest_root)]
+    kps = [{'id': person_id, 'keypoints3d': np.c_[result.keypoints, np.ones(25)]
+            .round(6).tolist()}]
+    if result.mirror is not None:
+        smpl.append(easymocap_smpl_entry(person_id + 1, result.mirror, rest_root))
+        kps.append({'id': person_id + 1, 'keypoints3d': np.c_[
+            result.mirror_keypoints, np.ones(25)].round(6).tolist()})
+    for sub, new in (('smpl', smpl), ('keypoints3d', kps)):
+        path = out / sub / f'{name}.json'
+        old = [e for e in read_json(path) if e.get('id') not in ids] if path.is_file() else []
+        atomic_write_json(path, sorted(old + new, key=lambda e: e['id']), indent=None)
+
+
 def read_json(path):
     """A JSON file's content."""
     with open(path) as fh:
