@@ -74,13 +74,20 @@ def measure(args):
         fitter.reset()
         for i, o in enumerate(obs):
             t = time.perf_counter()
-            fitter.fit_frame(o, fitter.previous_state)
+            try:
+                fitter.fit_frame(o, fitter.previous_state)
+            except ValueError:  # (a frame too broken to fit: the stream restarts)
+                fitter.previous_state = None
+                continue
             if i:
                 out['warm_ms'].append(1000 * (time.perf_counter() - t))
         for o in obs[::5]:
             fitter.reset()
             t = time.perf_counter()
-            fitter.fit_frame(o)
+            try:
+                fitter.fit_frame(o)
+            except ValueError:
+                continue
             out['cold_ms'].append(1000 * (time.perf_counter() - t))
     return {'fps_loop': float(np.mean(out['fps_loop'])),
             'fps_whole': float(np.mean(out['fps_whole'])),
