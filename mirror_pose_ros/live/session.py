@@ -110,6 +110,14 @@ class LiveSession:
         self.primary = self.primary_seen = None  # the track the stream's fitter follows
         self.scene = None         # the other tracks' fitters (several people)
         self.startup = []         # events of the constructor (for the caller's log)
+        # First calls (imports, caches, BLAS buffers) paid now, before any stream: one fit of
+        # a synthetic frame through a default camera (MirrorFitter.warm_up); a stream's own
+        # fitter then starts warm.
+        from mirror_pose_ros.geometry.intrinsics import intrinsics_from_focal
+        probe = MirrorFitter(model, Camera(intrinsics_from_focal(1400.0, (960.0, 540.0))),
+                             p.method if p.method in ('reflect', 'single') else 'reflect')
+        probe.warm_up()
+        self.warmed = probe.warmed_up
         if p.shape == 'worker' and p.method == 'reflect' and worker is not None:
             from mirror_pose_ros.fitting.shape_worker import LiveShape
             self.shape = LiveShape(worker, p.shape_frames, p.shape_delay_s,
@@ -172,7 +180,8 @@ class LiveSession:
         self.fitter = MirrorFitter(self.model, self.camera, self.p.method,
                                    normal_prior=self.normal, height=self.p.height or None,
                                    config=config)
-        self.fitter.warm_up()  # first calls off the stream's first frames
+        if not self.warmed:
+            self.fitter.warm_up()  # first calls off the stream's first frames
         if self.shape is not None:
             self.shape.reset()  # a new stream (new intrinsics): its own first frames
         normal = None if self.normal is None else np.round(self.normal, 3)
