@@ -2,8 +2,8 @@
 person/reflection pair, one camera and one mirror plane shared by all of them.
 
 Each track keeps its own body, beta and warm start. The mirror's normal is the scene's:
-after every frame the tracks' running normals are averaged (weighted by how many frames
-each has fitted and how large its reflection looks) and every track's fit is pulled
+after every frame the tracks' running normals are averaged (weighted by their precision:
+frames fitted over the spread of their per-frame normals) and every track's fit is pulled
 towards that one normal (the fitter's stream-plane term, ``seq_plane``), so more people
 give a better mirror, not several disagreeing ones. The offset stays each track's own:
 one camera cannot see metric scale, and each track's scene is scaled by its own stature
@@ -22,7 +22,6 @@ from typing import Callable, Dict, List, Optional
 import numpy as np
 import torch
 
-from mirror_pose_ros.fitting.state import person_scale
 from mirror_pose_ros.types import FitResult, Observation
 
 
@@ -33,7 +32,28 @@ class Track:
     fitter: object
     last_seen: float
     frames: int = 0
-    size: float = 0.0  # summed apparent size (px / 1000) of the reflection, per frame
+    normal_sum: Optional[np.ndarray] = None  # its per-frame fitted normals, summed
+    scatter: float = 0.0  # summed squared distance of each to the running mean
+
+    def observe_normal(self, n):
+        """One frame's fitted normal (3,): the track's spread of them is its precision."""
+        if n is None:
+            return
+        n = np.asarray(n, dtype=np.float64)
+        if self.normal_sum is not None:
+            mean = self.normal_sum / np.linalg.norm(self.normal_sum)
+            n = n if n @ mean >= 0 else -n
+            self.scatter += float(np.sum((n - mean) ** 2))
+            self.normal_sum = self.normal_sum + n
+        else:
+            self.normal_sum = n.copy()
+
+    def weight(self):
+        """How much its running normal counts: frames over the spread of its per-frame
+        normals (their variance), the spread floored at (0.1 deg)^2 so a new track with two
+        agreeing frames does not outweigh all."""
+        var = self.scatter / max(self.frames - 1, 1)
+        return self.frames / max(var, np.deg2rad(0.1) ** 2)
 
 
 class SceneFitter:
@@ -56,19 +76,19 @@ class SceneFitter:
             fitted: Optional[dict] = None) -> Dict[int, FitResult]:
         """Fit this frame's pairs {track id: Observation}. Returns {track id: FitResult};
         a pair that cannot be fitted (too few keypoints) is left out, its warm start
-        reset. ``fitted``: {track id: (fitter, Observation)} of tracks the caller fitted
-        with fitters of its own this frame (a live stream's primary track): they share the
-        normal too."""
+        reset. ``fitted``: {track id: (fitter, FitResult)} of tracks the caller
+        fitted with fitters of its own this frame (a live stream's primary track): they
+        share the normal too."""
         for tid in [t for t, tr in self.tracks.items() if stamp - tr.last_seen > self.forget_s]:
             del self.tracks[tid]
         results = {}
-        for tid, (fitter, obs) in (fitted or {}).items():
+        for tid, (fitter, res) in (fitted or {}).items():
             track = self.tracks.get(tid)
             if track is None or track.fitter is not fitter:
                 track = self.tracks[tid] = Track(fitter, stamp)
             track.last_seen = stamp
             track.frames += 1
-            track.size += person_scale(obs.mirror)
+            track.observe_normal(res.plane_normal)
         for tid in sorted(pairs):
             track = self.tracks.get(tid)
             if track is None:
@@ -83,7 +103,7 @@ class SceneFitter:
                 f.previous_state = None
                 continue
             track.frames += 1
-            track.size += person_scale(pairs[tid].mirror)
+            track.observe_normal(results[tid].plane_normal)
         self._share_plane()
         for track in self.tracks.values():  # every track's next fit pulled to the normal
             f = track.fitter
@@ -108,9 +128,9 @@ class SceneFitter:
                 continue
             n = p[:3].detach().double().numpy()
             normals.append(n / max(np.linalg.norm(n), 1e-12))
-            # a small far reflection says less about the mirror: pixel noise is a larger
-            # fraction of it (weight: frames x mean size squared)
-            weights.append(track.size ** 2 / track.frames)
+            # precision-weighted: a track whose fitted normal wanders (a small far
+            # reflection, an awkward pose) says less about the mirror
+            weights.append(track.weight())
         if not normals:
             return
         normals = np.array(normals)

@@ -58,7 +58,7 @@ def decode(points, image_size=None) -> List[Entry]:
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     n = len(pts)
     if n == 2 * BODY25:
-        kp = check_keypoints(pts, image_size, 'observation points')
+        kp = check_keypoints(pts, image_size, 'keypoints')
         return [Entry(0, 'pair', kp[:BODY25], kp[BODY25:])]
     if n == 0 or n % BLOCK:
         raise InputError('observation points', f'{n} points: neither one pair (50) nor '
@@ -76,7 +76,7 @@ def decode(points, image_size=None) -> List[Entry]:
     tracks = head[:, 0].astype(int)
     if len(set(tracks.tolist())) != len(tracks):
         raise InputError('observation header', 'a track id appears twice')
-    kp = check_keypoints(blocks[:, 1:], image_size, 'observation points')
+    kp = check_keypoints(blocks[:, 1:], image_size, 'keypoints')
     out = []
     for t, k, b in zip(tracks, head[:, 1].astype(int), kp):
         kind = KINDS[k]

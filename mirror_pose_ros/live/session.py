@@ -48,6 +48,7 @@ class SessionParams:
     calibration_delay_s: float = 0.2
     skip_stale: bool = True
     stale_frames: float = 1.5
+    catch_up_s: float = 1.0           # stale frames are fitted this long from the start
     max_ahead_s: float = 5.0
     rewind_after: int = 5
     shape: str = 'worker'             # one of SHAPE_POLICIES
@@ -108,6 +109,7 @@ class LiveSession:
         self.flush_at = None      # when the held ones are fitted without a plane
         self.worker, self.shape = worker, None
         self.primary = self.primary_seen = None  # the track the stream's fitter follows
+        self.stream_start = None  # stamp of the stream's first observation (or last reset)
         self.scene = None         # the other tracks' fitters (several people)
         self.startup = []         # events of the constructor (for the caller's log)
         # First calls (imports, caches, BLAS buffers) paid now, before any stream: one fit of
@@ -236,6 +238,8 @@ class LiveSession:
         verdict = self.timing.admit(stamp, received, now)
         if not verdict.fit and not verdict.stale:
             return [self._warn(tag, verdict.reason)]
+        if verdict.reset or self.stream_start is None:
+            self.stream_start = stamp  # (the catch-up grace counts from here)
         if verdict.reset:
             self.fitter.reset()  # track lost, or a new timeline: cold start
             if self.shape is not None:
@@ -246,19 +250,22 @@ class LiveSession:
             events += self._apply(kind, value, now)
         if self.shape is not None:
             events += self._shape_event(tag, self.shape.observe(self.fitter, obs))
-        if verdict.stale:
+        if verdict.stale and stamp - self.stream_start >= self.p.catch_up_s:
             return events + [self._warn(tag, verdict.reason, throttle=True)]
+        # (within catch_up_s of the stream's start a late frame is fitted, not skipped:
+        # the cold start and the frames held for the camera make the first ones late, and
+        # the queue is caught up on a warm start's few milliseconds a frame)
         fitter = self.fitter if primary == self.primary else None
         res = None
         if fitter is None:  # the primary track is briefly gone: the others only
-            return events + self._fit_others(primary, None, {primary: obs, **others},
-                                             stamp, tag, unpaired)
+            return events + self._fit_others(primary, {primary: obs, **others}, stamp, tag,
+                                             unpaired)
         try:
             res = fitter.fit_frame(obs, fitter.previous_state)
         except ValueError as exc:
             fitter.previous_state = None
             return events + [self._warn(tag, f'frame not fitted: {exc}')] + \
-                self._fit_others(primary, None, others, stamp, tag, unpaired)
+                self._fit_others(primary, others, stamp, tag, unpaired)
         self.frames += 1
         res.extras['track'] = primary
         shape, stature = self.fitter.shape_status()
@@ -269,7 +276,7 @@ class LiveSession:
         if others or unpaired or self.scene is not None:
             values.update(track=primary, bodies=1 + len(others), unpaired=unpaired)
         return events + [Event('fitted', 'fitted', tag, values, result=res)] + \
-            self._fit_others(primary, obs, others, stamp, tag, unpaired)
+            self._fit_others(primary, others, stamp, tag, unpaired, res)
 
     def _observation(self, people, stamp, frame):
         """(the primary pair's Observation, its track id, the other pairs {track:
@@ -298,7 +305,8 @@ class LiveSession:
         if self.primary in pairs:
             self.primary_seen = stamp
             return self.primary
-        if self.primary is None or stamp - self.primary_seen > self.p.reset_gap_s:
+        if self.primary is None or not 0 <= stamp - self.primary_seen <= self.p.reset_gap_s:
+            # (gone for reset_gap_s, or a stamp before its last one: a new timeline)
             if self.primary is not None and self.fitter is not None:
                 self.fitter.reset()  # someone else now: their own stream
                 if self.shape is not None:
@@ -307,7 +315,7 @@ class LiveSession:
             return self.primary
         return min(pairs)  # (the primary is briefly gone: this frame's lowest id)
 
-    def _fit_others(self, primary, obs, others, stamp, tag, unpaired):
+    def _fit_others(self, primary, others, stamp, tag, unpaired, result=None):
         """The other pairs of the frame (one fitter each, the mirror normal shared with
         the primary's): ``fitted_body`` events."""
         if self.scene is None:
@@ -315,8 +323,8 @@ class LiveSession:
                 return []
             from mirror_pose_ros.fitting.scene import SceneFitter
             self.scene = SceneFitter(self._body_fitter, self.p.reset_gap_s)
-        fitted = {} if obs is None or primary != self.primary else \
-            {primary: (self.fitter, obs)}
+        fitted = {} if result is None or primary != self.primary else \
+            {primary: (self.fitter, result)}
         results = self.scene.fit(others, stamp, fitted)
         return [Event('fitted_body', 'fitted', tag, {
             'track': tid, 'residual_px_real': f'{res.reproj_px_real:.2f}',

@@ -44,6 +44,9 @@ PARAMS = {
     'skip_stale': (True, 'skip an observation more than stale_frames frame intervals older '
                    'than the stream\'s usual lag (newer ones are due); off for '
                    'deterministic replays: every frame is then fitted', None),
+    'catch_up_s': (1.0, 'for this long from the stream\'s start (or a reset) stale '
+                   'observations are fitted, not skipped: the first frames are late after '
+                   'the cold start, and a warm start catches up', common.non_negative),
     'stale_frames': (1.5, 'how late (frame intervals) an observation is stale',
                      common.positive),
     'max_ahead_s': (5.0, 'observations stamped more than this ahead of the node\'s clock '
@@ -64,7 +67,7 @@ class PoseFitting(Node):
         self.p = common.declare(self, PARAMS, live=LIVE, on_change=self._on_change)
         torch.set_num_threads(1)
         keys = ('method', 'height', 'reset_gap_s', 'calibration_delay_s', 'skip_stale',
-                'stale_frames', 'max_ahead_s', 'rewind_after', 'shape', 'shape_frames',
+                'catch_up_s', 'stale_frames', 'max_ahead_s', 'rewind_after', 'shape', 'shape_frames',
                 'shape_delay_s')
         params = SessionParams(**{k: self.p[k] for k in keys})
         worker = error = None

@@ -144,3 +144,23 @@ def test_worker_policy_without_a_worker_falls_back_to_the_windows(body_model):
     assert s.shape is None and 'no shape worker (no fork)' in s.startup[0].message
     with pytest.raises(ValueError, match='shape policy'):
         SessionParams(shape='sometimes')
+
+
+def test_late_frames_are_fitted_in_the_first_second_and_skipped_after(body_model, scene):
+    """skip_stale: a frame 0.2 s late (6 frame intervals) is skipped once the stream has run
+    for catch_up_s (1 s), but fitted before that (the cold start makes the first frames
+    late; skipping them lost frames of every stream's first second)."""
+    s = LiveSession(body_model, SessionParams(shape='per_frame'))
+    s.on_camera(Camera(scene.K), scene.image_size, 0.0, 0.0)
+    s.on_plane(scene.plane_normal, 0.0, 0.0)
+    obs = observations_from_scene(scene)
+    verdicts = {}
+    for i in range(45):
+        o = obs[i % scene.frames]
+        t = 100.0 + i * P
+        late = 0.2 if i in (12, 40) else 0.01
+        events = s.on_observation([o.real, o.mirror], t, t + late, t + late, tag=i)
+        verdicts[i] = kinds(events)
+    assert verdicts[12] == ['fitted']  # 0.4 s in: caught up, not skipped
+    assert verdicts[40] == ['warn']    # 1.33 s in: stale, skipped
+    assert all(verdicts[i] == ['fitted'] for i in range(45) if i not in (12, 40))
