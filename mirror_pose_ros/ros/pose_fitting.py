@@ -67,8 +67,8 @@ class PoseFitting(Node):
         self.p = common.declare(self, PARAMS, live=LIVE, on_change=self._on_change)
         torch.set_num_threads(1)
         keys = ('method', 'height', 'reset_gap_s', 'calibration_delay_s', 'skip_stale',
-                'catch_up_s', 'stale_frames', 'max_ahead_s', 'rewind_after', 'shape', 'shape_frames',
-                'shape_delay_s')
+                'catch_up_s', 'stale_frames', 'max_ahead_s', 'rewind_after', 'shape',
+                'shape_frames', 'shape_delay_s')
         params = SessionParams(**{k: self.p[k] for k in keys})
         worker = error = None
         if params.shape == 'worker' and params.method == 'reflect':
