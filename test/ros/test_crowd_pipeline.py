@@ -23,3 +23,16 @@ def test_three_people_each_fitted_under_their_own_body_id(tmp_path):
         # clip depending on which frames the stream skipped; PA-MPJPE 12-36 mm)
         assert b['frames'] >= 35 and b['mpjpe_mm'] < 150.0 and b['pa_mpjpe_mm'] < 45.0
     assert (tmp_path / 'capture.mcap').stat().st_size > 0
+
+
+@pytest.mark.parametrize('args, message', [
+    (['--people', '9'], '--people must be 1 to 6'),
+    (['--people', '3', '--pixels'], '--people takes neither --annots nor --pixels'),
+])
+def test_demo_people_refuses_bad_arguments_in_one_line(args, message):
+    import subprocess
+    import sys
+    proc = subprocess.run([sys.executable, '-m', 'mirror_pose_ros.cli', 'demo', *args],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines() == [f'mirror-pose demo: error: {message}']
