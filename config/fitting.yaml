@@ -28,10 +28,6 @@ paper_init: triangulation
 # Jacobians in numpy (fitting/fast.py), ~1 evaluation per step; differences: the torch
 # path, forward differences in one batched call (the paper formulations always use it).
 solver: analytic
-# Levenberg-Marquardt damping of the analytic solver: classic (/3 on success, x4 on
-# failure) or nielsen (lambda follows the gain ratio: 10% fewer evaluations in cold
-# starts, but one single-frame cold-start test lands 61.8 mm, over its 60 mm bar).
-damping: classic
 blas_threads: 1           # BLAS threads of the process (0: leave them); see fast.py
 # Warm starts at constant velocity: this fraction of the last frame-to-frame change is
 # added to the previous solution (0: start from it). Measured no fewer steps on the

@@ -235,7 +235,8 @@ def fit_folder(input_dir, out_dir, model, opts: FitOptions, progress: bool = Tru
     slots = slot_pairs(kept) if not opts.independent else {}
     if slots:  # several people: each further pair fitted as its own sequence
         summary['bodies'] = {'0': len(per_frame), **{
-            str(k): _fit_slot(out, model, camera, normal_prior, opts, k, pairs, size)
+            str(k): _fit_slot(out, model, camera, normal_prior, opts, k, pairs, size,
+                              writer.root_for)
             for k, pairs in sorted(slots.items())}}
         _write_run_files(out, summary, camera, size, fitter, cal, normal_prior)
     return summary
@@ -253,7 +254,7 @@ def slot_pairs(frames):
     return slots
 
 
-def _fit_slot(out, model, camera, normal_prior, opts, slot, pairs, size):
+def _fit_slot(out, model, camera, normal_prior, opts, slot, pairs, size, root_for):
     """Fit one further pair's frames as a sequence (its own beta, the clip's camera and
     mirror normal) and add it to their smpl/ and keypoints3d/ files as ids 2k and 2k + 1.
     Returns the frames fitted."""
@@ -268,10 +269,7 @@ def _fit_slot(out, model, camera, normal_prior, opts, slot, pairs, size):
     for o, res in zip(obs, results):
         if res is None:
             continue
-        with torch.no_grad():
-            root = model(betas=torch.as_tensor(res.real.betas, dtype=torch.float32)[None]) \
-                .rest_root[0].numpy().astype(np.float64)
-        add_frame_results(out, o.frame, res, root, 2 * slot)
+        add_frame_results(out, o.frame, res, root_for(res.real.betas), 2 * slot)
         done += 1
     LOG.info('pair %d (ids %d, %d): %d of %d frames fitted', slot, 2 * slot, 2 * slot + 1,
              done, len(obs))
@@ -330,7 +328,8 @@ class _FrameWriter:
         self.keypoints = keypoints  # frame -> (real (25, 3), mirror (25, 3) or None)
         self.rest_root = {}
 
-    def _root_for(self, betas):
+    def root_for(self, betas):
+        """The rest pelvis (3,) of ``betas`` (cached per distinct beta)."""
         key = tuple(np.round(betas, 9))
         if key not in self.rest_root:
             with torch.no_grad():
@@ -340,7 +339,7 @@ class _FrameWriter:
 
     def keep(self, name, res):
         fr = self.frames[name]
-        write_frame_results(self.out, name, res, self._root_for(res.real.betas))
+        write_frame_results(self.out, name, res, self.root_for(res.real.betas))
         self.per_frame[name] = {
             'frame': name, 'reproj_px_real': res.reproj_px_real,
             'reproj_px_mirror': res.reproj_px_mirror,

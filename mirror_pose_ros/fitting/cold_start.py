@@ -127,23 +127,11 @@ class ColdStart:
         plane = self.seq_plane.clone()[None] if self.seq_plane is not None else \
             torch.tensor([[*normal, d]], dtype=torch.float32)
         state['plane'] = plane.expand(len(hyps), -1).clone()
-        stages = [dict(s) for s in self.config['stages']['reflect_init']]
-        prune = int(self.config.get('hypotheses_prune_after', 0))
-        if prune and len(hyps) > 1 and stages[0]['iters'] > prune:
-            # every hypothesis for the first `prune` steps, then the best one alone
-            head = dict(stages[0], iters=prune)
-            stages[0]['iters'] -= prune
-            self._run_stage(state, data, head, None, per_row=True, form=form)
-            state = self._best_row(state, data, form)
-        for stage in stages:
+        for stage in self.config['stages']['reflect_init']:
             self._run_stage(state, data, stage, None, per_row=True, form=form)
-        return self._best_row(state, data, form)
-
-    def _best_row(self, state, data, form):
-        """The row of lowest 3D-keypoint cost (the first of equal costs), as a state."""
         with torch.no_grad():
             cost = self._objective(state, data, {'data3d': True}, None, form=form)[0]
-        best = int(torch.argmin(cost))
+        best = int(torch.argmin(cost))  # the first of equal costs, as before
         return {k: v[best:best + 1].detach().clone() for k, v in state.items()}
 
     def _single_view_init(self, kp, kp_t, scale):

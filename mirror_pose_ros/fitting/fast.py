@@ -17,6 +17,7 @@ import numpy as np
 from mirror_pose_ros.body import keypoints as kpfmt
 from mirror_pose_ros.body.kinematics import KeypointKinematics
 from mirror_pose_ros.fitting.init import TORSO
+from mirror_pose_ros.geometry.mirror import reflect_points
 
 FLIP25 = np.array(kpfmt.FLIP['body25'])
 TORSO_WEIGHT = np.zeros(25)
@@ -136,8 +137,7 @@ class Problem:
             self.seq_plane is not None or self.seq_betas is not None) else 0.0
         self.beta_w = math.sqrt(w['betas'] / max(f.seq_count, 1)) if \
             self.seq_betas is not None else math.sqrt(w['betas'])
-        self.lo, self.hi = _np(f.lo64), _np(f.hi64)
-        self.neutral = _np(f.neutral)[0]
+        self.lo, self.hi, self.neutral = f.limits_np
         self.height = f.height
         if f.height is not None:
             top, bottom = f._stature_ids
@@ -264,20 +264,9 @@ class Problem:
         v, d = st['plane'][:3], st['plane'][3]
         vn = max(np.linalg.norm(v), 1e-9)
         n = v / vn
-        dist = kp @ n - d                                                   # (25,)
-        kpm = (kp - 2.0 * dist[:, None] * n)[FLIP25]
-        dkpm = None
-        if jacobian:
-            h = np.eye(3) - 2.0 * np.outer(n, n)
-            dkpm = np.matmul(h, dkp)
-            if 'plane' in sl:
-                proj = (np.eye(3) - np.outer(n, n)) / vn                   # dn/dv
-                # d/dn of kp - 2 (kp.n - d) n = -2 [(kp.n - d) I + n kp^T]
-                dn = -2.0 * (dist[:, None, None] * np.eye(3) + n[None, :, None] * kp[:, None, :])
-                cols = sl['plane']
-                dkpm[..., cols.start:cols.start + 3] += dn @ proj
-                dkpm[..., cols.start + 3] += 2.0 * n
-            dkpm = dkpm[FLIP25]
+        kpm, dkpm = reflected(kp, dkp, v, d, sl['plane'].start if 'plane' in sl else None)
+        kpm = kpm[FLIP25]
+        dkpm = None if dkpm is None else dkpm[FLIP25]
         add(*reprojection(kpm, dkpm, self.mirror, self.scale_mirror, w['data_sigma'], self.K))
         jp = None
         if jacobian:
@@ -337,6 +326,27 @@ class Problem:
                 self._identity('transl', s2) if jacobian else None)
 
 
+def reflected(kp, dkp, v, d, plane_col=None):
+    """Points kp (N, 3) reflected in the plane n . x = d, n = v / |v|, and their Jacobian
+    from dkp (N, 3, P) or None: H dkp, plus the plane's columns (``plane_col``: where its
+    four (v, d) start, None when not optimised). Returns (N, 3), (N, 3, P) or None, in the
+    points' own labels (callers flip them)."""
+    vn = max(np.linalg.norm(v), 1e-9)
+    n = v / vn
+    dist = kp @ n - d                                                       # (N,)
+    out = kp - 2.0 * dist[:, None] * n
+    if dkp is None:
+        return out, None
+    eye = np.eye(3)
+    jac = np.matmul(eye - 2.0 * np.outer(n, n), dkp)
+    if plane_col is not None:
+        # d/dn of kp - 2 (kp.n - d) n = -2 [(kp.n - d) I + n kp^T]; dn/dv = (I - nn^T) / |v|
+        dn = -2.0 * (dist[:, None, None] * eye + n[None, :, None] * kp[:, None, :])
+        jac[..., plane_col:plane_col + 3] += dn @ ((eye - np.outer(n, n)) / vn)
+        jac[..., plane_col + 3] += 2.0 * n
+    return out, jac
+
+
 class Diag:
     """Rows of a Jacobian that are a diagonal on one parameter's columns: row i is
     values[i] at column cols.start + i (cols None: the parameter is not optimised, the rows
@@ -352,8 +362,7 @@ def _skew3(v):
     return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
 
 
-def levenberg_marquardt(problem, x0, iters, lam=1e-3, rel_tol=1e-7, max_lam=1e8,
-                        nielsen=False):
+def levenberg_marquardt(problem, x0, iters, lam=1e-3, rel_tol=1e-7, max_lam=1e8):
     """Minimize ||r(x)||^2 of a :class:`Problem` (the steps and damping of
     :class:`~mirror_pose_ros.fitting.solver.LevenbergMarquardt`, with the analytic
     Jacobian: a trial point's Jacobian is taken with its residuals, so an accepted step
@@ -365,7 +374,7 @@ def levenberg_marquardt(problem, x0, iters, lam=1e-3, rel_tol=1e-7, max_lam=1e8,
         x (P,), cost, evaluations; the residuals at x are left in ``problem.final_r``.
     """
     x = np.array(x0, dtype=np.float64)
-    nu, last_accepted = 2.0, True
+    last_accepted = True
     r, a, g = problem.normal_equations(x)
     cost = float(r @ r)
     evaluations = 1
@@ -402,20 +411,11 @@ def levenberg_marquardt(problem, x0, iters, lam=1e-3, rel_tol=1e-7, max_lam=1e8,
                 accepted = last_accepted = True
                 break
             last_accepted = False
-            if nielsen:
-                lam *= nu
-                nu *= 2.0
-            else:
-                lam *= 4.0
+            lam *= 4.0
         if not accepted:
             break
         rel = (cost - c_new) / max(cost, 1e-12)
-        if nielsen:  # gain ratio: actual / predicted decrease
-            rho = (cost - c_new) / max(predicted, 1e-300)
-            lam = max(lam * max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3), 1e-9)
-            nu = 2.0
-        else:
-            lam = max(lam / 3.0, 1e-9)
+        lam = max(lam / 3.0, 1e-9)
         x, r, a, g, cost = x + step, r_new, a_new, g_new, c_new
         problem.final_r = r
         if rel < rel_tol:
@@ -440,11 +440,6 @@ def body(kin, betas, orient, pose, transl):
     out = kin.forward(betas[None], np.concatenate([orient, pose])[None], transl[None])
     rest_root = kin.j_template[0] + kin.j_dirs[0] @ betas
     return out['keypoints'][0], out['joints'][0], rest_root
-
-
-def reflect_points(points, n, d):
-    """Points (N, 3) reflected across n . x = d (n unit)."""
-    return points - 2.0 * (points @ n - d)[:, None] * n
 
 
 def mirror_body(orient, pose, transl, rest_root, n, d):
@@ -505,22 +500,18 @@ class WindowProblem:
                 (1 if self.height is not None else 0)
             jac = np.zeros((m_rows, self.size))
             proj = (eye - np.outer(n, n)) / vn
-            h = eye - 2.0 * np.outer(n, n)
         kp = out['keypoints'].reshape(-1, 3)                                # (W*25, 3)
         sr, sm = np.repeat(self.sr, 25), np.repeat(self.sm, 25)
-        dist = kp @ n - d
-        kpm = (kp - 2.0 * dist[:, None] * n).reshape(wn, 25, 3)[:, FLIP25].reshape(-1, 3)
-        dkp = dkpm = None
+        dkp = None
         if jacobian:  # local columns: beta (S), plane (4), orient (3), transl (3)
             dkp = np.zeros((wn, 25, 3, shared + 6))
             dkp[..., :nb] = out['d_betas']
             dkp[..., shared:shared + 3] = out['d_pose'][..., :3]
             dkp[..., shared + 3:] = self.kin.transl_weight[:, None, None] * eye
             dkp = dkp.reshape(wn * 25, 3, shared + 6)
-            dkpm = np.matmul(h, dkp)
-            dn = -2.0 * (dist[:, None, None] * eye + n[None, :, None] * kp[:, None, :])
-            dkpm[..., nb:nb + 3] += dn @ proj
-            dkpm[..., nb + 3] += 2.0 * n
+        kpm, dkpm = reflected(kp, dkp, v, d, nb)
+        kpm = kpm.reshape(wn, 25, 3)[:, FLIP25].reshape(-1, 3)
+        if dkpm is not None:
             dkpm = dkpm.reshape(wn, 25, 3, -1)[:, FLIP25].reshape(wn * 25, 3, -1)
         r1, j1 = reprojection(kp, dkp, self.real.reshape(-1, 3), sr, w['data_sigma'], self.K)
         r2, j2 = reprojection(kpm, dkpm, self.mirror.reshape(-1, 3), sm, w['data_sigma'],
@@ -555,8 +546,3 @@ class WindowProblem:
         r = np.concatenate(rows)
         return (r, jac) if jacobian else r
 
-
-def rodrigues_matrix(r):
-    """The rotation matrix (3, 3) of one axis-angle vector (3,)."""
-    from mirror_pose_ros.body.kinematics import rodrigues
-    return rodrigues(np.asarray(r, dtype=np.float64))

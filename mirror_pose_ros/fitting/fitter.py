@@ -27,6 +27,7 @@ from mirror_pose_ros.fitting.stages import load_config, StageRunner
 from mirror_pose_ros.fitting.state import Data
 from mirror_pose_ros.fitting.tracking import Tracking
 from mirror_pose_ros.geometry.camera import project
+from mirror_pose_ros.geometry.mirror import reflect_points
 from mirror_pose_ros.types import BodyParams, Camera, FitResult, Observation
 
 if TYPE_CHECKING:
@@ -73,6 +74,9 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
         self.hi = torch.as_tensor(hi, dtype=torch.float32)
         self.lo64, self.hi64 = torch.as_tensor(lo), torch.as_tensor(hi)
         self.neutral = torch.as_tensor(neutral_body_pose(), dtype=torch.float32)[None]
+        # the same in float64 numpy, once (fast.Problem reads them every stage)
+        self.limits_np = (self.lo64.numpy(), self.hi64.numpy(),
+                          self.neutral.double().numpy()[0])
         with torch.no_grad():
             rest = model()  # betas = 0, zero pose: the start of the reflect initialization
         self.rest_kp = rest.keypoints[0].numpy().astype(np.float64)
@@ -212,7 +216,7 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
         kp = self.rest_kp + np.array([0.0, 0.0, 3.0]) - self.rest_kp.mean(0) * [1, 1, 0]
         n = np.array([0.0, 0.0, 1.0]) if self.normal_prior is None else self.normal_prior
         d = float(n @ kp.mean(0)) + 1.5 * (1.0 if n[2] > 0 else -1.0)
-        mirror = kp - 2.0 * (kp @ n - d)[:, None] * n
+        mirror = reflect_points(kp, n, d)
         k = self.camera.K
 
         def pixels(points):

@@ -170,7 +170,6 @@ class StageRunner:
         """The stage on the analytic path (:mod:`.fast`), one problem per batch row."""
         rows = next(iter(state.values())).shape[0]
         iters, rel_tol = int(stage['iters']), float(stage.get('rel_tol', 1e-7))
-        nielsen = self.config.get('damping', 'classic') == 'nielsen'
         evaluations = 0
         self._last_fast_cost = None
         arrays = {k: v.detach().double().numpy() for k, v in state.items()}
@@ -178,7 +177,7 @@ class StageRunner:
             problem = fast.Problem(self, form, stage, names,
                                    {k: a[i] for k, a in arrays.items()}, data, i, prev)
             x, cost, n = fast.levenberg_marquardt(problem, problem.x0(), iters,
-                                                  rel_tol=rel_tol, nielsen=nielsen)
+                                                  rel_tol=rel_tol)
             evaluations += n
             if not math.isfinite(cost):
                 LOG.warning('stage %s: non-finite cost, parameters kept', stage.get('name'))

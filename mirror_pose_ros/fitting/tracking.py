@@ -10,6 +10,7 @@ from mirror_pose_ros.fitting import init as finit
 from mirror_pose_ros.fitting.formulations import FLIP25, unit
 from mirror_pose_ros.fitting.state import person_scale
 from mirror_pose_ros.geometry.camera import project
+from mirror_pose_ros.geometry.mirror import reflect_points
 from mirror_pose_ros.geometry.vanishing import epipolar_distance
 from mirror_pose_ros.types import Observation
 
@@ -80,7 +81,7 @@ class Tracking:
                 return real, None
             v = fast.state_row(state)['plane']
             n = v[:3] / max(np.linalg.norm(v[:3]), 1e-9)
-            return real, fast.project(fast.reflect_points(kp, n, v[3])[FLIP25], self.camera.K)
+            return real, fast.project(reflect_points(kp, n, v[3])[FLIP25], self.camera.K)
         with torch.no_grad():
             kp = self.model(betas=state['betas'], body_pose=state['body_pose'],
                             global_orient=state['global_orient'],

@@ -38,18 +38,24 @@ def params_from_easymocap(entry, rest_root_fn):
     return BodyParams(betas, orient, poses[3:72], th - j0 + rot @ j0)
 
 
-def write_frame_results(out_dir, name, result, rest_root, rest_root_mirror=None):
+def frame_entries(result, rest_root, person_id=0):
+    """The smpl/ and keypoints3d/ entries of one FitResult: ids ``person_id`` the person
+    and ``person_id + 1`` the reflection (when fitted). Returns (smpl, keypoints3d) lists."""
+    smpl = [easymocap_smpl_entry(person_id, result.real, rest_root)]
+    kps = [{'id': person_id, 'keypoints3d': np.c_[result.keypoints, np.ones(25)]
+            .round(6).tolist()}]
+    if result.mirror is not None:
+        smpl.append(easymocap_smpl_entry(person_id + 1, result.mirror, rest_root))
+        kps.append({'id': person_id + 1, 'keypoints3d': np.c_[
+            result.mirror_keypoints, np.ones(25)].round(6).tolist()})
+    return smpl, kps
+
+
+def write_frame_results(out_dir, name, result, rest_root):
     """smpl/NAME.json and keypoints3d/NAME.json of one FitResult (id 0 real, 1 mirror)."""
     out = Path(out_dir)
-    entries = [easymocap_smpl_entry(0, result.real, rest_root)]
-    kps = [{'id': 0, 'keypoints3d': np.c_[result.keypoints, np.ones(25)].round(6).tolist()}]
-    if result.mirror is not None:
-        entries.append(easymocap_smpl_entry(1, result.mirror, rest_root if rest_root_mirror
-                                            is None else rest_root_mirror))
-        kps.append({'id': 1, 'keypoints3d': np.c_[result.mirror_keypoints,
-                                                  np.ones(25)].round(6).tolist()})
-    atomic_write_json(out / 'smpl' / f'{name}.json', entries, indent=None)
-    atomic_write_json(out / 'keypoints3d' / f'{name}.json', kps, indent=None)
+    for sub, entries in zip(('smpl', 'keypoints3d'), frame_entries(result, rest_root)):
+        atomic_write_json(out / sub / f'{name}.json', entries, indent=None)
 
 
 def add_frame_results(out_dir, name, result, rest_root, person_id):
@@ -58,14 +64,7 @@ def add_frame_results(out_dir, name, result, rest_root, person_id):
     ids; the files are made when the frame has none yet."""
     out = Path(out_dir)
     ids = {person_id, person_id + 1}
-    smpl = [easymocap_smpl_entry(person_id, result.real, rest_root)]
-    kps = [{'id': person_id, 'keypoints3d': np.c_[result.keypoints, np.ones(25)]
-            .round(6).tolist()}]
-    if result.mirror is not None:
-        smpl.append(easymocap_smpl_entry(person_id + 1, result.mirror, rest_root))
-        kps.append({'id': person_id + 1, 'keypoints3d': np.c_[
-            result.mirror_keypoints, np.ones(25)].round(6).tolist()})
-    for sub, new in (('smpl', smpl), ('keypoints3d', kps)):
+    for sub, new in zip(('smpl', 'keypoints3d'), frame_entries(result, rest_root, person_id)):
         path = out / sub / f'{name}.json'
         old = [e for e in read_json(path) if e.get('id') not in ids] if path.is_file() else []
         atomic_write_json(path, sorted(old + new, key=lambda e: e['id']), indent=None)

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 
+from mirror_pose_ros.body.kinematics import rodrigues
 from mirror_pose_ros.eval import metrics
 from mirror_pose_ros.fitting import fast
 from mirror_pose_ros.fitting.fitter import MirrorFitter, load_config, observations_from_scene
@@ -94,7 +95,7 @@ def test_mirror_body_equals_reflect_body_params():
         mo, mp, mt = fast.mirror_body(o, p, t, root, n, 1.3)
         to, tp, tt = reflect_body_params(*(torch.as_tensor(v[None]) for v in (o, p, t, root)),
                                          torch.as_tensor(n), 1.3)
-        assert np.allclose(fast.rodrigues_matrix(mo), fast.rodrigues_matrix(to[0].numpy()),
+        assert np.allclose(rodrigues(mo), rodrigues(to[0].numpy()),
                            atol=1e-12)
         assert np.allclose(mp, tp[0].numpy()) and np.allclose(mt, tt[0].numpy())
 
