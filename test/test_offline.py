@@ -360,18 +360,21 @@ def test_fit_skips_malformed_files_names_them_and_goes_on(clip, tmp_path):
     assert "keypoints: expected numbers, found str '1'" in reasons[Path(names[7]).stem]
 
 
-def test_two_workers_give_the_files_of_one(body_model, clip, run, tmp_path):
+def test_two_workers_give_the_files_of_one(body_model, tmp_path):
     """--workers 2 fits the reverse pass in a forked process while this one fits the forward
     pass: after the shape pass they share nothing but the beta, so every file is the one
-    worker's, to the last digit."""
-    _, annots = clip
-    out_ref, summary_ref = run
+    worker's, to the last digit. (A clip on which both passes win frames: seed 5's squat,
+    7 of 12 from the reverse pass with the tests' one BLAS / OpenMP thread.)"""
+    scene = make_scene(body_model, np.random.default_rng(5), frames=FRAMES, motion='squat')
+    annots = write_scene(scene, tmp_path / 'clip')
+    out_ref = tmp_path / 'one'
+    summary_ref = fit_folder(annots, out_ref, body_model, FitOptions(), progress=False)
     out = tmp_path / 'two'
     summary = fit_folder(annots, out, body_model, FitOptions(workers=2), progress=False)
     assert summary['frames_fitted'] == summary_ref['frames_fitted'] == FRAMES
     assert [p['pass'] for p in summary['per_frame']] == \
         [p['pass'] for p in summary_ref['per_frame']]
-    assert 'backward' in {p['pass'] for p in summary['per_frame']}
+    assert {p['pass'] for p in summary['per_frame']} == {'forward', 'backward'}
     for sub in ('smpl', 'keypoints3d'):
         for path in sorted((out_ref / sub).glob('*.json')):
             assert json.load(open(out / sub / path.name)) == json.load(open(path)), path.name

@@ -29,38 +29,38 @@ import numpy as np
 from mirror_pose_ros.body.lbs import kinematic_levels
 
 
+# [r]x as a gather of r's components with signs: row-major (3, 3) entries
+_SKEW_INDEX = np.array([0, 2, 1, 2, 0, 0, 1, 0, 0])
+_SKEW_SIGN = np.array([0.0, -1.0, 1.0, 1.0, 0.0, -1.0, -1.0, 1.0, 0.0])
+
+
 def rodrigues(r, jacobian=False):
     """Rotation matrices (and left Jacobians of SO(3)) of axis-angle vectors.
 
     R = I + a [r]x + b [r]x^2 and J_l = I + b [r]x + c [r]x^2 with a = sin t / t,
-    b = (1 - cos t) / t^2, c = (t - sin t) / t^3, t = |r| (Taylor series near 0), written
-    out entry by entry ([r]x^2 = r r^T - t^2 I).
+    b = (1 - cos t) / t^2, c = (t - sin t) / t^3, t = |r| (Taylor series near 0); [r]x
+    built by one gather, [r]x^2 by one batched matmul (half the time of writing the nine
+    entries out).
 
     Args:
         r: (..., 3) radians.
     Returns:
         R (..., 3, 3); with ``jacobian`` also J_l (..., 3, 3), dR/dr_a = [J_l e_a]x R.
     """
-    x, y, z = r[..., 0], r[..., 1], r[..., 2]
-    xx, yy, zz, xy, xz, yz = x * x, y * y, z * z, x * y, x * z, y * z
-    sq = xx + yy + zz
+    sq = np.einsum('...i,...i->...', r, r)
     small = sq < 1e-6
     t = np.sqrt(np.where(small, 1.0, sq))
     sin, cos = np.sin(t), np.cos(t)
-    a = np.where(small, 1.0 - sq / 6.0, sin / t)
-    b = np.where(small, 0.5 - sq / 24.0, (1.0 - cos) / (t * t))
-
-    def compose(p, q):
-        """I + p [r]x + q [r]x^2, entry by entry."""
-        return np.stack([1.0 - q * (yy + zz), q * xy - p * z, q * xz + p * y,
-                         q * xy + p * z, 1.0 - q * (xx + zz), q * yz - p * x,
-                         q * xz - p * y, q * yz + p * x, 1.0 - q * (xx + yy)],
-                        -1).reshape(r.shape[:-1] + (3, 3))
-    rot = compose(a, b)
+    a = np.where(small, 1.0 - sq / 6.0, sin / t)[..., None, None]
+    b = np.where(small, 0.5 - sq / 24.0, (1.0 - cos) / (t * t))[..., None, None]
+    k = (r[..., _SKEW_INDEX] * _SKEW_SIGN).reshape(r.shape[:-1] + (3, 3))
+    k2 = k @ k
+    eye = np.eye(3)
+    rot = eye + a * k + b * k2
     if not jacobian:
         return rot
-    c = np.where(small, 1.0 / 6.0 - sq / 120.0, (t - sin) / (t * t * t))
-    return rot, compose(b, c)
+    c = np.where(small, 1.0 / 6.0 - sq / 120.0, (t - sin) / (t * t * t))[..., None, None]
+    return rot, eye + b * k + c * k2
 
 
 class KeypointKinematics:
@@ -103,6 +103,11 @@ class KeypointKinematics:
         self.num_betas = self.j_dirs.shape[2]
         self.num_keypoints = k
         self.parent_index = np.array([max(p, 0) for p in self.parents])
+        # d(bone j) / d beta (24, 3, S), the root's bone its rest position; ancestors[j, a]:
+        # joint a is joint j or above it (the transpose of subtree)
+        self.bone_dirs = self.j_dirs - self.j_dirs[self.parent_index]
+        self.bone_dirs[0] = self.j_dirs[0]
+        self.ancestors = sub.T.astype(np.float64)
         # level plan: (joints, their parents) per depth below the root
         self.plan = [(np.array(lvl), np.array([self.parents[i] for i in lvl]))
                      for lvl in self.levels[1:]]
@@ -193,16 +198,22 @@ class KeypointKinematics:
     def _shape_jacobian(self, world, rest, betas):
         """D kp / d betas (B, K, 3, S): the rest joints and pair points are linear in beta;
         their derivatives are carried through the posed tree (pose correctives left out)."""
-        b = world.shape[0]
-        jd = np.broadcast_to(self.j_dirs, (b,) + self.j_dirs.shape)          # (B, 24, 3, S)
-        dpos = np.empty_like(jd)
-        dpos[:, 0] = jd[:, 0]
-        for lvl, par in self.plan:
-            dpos[:, lvl] = dpos[:, par] + world[:, par] @ (jd[:, lvl] - jd[:, par])
+        b, n_j = world.shape[:2]
+        jd = self.j_dirs                                                      # (24, 3, S)
+        s = self.num_betas
+        # joint j's position moves with sum over its ancestors a (and itself) of
+        # G_parent(a) (J_a - J_parent(a))': every term in one matmul, summed by the
+        # ancestor matrix in another (not one tree level at a time)
+        parent_rot = world[:, self.parent_index].copy()
+        parent_rot[:, 0] = np.eye(3)
+        terms = parent_rot @ self.bone_dirs                                   # (B, 24, 3, S)
+        dpos = (self.ancestors @ terms.reshape(b, n_j, 3 * s)).reshape(b, n_j, 3, s)
         dtrans = dpos - world @ jd                                            # (B, 24, 3, S)
         wj = world[:, self.pair_joint]                                        # (B, P, 3, 3)
         dposed = wj @ self.qs + self.c[:, None, None] * dtrans[:, self.pair_joint]
-        out = np.einsum('kp,bpcs->bkcs', self.gather, dposed)
+        # (K, P) @ (B, P, 3 S): one matmul, not an einsum (36 -> 6 us here)
+        k, s = self.gather.shape[0], self.num_betas
+        out = (self.gather @ dposed.reshape(b, -1, 3 * s)).reshape(b, k, 3, s)
         if self.has_joint_terms:
-            out = out + np.einsum('kj,bjcs->bkcs', self.jw, dpos)
+            out = out + (self.jw @ dpos.reshape(b, -1, 3 * s)).reshape(b, k, 3, s)
         return out

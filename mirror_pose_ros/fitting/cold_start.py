@@ -3,11 +3,13 @@ MirrorFitter`: the two views triangulated through the mirror (reflect, and the p
 formulations by default) or root hypotheses of one view (single), then inverse kinematics
 and staged fitting."""
 
+import cv2
 import numpy as np
 import torch
 
 from mirror_pose_ros.body import keypoints as kpfmt
-from mirror_pose_ros.fitting import init as finit
+from mirror_pose_ros.fitting import fast, init as finit
+from mirror_pose_ros.fitting.ik import limb_ik
 from mirror_pose_ros.fitting.formulations import FLIP25, SINGLE
 from mirror_pose_ros.fitting.state import Data
 from mirror_pose_ros.geometry.intrinsics import normal_from_vp
@@ -112,20 +114,23 @@ class ColdStart:
         full, valid, d = self._triangulate(obs, data, normal, ref)
         # Root hypotheses: the rest body aligned on the torso, or on the pelvis and legs (a
         # bent-over body aligned on its torso has its legs in the air); an inverse-
-        # kinematics stage on the triangulated keypoints from each, keep the best.
+        # kinematics stage on the triangulated keypoints from the better one in closed form
+        # (closed_form_ik), else from each, keeping the best.
         hyps = []
         for mask in (TORSO_MASK, LEGS_MASK):
             part = valid & mask
             if part.sum() < 3:
                 continue
             rot, t = finit.robust_kabsch(ref[part], full[part])
-            orient = matrix_to_axis_angle(torch.as_tensor(rot[None]))[0].numpy()
+            orient = cv2.Rodrigues(rot)[0].reshape(3)
             hyps.append(self._new_state(orient, t + rot @ self.rest_root - self.rest_root))
         if not hyps:
             raise ValueError('too few triangulated torso or leg keypoints')
-        state = {k: torch.cat([h[k] for h in hyps]) for k in hyps[0]}  # (H, ...) rows
         plane = self.seq_plane.clone()[None] if self.seq_plane is not None else \
             torch.tensor([[*normal, d]], dtype=torch.float32)
+        if self.config.get('closed_form_ik', False):
+            return self._closed_form_init(hyps, plane, data, full, valid, form)
+        state = {k: torch.cat([h[k] for h in hyps]) for k in hyps[0]}  # (H, ...) rows
         state['plane'] = plane.expand(len(hyps), -1).clone()
         for stage in self.config['stages']['reflect_init']:
             self._run_stage(state, data, stage, None, per_row=True, form=form)
@@ -133,6 +138,30 @@ class ColdStart:
             cost = self._objective(state, data, {'data3d': True}, None, form=form)[0]
         best = int(torch.argmin(cost))  # the first of equal costs, as before
         return {k: v[best:best + 1].detach().clone() for k, v in state.items()}
+
+    def _closed_form_init(self, hyps, plane, data, full, valid, form):
+        """The root hypotheses with their limbs set in closed form (:func:`.ik.limb_ik`,
+        clipped to the joint limits); the one of lowest triangulated-3d cost goes through
+        reflect_init (one start, not a fit from each: cold starts 47 -> 40 ms here,
+        MPJPE of the bench's 32 sequences +2.4%, docs/benchmarks.md)."""
+        starts = [self._closed_form_start(h, plane, data, full, valid, form) for h in hyps]
+        state = min(starts, key=lambda sc: sc[1])[0]  # (the first of equal costs)
+        for stage in self.config['stages']['reflect_init']:
+            self._run_stage(state, data, stage, None, form=form)
+        return {k: v.detach().clone() for k, v in state.items()}
+
+    def _closed_form_start(self, hyp, plane, data, full, valid, form):
+        """A root hypothesis with its limbs pointed at the triangulated keypoints
+        (:func:`.ik.limb_ik`), and its triangulated-3d cost: (state, cost)."""
+        s = fast.state_row(hyp)
+        pose = limb_ik(fast.kinematics_of(self.model64), s['betas'], s['global_orient'],
+                       s['transl'], full, valid)
+        lo, hi, _ = self.limits_np  # (the LM stage starts within the joint limits)
+        pose = np.clip(pose, lo, hi)
+        hyp = dict(hyp, body_pose=torch.as_tensor(pose, dtype=torch.float32)[None],
+                   plane=plane.clone())
+        cost = self._objective(hyp, data, {'data3d': True}, None, form=form)[0]
+        return hyp, float(cost[0])
 
     def _single_view_init(self, kp, kp_t, scale):
         """Root hypotheses (four facings) for one view; keep the best after a short fit."""

@@ -126,6 +126,8 @@ class Problem:
         if self.mirror_terms:
             self.mirror = _row(data.mirror, row)
             self.scale_mirror = float(_row(data.scale_mirror, row))
+            self.both_obs = np.concatenate([self.real, self.mirror])
+            self.both_scale = np.repeat([self.scale_real, self.scale_mirror], 25)
         if self.data3d:
             self.x3d = _row(data.X3d, row)
             self.w3d = np.sqrt(w['kp3d'] * _row(data.w3d, row))
@@ -252,22 +254,30 @@ class Problem:
                 g = (s ** 3 / (s2 * np.sqrt(s2))) * self.w3d[:, None]        # (25, 3)
                 jd = (g[..., None] * dkp).reshape(75, p)
             add((diff * s / np.sqrt(s2)).reshape(-1), jd)
+        elif self.mirror_terms:  # both views' reprojections in one call: real, then mirror
+            add(*self._both_views(st, kp, dkp))
+            self._plane_terms(st, add, jacobian)
         else:
             add(*reprojection(kp, dkp, self.real, self.scale_real, w['data_sigma'], self.K))
-        if self.mirror_terms:
-            self._mirror_terms(st, kp, dkp, add, jacobian)
         self._priors(st, add, jacobian)
         return np.concatenate(rows), jrows
 
-    def _mirror_terms(self, st, kp, dkp, add, jacobian):
+    def _both_views(self, st, kp, dkp):
+        """The real keypoints' and their reflections' reprojection rows (100,) and their
+        Jacobian (100, P) or None, as one block (the real view's 50 rows first)."""
+        sl = self.slices
+        kpm, dkpm = reflected(kp, dkp, st['plane'][:3], st['plane'][3],
+                              sl['plane'].start if 'plane' in sl else None)
+        points = np.concatenate([kp, kpm[FLIP25]])
+        d_points = None if dkp is None else np.concatenate([dkp, dkpm[FLIP25]])
+        return reprojection(points, d_points, self.both_obs, self.both_scale,
+                            self.w['data_sigma'], self.K)
+
+    def _plane_terms(self, st, add, jacobian):
         w, sl, p = self.w, self.slices, self.size
-        v, d = st['plane'][:3], st['plane'][3]
+        v = st['plane'][:3]
         vn = max(np.linalg.norm(v), 1e-9)
         n = v / vn
-        kpm, dkpm = reflected(kp, dkp, v, d, sl['plane'].start if 'plane' in sl else None)
-        kpm = kpm[FLIP25]
-        dkpm = None if dkpm is None else dkpm[FLIP25]
-        add(*reprojection(kpm, dkpm, self.mirror, self.scale_mirror, w['data_sigma'], self.K))
         jp = None
         if jacobian:
             jp = np.zeros((1, p))
@@ -283,7 +293,7 @@ class Problem:
                     proj = (np.eye(3) - np.outer(n, n)) / vn
                     c = sl['plane'].start
                     jn[:, c:c + 3] = -sw * _skew3(self.normal_prior) @ proj
-            add(sw * np.cross(n, self.normal_prior), jn)
+            add(sw * cross3(n, self.normal_prior), jn)
         if self.seq_plane is not None:
             add(self.seq_w * (st['plane'] - self.seq_plane),
                 self._identity('plane', self.seq_w) if jacobian else None)
@@ -356,6 +366,12 @@ class Diag:
 
     def __init__(self, cols, values):
         self.cols, self.values = cols, values
+
+
+def cross3(a, b):
+    """The cross product of two 3-vectors (np.cross spends ~50 us on its axis handling)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
+                     a[0] * b[1] - a[1] * b[0]])
 
 
 def _skew3(v):
@@ -533,7 +549,7 @@ class WindowProblem:
         at += 1 + nb
         if self.normal_prior is not None:
             s = math.sqrt(w['normal_prior'] * wn)
-            rows.append(s * np.cross(n, self.normal_prior))
+            rows.append(s * cross3(n, self.normal_prior))
             if jacobian:
                 jac[at:at + 3, nb:nb + 3] = -s * _skew3(self.normal_prior) @ proj
             at += 3

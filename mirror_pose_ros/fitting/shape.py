@@ -300,7 +300,7 @@ class ShapePolicy:
         height = self.height
 
         shared = nb + 4  # beta and plane; then per frame: orient (3), transl (3)
-        if self._analytic(self.form) and __import__('os').environ.get('WINFD') != '1':
+        if self._analytic(self.form):
             stature = None
             if height is not None:
                 top, bottom = self._stature_ids

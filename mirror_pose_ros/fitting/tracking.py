@@ -162,7 +162,8 @@ class Tracking:
         self._triangulate(obs, data, n, ref)  # scaled like the current fit
         refit = {k: v.detach().clone() for k, v in state.items()}
         evals = 0
-        for stage in self.config['stages']['reflect_init']:
+        stages = self.config['stages']
+        for stage in stages.get('reflect_refit', stages['reflect_init']):
             evals += self._run_stage(refit, data, stage, None)
         prev = {k: v.detach() for k, v in previous.items()}
         for stage in self.config['stages']['reflect_warm']:
