@@ -54,19 +54,19 @@ shape_first: 15
 sequence_backward: true
 sequence_backward_window: 2
 
-# Reflect cold starts: each root hypothesis (torso / legs alignment) gets its limbs pointed
-# at the triangulated keypoints in closed form (fitting/ik.py), and only the one of lower
-# cost goes through reflect_init. false: reflect_init from each, from the rest pose, the
-# best kept (cold starts 47 -> 40 ms, docs/benchmarks.md).
-closed_form_ik: true
+# Reflect cold starts. false (default): reflect_init from each root hypothesis (torso /
+# legs alignment), from the rest pose, the best kept. true: each hypothesis gets its limbs
+# pointed at the triangulated keypoints in closed form (fitting/ik.py) and only the one of
+# lower cost goes through reflect_init: cold starts 47 -> 40 ms and long offline clips as
+# accurate (+2%), but more starts land in a wrong basin that a warm-started stream keeps
+# (the crowd bench's 3 people: MPJPE 31.9 -> 38.9 mm), docs/benchmarks.md.
+closed_form_ik: false
 
 stages:
   # Cold start: a frame with no previous solution.
-  # reflect: from the root hypotheses (closed_form_ik above), the best is kept.
+  # reflect: run from each root hypothesis (torso / legs alignment), the best is kept
+  # (closed_form_ik above: from the better one only).
   reflect_init:
-    - {name: triangulated-3d, params: [global_orient, transl, body_pose], iters: 15, data3d: true}
-  # the track check's re-initialization (tracking.py): the same stage from the current fit
-  reflect_refit:
     - {name: triangulated-3d, params: [global_orient, transl, body_pose], iters: 15, data3d: true}
   # (without the pose stage, one shape stage of 12: cold starts 20% faster, per-frame
   # accuracy the same, but sequences 2-8% worse on seeds 0-3: kept, docs/benchmarks.md)

@@ -22,7 +22,7 @@ from mirror_pose_ros.fitting import checkpoint as checkpoints
 from mirror_pose_ros.fitting.fitter import MirrorFitter
 from mirror_pose_ros.fitting.sequence import SequenceRun
 from mirror_pose_ros.geometry import intrinsics as intr
-from mirror_pose_ros.geometry.calibration import calibrate, pairs_from_frames
+from mirror_pose_ros.geometry.calibration import calibrate, pairs_from_frames, slot_pairs
 from mirror_pose_ros.io.annotations import atomic_write_json, read_folder
 from mirror_pose_ros.io.results import write_frame_results
 from mirror_pose_ros.types import Camera, Observation
@@ -240,18 +240,6 @@ def fit_folder(input_dir, out_dir, model, opts: FitOptions, progress: bool = Tru
             for k, pairs in sorted(slots.items())}}
         _write_run_files(out, summary, camera, size, fitter, cal, normal_prior)
     return summary
-
-
-def slot_pairs(frames):
-    """The further pairs of a several-people folder ({slot k >= 1: [(frame, real (25, 3),
-    mirror (25, 3))]}: personIDs 2k and 2k + 1, detect/run.py's PairSlots)."""
-    slots = {}
-    for fr in frames:
-        by_id = {p.person_id: p.keypoints for p in fr.people if p.person_id is not None}
-        for pid in by_id:
-            if 2 <= pid < 100 and pid % 2 == 0 and pid + 1 in by_id:
-                slots.setdefault(pid // 2, []).append((fr.name, by_id[pid], by_id[pid + 1]))
-    return slots
 
 
 def _fit_slot(out, model, camera, normal_prior, opts, slot, pairs, size, root_for):

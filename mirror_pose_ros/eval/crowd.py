@@ -53,7 +53,7 @@ def run_crowd(model, crowd, config=None, fps=30.0):
     cfg = config or load_config()
     camera = Camera(crowd.scene.K)
     scene = SceneFitter(lambda: MirrorFitter(model, camera, 'reflect', normal_prior=prior,
-                                             config=cfg))
+                                             config=cfg), normal_prior=prior)
     fits, ms = [], []
     for t, answer in enumerate(pairings):
         pairs = {p.real_track: Observation(real=crowd.frames[t][p.real], mirror=p.mirror_kp,

@@ -142,8 +142,8 @@ class ColdStart:
     def _closed_form_init(self, hyps, plane, data, full, valid, form):
         """The root hypotheses with their limbs set in closed form (:func:`.ik.limb_ik`,
         clipped to the joint limits); the one of lowest triangulated-3d cost goes through
-        reflect_init (one start, not a fit from each: cold starts 47 -> 40 ms here,
-        MPJPE of the bench's 32 sequences +2.4%, docs/benchmarks.md)."""
+        reflect_init (one start, not a fit from each: cold starts 47 -> 40 ms here, but
+        less robust, docs/benchmarks.md; config closed_form_ik, off by default)."""
         starts = [self._closed_form_start(h, plane, data, full, valid, form) for h in hyps]
         state = min(starts, key=lambda sc: sc[1])[0]  # (the first of equal costs)
         for stage in self.config['stages']['reflect_init']:

@@ -16,10 +16,10 @@ and the mid joint stays straight. A last pass swings the mid joints onto the end
 keypoint is not triangulated keeps the rest pose; one whose end is not is swung straight
 onto its mid keypoint (over the bench's 32 sequences, this did better than keeping such
 limbs at rest, and than guessing the end's depth on its one view's ray; the fit's 2D terms
-find it). Four forwards of the keypoint kinematics,
-no iterations: the root hypotheses can be told apart before any fit, so the IK stage runs
-from the better one only (cold starts: 15 IK steps from each of two hypotheses -> from
-one).
+find it). Four forwards of the keypoint kinematics, no iterations: the root hypotheses
+can be told apart before any fit, so the IK stage can run from the better one only
+(config ``closed_form_ik``: 15 IK steps from one hypothesis, not from each of two; off by
+default: one start lands in a wrong basin more often, docs/benchmarks.md).
 
 Rotations compose in world coordinates: a joint whose world rotation is G and parent's
 G_p gets the local update R <- G_p^T D G_p R for a world rotation D about its position.

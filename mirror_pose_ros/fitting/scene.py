@@ -1,11 +1,19 @@
 """Several people before one mirror: one :class:`~.fitter.MirrorFitter` per tracked
 person/reflection pair, one camera and one mirror plane shared by all of them.
 
-Each track keeps its own body, beta and warm start. The mirror's normal is the scene's:
-after every frame the tracks' running normals are averaged (weighted by their precision:
-frames fitted over the spread of their per-frame normals) and every track's fit is pulled
-towards that one normal (the fitter's stream-plane term, ``seq_plane``), so more people
-give a better mirror, not several disagreeing ones. The offset stays each track's own:
+Each track keeps its own body, beta and warm start. The mirror's normal is the scene's,
+and every track's fit is pulled towards that one normal (the fitter's stream-plane term,
+``seq_plane``), so more people give a better mirror, not several disagreeing ones:
+
+* with a ``normal_prior`` (the calibration's: the vanishing point of every pair's
+  correspondences together), that is the scene's normal. Each fit's own normal wanders
+  more than it: on the crowd bench a track's fitted normal is 0.1-0.4 deg off while the
+  vanishing point of 3 people is 0.04 deg off (docs/benchmarks.md), and its errors (the
+  body model's, the track's pose) do not average out over frames;
+* without one, the tracks' running normals are averaged, weighted by their precision
+  (frames fitted over the spread of their per-frame normals).
+
+The offset stays each track's own:
 one camera cannot see metric scale, and each track's scene is scaled by its own stature
 estimate (a shared offset in metres would contradict the image of every body whose
 stature is off). A track unseen for longer than ``reset_gap_s`` restarts cold when it
@@ -63,14 +71,26 @@ class SceneFitter:
         make_fitter: () -> a new MirrorFitter (camera, normal prior, config of the scene).
         reset_gap_s: a track unseen this long restarts cold (beta kept).
         forget_s: a track unseen this long is forgotten.
+        normal_prior: (3,) the calibration's mirror normal (camera frame) or None.
     """
 
     def __init__(self, make_fitter: Callable[[], object], reset_gap_s: float = 1.0,
-                 forget_s: float = 5.0):
+                 forget_s: float = 5.0, normal_prior: Optional[np.ndarray] = None):
         self.make_fitter = make_fitter
         self.reset_gap_s, self.forget_s = reset_gap_s, forget_s
         self.tracks: Dict[int, Track] = {}
         self.normal: Optional[np.ndarray] = None  # (3,) the mirror's, shared
+        self.normal_prior = normal_prior
+
+    @property
+    def normal_prior(self) -> Optional[np.ndarray]:
+        """The calibration's normal (3,) or None; when set, the scene's normal."""
+        return self._normal_prior
+
+    @normal_prior.setter
+    def normal_prior(self, value):
+        self._normal_prior = None if value is None else \
+            np.asarray(value, dtype=np.float64) / np.linalg.norm(value)
 
     def fit(self, pairs: Dict[int, Observation], stamp: float,
             fitted: Optional[dict] = None) -> Dict[int, FitResult]:
@@ -119,8 +139,11 @@ class SceneFitter:
         return results
 
     def _share_plane(self):
-        """The scene's normal: the tracks' running normals, averaged by frames fitted times
-        the square of the reflection's apparent size."""
+        """The scene's normal: the calibration's, else the tracks' running normals averaged
+        by their precision (:meth:`Track.weight`)."""
+        if self._normal_prior is not None:
+            self.normal = self._normal_prior.copy()
+            return
         normals, weights = [], []
         for track in self.tracks.values():
             p = track.fitter.seq_plane

@@ -4,8 +4,7 @@ A stage (config ``stages``, read and checked once by :func:`load_config`) names 
 parameters it optimises and its Levenberg-Marquardt budget: ``{name, params: [...], iters,
 rel_tol?, broyden?, data3d?, torso_only?}``. A schedule is a list of stages; the fitter
 runs ``<family>`` from a cold start, ``<family>_warm`` (or ``_warm_shape``) from the
-previous frame, ``reflect_init`` and ``hypotheses`` inside the cold starts, ``reflect_refit``
-(optional) in the track check's re-initialization.
+previous frame, ``reflect_init`` and ``hypotheses`` inside the cold starts.
 """
 
 import copy
@@ -31,9 +30,6 @@ STAGE_KEYS = {'name', 'params', 'iters', 'rel_tol', 'broyden', 'data3d', 'torso_
 SCHEDULES = ('reflect_init', 'reflect', 'paper', 'single', 'reflect_warm', 'paper_warm',
              'single_warm', 'reflect_warm_shape', 'paper_warm_shape', 'single_warm_shape',
              'hypotheses')
-# schedules that may be left out: reflect_refit (the track check's re-initialization from
-# the current fit; default reflect_init)
-OPTIONAL_SCHEDULES = ('reflect_refit',)
 
 
 def check_stages(stages):
@@ -41,7 +37,7 @@ def check_stages(stages):
     {schedule: [stage, ...]} with every schedule the fitter runs and valid stages."""
     if not isinstance(stages, dict):
         raise ValueError('fitting config: stages must be a mapping of schedules')
-    for key in SCHEDULES + tuple(k for k in OPTIONAL_SCHEDULES if k in stages):
+    for key in SCHEDULES:
         if not isinstance(stages.get(key), list) or not stages[key]:
             raise ValueError(f'fitting config: stages.{key} must be a non-empty list')
         for i, st in enumerate(stages[key]):

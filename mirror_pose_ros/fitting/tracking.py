@@ -162,8 +162,7 @@ class Tracking:
         self._triangulate(obs, data, n, ref)  # scaled like the current fit
         refit = {k: v.detach().clone() for k, v in state.items()}
         evals = 0
-        stages = self.config['stages']
-        for stage in stages.get('reflect_refit', stages['reflect_init']):
+        for stage in self.config['stages']['reflect_init']:
             evals += self._run_stage(refit, data, stage, None)
         prev = {k: v.detach() for k, v in previous.items()}
         for stage in self.config['stages']['reflect_warm']:

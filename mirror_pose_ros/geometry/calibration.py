@@ -112,7 +112,7 @@ def pairs_from_frames(frames):
             roles[fr.name] = {'real': i, 'mirror': j, 'source': 'ids'}
         elif any(2 <= i < 100 for i in ids if i is not None):
             # several people, paired already (slots 2k / 2k + 1): the first pair is not in
-            # this frame; the others are fitted on their own (offline.slot_pairs)
+            # this frame; the others are fitted on their own (slot_pairs)
             errors.append({'frame': fr.name, 'reason': 'pair 0/1 not in this frame (other '
                            'pairs are)'})
         else:
@@ -132,6 +132,18 @@ def pairs_from_frames(frames):
     order = {fr.name: k for k, fr in enumerate(frames)}
     pairs.sort(key=lambda p: order[p[0]])
     return pairs, roles, errors
+
+
+def slot_pairs(frames):
+    """The further pairs of a several-people folder ({slot k >= 1: [(frame, real (25, 3),
+    mirror (25, 3))]}: personIDs 2k and 2k + 1, detect/run.py's PairSlots)."""
+    slots = {}
+    for fr in frames:
+        by_id = {p.person_id: p.keypoints for p in fr.people if p.person_id is not None}
+        for pid in by_id:
+            if 2 <= pid < 100 and pid % 2 == 0 and pid + 1 in by_id:
+                slots.setdefault(pid // 2, []).append((fr.name, by_id[pid], by_id[pid + 1]))
+    return slots
 
 
 def _segments(arr):
@@ -159,8 +171,11 @@ def calibrate(frames, image_size, edges=None, focal=None, K=None, threshold_px=N
     """
     cal = Calibration()
     pairs, cal.roles, cal.errors = pairs_from_frames(frames)
-    real = np.array([p[1] for p in pairs]).reshape(-1, 25, 3)
-    mirror = np.array([p[2] for p in pairs]).reshape(-1, 25, 3)[:, FLIP25]
+    # v0 from every pair together: the first (ids 0/1) and a several-people folder's others
+    # (more people, more correspondences: a better mirror, docs/benchmarks.md)
+    every = pairs + [p for slot in slot_pairs(frames).values() for p in slot]
+    real = np.array([p[1] for p in every]).reshape(-1, 25, 3)
+    mirror = np.array([p[2] for p in every]).reshape(-1, 25, 3)[:, FLIP25]
     ok = (real[..., 2] > 0) & (mirror[..., 2] > 0)
     a, b, w = real[ok][:, :2], mirror[ok][:, :2], np.minimum(real[ok][:, 2], mirror[ok][:, 2])
     edges = edges if edges is not None else edges_from_vanish_lines(frames)

@@ -134,12 +134,16 @@ def refine(a, b, w, v, iters=10):
 
 
 def estimate_vanishing_point(a, b, weights=None, threshold_px=6.0, iterations=500, seed=0,
-                             min_segment_px=5.0):
+                             min_segment_px=5.0, score_max=800):
     """Robust vanishing point of segments a_i -> b_i.
 
     Args:
         a, b: (N, 2) endpoints in pixels; weights: (N,) confidences or None.
         threshold_px: inlier threshold on the endpoint distance.
+        score_max: the RANSAC hypotheses are scored on at most this many segments (a
+            seeded random subset; the refinement uses every inlier): a live stream of
+            several people holds 3,000 segments, and scoring them all took half of a
+            32 ms re-estimate.
     Returns:
         :class:`VanishingPoint`.
     Raises:
@@ -169,8 +173,10 @@ def estimate_vanishing_point(a, b, weights=None, threshold_px=6.0, iterations=50
     if not ok.any():
         raise ValueError('all segments lie on one line: no vanishing point')
     hyp = hyp[ok] / nv[ok, None]
-    scores = np.concatenate([(wu[None] * (_segment_errors_many(au, bu, part) < threshold_px))
-                             .sum(1) for part in np.array_split(hyp, -(-len(hyp) // 64))])
+    sub = np.arange(n) if n <= score_max else np.sort(rng.choice(n, score_max, replace=False))
+    scores = np.concatenate([(wu[sub][None] * (_segment_errors_many(au[sub], bu[sub], part) <
+                                               threshold_px)).sum(1)
+                             for part in np.array_split(hyp, -(-len(hyp) // 64))])
     best_v = hyp[int(np.argmax(scores))]  # the first best, as the scan in order would
     inl = segment_errors(au, bu, best_v) < threshold_px
     if inl.sum() < 2:

@@ -153,8 +153,10 @@ class LiveSession:
             if self.fitter is None:
                 return []
             self.fitter.normal_prior = value  # a new prior; the warm start stays
-            for track in (self.scene.tracks.values() if self.scene else ()):
-                track.fitter.normal_prior = value
+            if self.scene is not None:
+                self.scene.normal_prior = value  # (the scene's normal: all pairs' VP)
+                for track in self.scene.tracks.values():
+                    track.fitter.normal_prior = value
             return self._flush_waiting(now) if self.waiting else []
         camera, size = value
         if self.camera is not None and self.size == size:
@@ -322,7 +324,8 @@ class LiveSession:
             if not others:
                 return []
             from mirror_pose_ros.fitting.scene import SceneFitter
-            self.scene = SceneFitter(self._body_fitter, self.p.reset_gap_s)
+            self.scene = SceneFitter(self._body_fitter, self.p.reset_gap_s,
+                                     normal_prior=self.normal)
         fitted = {} if result is None or primary != self.primary else \
             {primary: (self.fitter, result)}
         results = self.scene.fit(others, stamp, fitted)

@@ -91,9 +91,12 @@ def run_crowd_demo(out_dir=None, people=3, seed=0, frames=300, rate=30.0, log=pr
         t0 = time.time() + 0.2
         for i, dets in enumerate(crowd.frames):
             spin_until(lambda i=i: time.time() >= t0 + i / rate, 1.0)
-            stamp = t0 + i / rate
-            stamps.append(stamp)
-            pub.publish(convert.people_to_polygon(dets, convert.sec_to_stamp(stamp)))
+            stamp = convert.sec_to_stamp(t0 + i / rate)
+            # (the seconds as a subscriber reads them back: at epoch scale a float's last
+            # digits are ~0.2 us, so the sent float and the received one could round to
+            # different microseconds, and the report counted 1 frame in 15 as lost)
+            stamps.append(convert.stamp_to_sec(stamp))
+            pub.publish(convert.people_to_polygon(dets, stamp))
         spin_until(lambda: len(tracked) >= frames, 10.0)
         spin_until(lambda: False, 1.0)
     finally:

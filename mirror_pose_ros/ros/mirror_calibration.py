@@ -76,17 +76,23 @@ class MirrorCalibration(Node):
         """Accumulate one observation's correspondences; publish the calibration when it
         changes."""
         try:
-            obs = convert.msg_to_observation(msg, self.size)
+            pairs = [e for e in convert.msg_to_entries(msg, self.size) if e.kind == 'pair']
         except ValueError as exc:
             return self._warn(msg.header.stamp, f'observation ignored: {exc}')
+        if not pairs:
+            return self._warn(msg.header.stamp,
+                              'observation ignored: no person/reflection pair in it')
         self.frames += 1
-        a, b, w = mirror_correspondences(obs.real[None], obs.mirror[None], kpfmt.FLIP['body25'])
+        # every pair's correspondences: all of them meet at v0 (more people, a better
+        # mirror); (P, 25, 3) each
+        real, mirror = np.stack([e.real for e in pairs]), np.stack([e.mirror for e in pairs])
+        a, b, w = mirror_correspondences(real, mirror, kpfmt.FLIP['body25'])
         if not self.vp.add(a, b, w):
             return
         v0 = self.vp.estimate.v
         centre = (self.size[0] / 2, self.size[1] / 2)
         if self.v1 is None and self.p['scene_image'] and not self.lines_tried:
-            self._scene_lines(v0, obs)
+            self._scene_lines(v0, list(real) + list(mirror))
         if self.v1 is not None and self.p['focal'] <= 0:
             try:
                 f = intr.focal_from_orthogonal_vps(v0, self.v1, centre)
@@ -109,7 +115,7 @@ class MirrorCalibration(Node):
             'focal_px': f'{self.camera.focal:.1f}', 'focal_source': self.focal_source,
             'normal': np.round(normal, 4).tolist()}))
 
-    def _scene_lines(self, v0, obs):
+    def _scene_lines(self, v0, people):
         """v1 from the scene image's lines (geometry/lines.py), the people masked out; once."""
         import cv2
 
@@ -119,8 +125,7 @@ class MirrorCalibration(Node):
         if bgr is None:
             self.get_logger().warning(f'{self.p["scene_image"]}: not a readable image')
             return
-        _, info = scene_edges(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), v0,
-                              [obs.real, obs.mirror])
+        _, info = scene_edges(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), v0, people)
         self.get_logger().info(f'scene lines: {info}')
         if info['v1'] is not None:
             self.v1 = np.asarray(info['v1'])

@@ -111,3 +111,27 @@ def test_calibrate_the_seed_3_squat_clip(body_model, tmp_path):
     cal = calibrate(frames, scene.image_size)
     assert cal.v0 is not None and cal.focal_source == 'edges'
     assert abs(cal.focal_px - scene.K[0, 0]) < 0.02 * scene.K[0, 0]
+
+
+def test_every_pair_of_a_several_people_folder_calibrates(body_model):
+    """The vanishing point takes every slotted pair's correspondences (ids 2k / 2k + 1),
+    not only the first pair's: with 3 people, about three times as many, and a normal no
+    worse than from the first pair alone (seed 1: 0.11 deg from it, 0.04 from all)."""
+    from mirror_pose_ros.io.annotations import Frame, Person
+    from mirror_pose_ros.synth.crowd import make_crowd
+    crowd = make_crowd(body_model, np.random.default_rng(1), people=3, frames=30)
+
+    def frames(people):
+        out = []
+        for t, (dets, truth) in enumerate(zip(crowd.frames, crowd.truth)):
+            by = {(k, view): kp for kp, (k, view) in zip(dets, truth)}
+            out.append(Frame(name=f'{t:06d}', path='', image_size=crowd.scene.image_size,
+                             people=[Person(by[k, v], 2 * k + v) for k in range(people)
+                                     for v in (0, 1) if (k, 0) in by and (k, 1) in by]))
+        return out
+    one = calibrate(frames(1), crowd.scene.image_size, K=crowd.scene.K)
+    every = calibrate(frames(3), crowd.scene.image_size, K=crowd.scene.K)
+    assert every.correspondences > 2.5 * one.correspondences
+    err_one = metrics.normal_angle_deg(one.normal, crowd.scene.plane_normal)
+    err_every = metrics.normal_angle_deg(every.normal, crowd.scene.plane_normal)
+    assert err_every <= err_one, (err_every, err_one)

@@ -49,6 +49,60 @@ def test_a_session_fits_every_pair_under_its_track(body_model, crowd):
     assert metrics.normal_angle_deg(session.scene.normal, crowd.scene.plane_normal) < 1.0
 
 
+def test_the_scene_normal_is_the_calibrations(body_model, crowd):
+    """With the calibration's normal (all pairs' vanishing point) the scene's normal is
+    that one, every track's stream plane pulled to it, a new calibration applied to the
+    scene; without it, the tracks' fitted normals are averaged (they differ from it)."""
+    s = crowd.scene
+    off = s.plane_normal + np.array([0.0, 0.01, 0.0])  # a prior 0.6 deg off the truth
+    off /= np.linalg.norm(off)
+
+    def obs(t):
+        return Observation(real=s.kp2d[t], mirror=s.mirror_kp2d[t], image_size=s.image_size,
+                           stamp=t / 30, frame=f'{t:06d}')
+    scenes = {}
+    for prior in (off, None):
+        scene = SceneFitter(lambda: MirrorFitter(body_model, Camera(s.K), 'reflect',
+                                                 normal_prior=off), normal_prior=prior)
+        for t in range(6):
+            scene.fit({2: obs(t)}, t / 30)
+        scenes[prior is None] = scene
+    with_prior = scenes[False]
+    assert np.allclose(with_prior.normal, off, atol=1e-12)
+    plane = with_prior.tracks[2].fitter.seq_plane[:3].double().numpy()
+    assert np.allclose(plane / np.linalg.norm(plane), off, atol=1e-6)
+    fused = scenes[True].normal
+    assert metrics.normal_angle_deg(fused, off) > 1e-3  # its own fits, not the prior
+    # the live session: a plane update reaches the scene's normal
+    session = LiveSession(body_model, SessionParams(shape='windows', skip_stale=False))
+    session.on_camera(Camera(s.K), s.image_size, 0.0, 0.0)
+    tracker = RoleTracker()
+    for t, dets in enumerate(crowd.frames[:8]):
+        session.on_observation(_entries(tracker, dets), t / 30, t / 30, t / 30, tag=t)
+    assert session.scene is not None
+    session.on_plane(off, 8 / 30, 8 / 30)
+    for t in range(8, 20):  # (applied from 0.2 s after its stamp: calibration_delay_s)
+        session.on_observation(_entries(tracker, crowd.frames[t]), t / 30, t / 30, t / 30)
+    assert np.allclose(session.scene.normal, off, atol=1e-9)
+
+
+def test_more_people_give_a_better_mirror(body_model):
+    """The scene's normal (the vanishing point of every pair's correspondences, paired
+    ID-less by RoleTracker, the crowd bench's prior) on the bench's seeds 0-3: with 3
+    people its error is below that with their first person alone on every seed, and the
+    mean below three quarters of it (0.027 and 0.047 deg when written)."""
+    from mirror_pose_ros.eval.crowd import alone, scene_normal_prior
+    errs = {'one': [], 'three': []}
+    for seed in range(4):
+        crowd = make_crowd(body_model, np.random.default_rng(seed), people=3, frames=60)
+        for name, c in (('three', crowd), ('one', alone(crowd, 0))):
+            tracker = RoleTracker()
+            prior = scene_normal_prior(c, [tracker.update(f) for f in c.frames])
+            errs[name].append(metrics.normal_angle_deg(prior, c.scene.plane_normal))
+    assert all(a < b for a, b in zip(errs['three'], errs['one'])), errs
+    assert np.mean(errs['three']) < 0.75 * np.mean(errs['one']), errs
+
+
 def test_a_one_pair_stream_is_unchanged(body_model, crowd):
     """Two arrays (the 50-point observation): 'fitted' events without track values, no
     scene, as before several people."""
