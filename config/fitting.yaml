@@ -54,18 +54,16 @@ shape_first: 15
 sequence_backward: true
 sequence_backward_window: 2
 
-# Reflect cold starts. false (default): reflect_init from each root hypothesis (torso /
-# legs alignment), from the rest pose, the best kept. true: each hypothesis gets its limbs
-# pointed at the triangulated keypoints in closed form (fitting/ik.py) and only the one of
-# lower cost goes through reflect_init: cold starts 47 -> 40 ms and long offline clips as
-# accurate (+2%), but more starts land in a wrong basin that a warm-started stream keeps
-# (the crowd bench's 3 people: MPJPE 31.9 -> 38.9 mm), docs/benchmarks.md.
-closed_form_ik: false
+# Reflect cold starts: the root hypotheses (torso / legs alignment) and which of them the
+# inverse-kinematics stage (reflect_init) runs from. closed-form (default): from the one
+# whose limbs, pointed at the triangulated keypoints in closed form (fitting/ik.py), fit
+# them better: one IK run, not two (cold starts 48 -> 39 ms here, the same fits on the
+# speed bench's clips, docs/benchmarks.md). fit-each: from each, the best kept.
+hypothesis_select: closed-form
 
 stages:
   # Cold start: a frame with no previous solution.
-  # reflect: run from each root hypothesis (torso / legs alignment), the best is kept
-  # (closed_form_ik above: from the better one only).
+  # reflect: run from the root hypotheses (hypothesis_select above), the best is kept.
   reflect_init:
     - {name: triangulated-3d, params: [global_orient, transl, body_pose], iters: 15, data3d: true}
   # (without the pose stage, one shape stage of 12: cold starts 20% faster, per-frame

@@ -114,8 +114,8 @@ class ColdStart:
         full, valid, d = self._triangulate(obs, data, normal, ref)
         # Root hypotheses: the rest body aligned on the torso, or on the pelvis and legs (a
         # bent-over body aligned on its torso has its legs in the air); an inverse-
-        # kinematics stage on the triangulated keypoints from the better one in closed form
-        # (closed_form_ik), else from each, keeping the best.
+        # kinematics stage on the triangulated keypoints from each, keeping the best, or
+        # from the one whose closed-form limbs fit better (hypothesis_select).
         hyps = []
         for mask in (TORSO_MASK, LEGS_MASK):
             part = valid & mask
@@ -128,8 +128,10 @@ class ColdStart:
             raise ValueError('too few triangulated torso or leg keypoints')
         plane = self.seq_plane.clone()[None] if self.seq_plane is not None else \
             torch.tensor([[*normal, d]], dtype=torch.float32)
-        if self.config.get('closed_form_ik', False):
-            return self._closed_form_init(hyps, plane, data, full, valid, form)
+        if len(hyps) > 1 and self.config.get('hypothesis_select', 'closed-form') == \
+                'closed-form':
+            costs = [self._closed_form_cost(h, plane, data, full, valid, form) for h in hyps]
+            hyps = [hyps[int(np.argmin(costs))]]  # (the first of equal costs)
         state = {k: torch.cat([h[k] for h in hyps]) for k in hyps[0]}  # (H, ...) rows
         state['plane'] = plane.expand(len(hyps), -1).clone()
         for stage in self.config['stages']['reflect_init']:
@@ -139,29 +141,20 @@ class ColdStart:
         best = int(torch.argmin(cost))  # the first of equal costs, as before
         return {k: v[best:best + 1].detach().clone() for k, v in state.items()}
 
-    def _closed_form_init(self, hyps, plane, data, full, valid, form):
-        """The root hypotheses with their limbs set in closed form (:func:`.ik.limb_ik`,
-        clipped to the joint limits); the one of lowest triangulated-3d cost goes through
-        reflect_init (one start, not a fit from each: cold starts 47 -> 40 ms here, but
-        less robust, docs/benchmarks.md; config closed_form_ik, off by default)."""
-        starts = [self._closed_form_start(h, plane, data, full, valid, form) for h in hyps]
-        state = min(starts, key=lambda sc: sc[1])[0]  # (the first of equal costs)
-        for stage in self.config['stages']['reflect_init']:
-            self._run_stage(state, data, stage, None, form=form)
-        return {k: v.detach().clone() for k, v in state.items()}
-
-    def _closed_form_start(self, hyp, plane, data, full, valid, form):
-        """A root hypothesis with its limbs pointed at the triangulated keypoints
-        (:func:`.ik.limb_ik`), and its triangulated-3d cost: (state, cost)."""
+    def _closed_form_cost(self, hyp, plane, data, full, valid, form):
+        """The triangulated-3d cost of a root hypothesis with its limbs pointed at the
+        triangulated keypoints in closed form (:func:`.ik.limb_ik`, clipped to the joint
+        limits): how config ``hypothesis_select: closed-form`` tells the hypotheses apart
+        before any fit. (The IK stage then starts from the rest pose: starting it from the
+        closed-form pose led more often to a wrong basin, docs/benchmarks.md.)"""
         s = fast.state_row(hyp)
         pose = limb_ik(fast.kinematics_of(self.model64), s['betas'], s['global_orient'],
                        s['transl'], full, valid)
-        lo, hi, _ = self.limits_np  # (the LM stage starts within the joint limits)
-        pose = np.clip(pose, lo, hi)
-        hyp = dict(hyp, body_pose=torch.as_tensor(pose, dtype=torch.float32)[None],
-                   plane=plane.clone())
-        cost = self._objective(hyp, data, {'data3d': True}, None, form=form)[0]
-        return hyp, float(cost[0])
+        lo, hi, _ = self.limits_np
+        posed = dict(hyp, body_pose=torch.as_tensor(np.clip(pose, lo, hi),
+                                                   dtype=torch.float32)[None],
+                     plane=plane.clone())
+        return float(self._objective(posed, data, {'data3d': True}, None, form=form)[0][0])
 
     def _single_view_init(self, kp, kp_t, scale):
         """Root hypotheses (four facings) for one view; keep the best after a short fit."""

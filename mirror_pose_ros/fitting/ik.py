@@ -1,7 +1,7 @@
 """Closed-form inverse kinematics: a body pose that points the limbs at 3D keypoints.
 
-The start of the reflect cold start's inverse-kinematics stage (:mod:`.cold_start`). With
-the root placed (a Kabsch fit of the torso or legs), the spine is swung towards the neck,
+How the reflect cold start (:mod:`.cold_start`) tells its root hypotheses apart. With the
+root placed (a Kabsch fit of the torso or legs), the spine is swung towards the neck,
 then every two-bone limb (hip-knee-ankle, shoulder-elbow-wrist) is set in one go:
 
 * the upper joint's rotation maps the bone's current direction u onto the target's u' and
@@ -14,12 +14,14 @@ A nearly straight limb has no plane: its upper joint takes the shortest rotation
 and the mid joint stays straight. A last pass swings the mid joints onto the end keypoints
 (the rest limbs are not straight, the keypoints not on the joints). A limb whose mid
 keypoint is not triangulated keeps the rest pose; one whose end is not is swung straight
-onto its mid keypoint (over the bench's 32 sequences, this did better than keeping such
-limbs at rest, and than guessing the end's depth on its one view's ray; the fit's 2D terms
-find it). Four forwards of the keypoint kinematics, no iterations: the root hypotheses
-can be told apart before any fit, so the IK stage can run from the better one only
-(config ``closed_form_ik``: 15 IK steps from one hypothesis, not from each of two; off by
-default: one start lands in a wrong basin more often, docs/benchmarks.md).
+onto its mid keypoint (its end's depth is for the fit's 2D terms to find). Four forwards
+of the keypoint kinematics, no iterations.
+
+The cold start uses it to tell its root hypotheses apart before any fit (config
+``hypothesis_select: closed-form``, the default): the IK stage then runs from one
+hypothesis, not from each of two. It starts from the rest pose, not from this pose: from
+this pose, more starts ended in a wrong basin (a limb bent the wrong way in depth) that a
+warm-started stream keeps (docs/benchmarks.md).
 
 Rotations compose in world coordinates: a joint whose world rotation is G and parent's
 G_p gets the local update R <- G_p^T D G_p R for a world rotation D about its position.

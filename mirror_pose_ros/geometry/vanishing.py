@@ -134,16 +134,17 @@ def refine(a, b, w, v, iters=10):
 
 
 def estimate_vanishing_point(a, b, weights=None, threshold_px=6.0, iterations=500, seed=0,
-                             min_segment_px=5.0, score_max=800):
+                             min_segment_px=5.0, score_max=None):
     """Robust vanishing point of segments a_i -> b_i.
 
     Args:
         a, b: (N, 2) endpoints in pixels; weights: (N,) confidences or None.
         threshold_px: inlier threshold on the endpoint distance.
-        score_max: the RANSAC hypotheses are scored on at most this many segments (a
-            seeded random subset; the refinement uses every inlier): a live stream of
-            several people holds 3,000 segments, and scoring them all took half of a
-            32 ms re-estimate.
+        score_max: score the RANSAC hypotheses on at most this many segments (a seeded
+            random subset; the refinement uses every inlier), None: on all. The live
+            estimate (:class:`IncrementalVanishingPoint`) uses 800: a stream of several
+            people holds 3,000 segments, and scoring them all took half of a 32 ms
+            re-estimate.
     Returns:
         :class:`VanishingPoint`.
     Raises:
@@ -173,7 +174,8 @@ def estimate_vanishing_point(a, b, weights=None, threshold_px=6.0, iterations=50
     if not ok.any():
         raise ValueError('all segments lie on one line: no vanishing point')
     hyp = hyp[ok] / nv[ok, None]
-    sub = np.arange(n) if n <= score_max else np.sort(rng.choice(n, score_max, replace=False))
+    sub = np.arange(n) if score_max is None or n <= score_max else \
+        np.sort(rng.choice(n, score_max, replace=False))
     scores = np.concatenate([(wu[sub][None] * (_segment_errors_many(au[sub], bu[sub], part) <
                                                threshold_px)).sum(1)
                              for part in np.array_split(hyp, -(-len(hyp) // 64))])
@@ -229,8 +231,9 @@ class IncrementalVanishingPoint:
     """
 
     def __init__(self, capacity=3000, every=10, change_deg=0.2, threshold_px=6.0,
-                 centre=(960.0, 540.0), focal_guess=1500.0):
+                 centre=(960.0, 540.0), focal_guess=1500.0, score_max=800):
         self.capacity, self.every, self.change_deg = capacity, every, change_deg
+        self.score_max = score_max  # (estimate_vanishing_point's: a stream's re-estimates)
         self.threshold_px = threshold_px
         self.ray = np.diag([1.0 / focal_guess, 1.0 / focal_guess, 1.0])
         self.ray[:2, 2] = -np.asarray(centre) / focal_guess
@@ -257,7 +260,8 @@ class IncrementalVanishingPoint:
         try:
             new = estimate_vanishing_point(self.a, self.b, self.w,
                                            threshold_px=self.threshold_px,
-                                           iterations=200, seed=self.frames)
+                                           iterations=200, seed=self.frames,
+                                           score_max=self.score_max)
         except ValueError:
             return False
         old, self.estimate = self.estimate, new

@@ -104,10 +104,14 @@ def test_swing_and_triad():
     assert got[0] * got[1] < 0
 
 
-def test_closed_form_start_is_nearer_than_the_rest_pose(body_model):
+def test_closed_form_limbs_tell_the_root_hypotheses_apart(body_model):
     """In the reflect cold start, the closed-form limbs cost less than the rest pose on the
-    triangulated keypoints, for the torso hypothesis of frames of three motions (by at
-    least a third); and the cold fit from the one start is as accurate as from both."""
+    triangulated keypoints (by at least a third, the torso hypothesis of frames of three
+    motions), and choosing the hypothesis by that cost (one IK run) gives cold fits as
+    accurate as fitting both (within 10% on 9 frames)."""
+    import cv2
+    import torch
+
     from mirror_pose_ros.eval import metrics
     from mirror_pose_ros.fitting.cold_start import TORSO_MASK
     from mirror_pose_ros.fitting.fitter import load_config, MirrorFitter, \
@@ -117,21 +121,19 @@ def test_closed_form_start_is_nearer_than_the_rest_pose(body_model):
     from mirror_pose_ros.fitting.state import Data
     from mirror_pose_ros.synth.scene import make_scene
     from mirror_pose_ros.types import Camera
-    import cv2
-    import torch
-    errs = {True: [], False: []}
+    errs = {'closed-form': [], 'fit-each': []}
     for seed, motion in ((0, 'squat'), (1, 'jumping_jack'), (2, 'bending')):
         scene = make_scene(body_model, np.random.default_rng(seed), frames=12, motion=motion)
         obs = observations_from_scene(scene)
-        for closed in (True, False):
+        for select in errs:
             cfg = load_config()
-            cfg['closed_form_ik'] = closed
+            cfg['hypothesis_select'] = select
             f = MirrorFitter(body_model, Camera(scene.K), 'reflect',
                              normal_prior=scene.plane_normal, config=cfg)
             for t in (0, 6, 11):
                 f.reset()
                 res = f.fit_frame(obs[t])
-                errs[closed].append(metrics.mpjpe(res.keypoints[None], scene.kp3d[t:t + 1]))
+                errs[select].append(metrics.mpjpe(res.keypoints[None], scene.kp3d[t:t + 1]))
         o = obs[6]
         data = Data.of(o)
         full, valid, d = f._triangulate(o, data, scene.plane_normal, f.rest_kp)
@@ -140,9 +142,9 @@ def test_closed_form_start_is_nearer_than_the_rest_pose(body_model):
         hyp = f._new_state(cv2.Rodrigues(rot)[0].reshape(3),
                            tr + rot @ f.rest_root - f.rest_root)
         plane = torch.tensor([[*scene.plane_normal, d]], dtype=torch.float32)
-        _, closed_cost = f._closed_form_start(hyp, plane, data, full, valid, REFLECT)
+        closed_cost = f._closed_form_cost(hyp, plane, data, full, valid, REFLECT)
         rest = dict(hyp, plane=plane)
         rest_cost = float(f._objective(rest, data, {'data3d': True}, None, form=REFLECT)[0][0])
         assert closed_cost < rest_cost / 1.5, (motion, closed_cost, rest_cost)
-    one, both = np.mean(errs[True]), np.mean(errs[False])
+    one, both = np.mean(errs['closed-form']), np.mean(errs['fit-each'])
     assert one < 1.1 * both, (one, both)
