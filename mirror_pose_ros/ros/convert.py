@@ -240,6 +240,65 @@ def points_to_pose_array(points, stamp, frame_id='camera_optical'):
                                  orientation=Quaternion(w=1.0)) for x, y, z in points])
 
 
+class PoseArraySplicer:
+    """Serialized ``geometry_msgs/PoseArray`` messages of points (N, 3) with identity
+    orientations (what :func:`points_to_pose_array` builds), at any stamp, in one copy.
+
+    Building 25 Pose objects and serializing them took ~0.3 ms a message; the fitting node
+    publishes two per body and frame. As :class:`PointsSplicer`: the middleware serializes
+    a template once (a sentinel stamp and one sentinel pose), the stamp's 8 bytes and the
+    poses (56 bytes each, 7 float64: a multiple of every CDR alignment) are replaced, and
+    the constructor checks that spliced messages read back as the serializer's own
+    (ValueError where the layout differs). The frame id is the splicer's.
+    """
+
+    STAMP = (1515870810, 173693530)  # sentinel sec, nanosec (0x5A5A5A5A, 0x0A5A5A5A)
+    SENTINEL = (1.0e-300, -2.5e-299, 3.75e-298)  # no real coordinate is this small
+
+    def __init__(self, frame_id='camera_optical'):
+        from rclpy.serialization import deserialize_message, serialize_message
+        self.frame_id = frame_id
+        msg = PoseArray(header=Header(stamp=Time(sec=self.STAMP[0], nanosec=self.STAMP[1]),
+                                      frame_id=frame_id),
+                        poses=[Pose(position=Point(x=self.SENTINEL[0], y=self.SENTINEL[1],
+                                                   z=self.SENTINEL[2]),
+                                    orientation=Quaternion(w=1.0))])
+        data = serialize_message(msg)
+        if data[:2] not in (b'\x00\x01', b'\x00\x03'):  # CDR / PL_CDR little-endian only
+            raise ValueError(f'unsupported encapsulation {data[:2]!r}')
+        stamp = np.array(self.STAMP, dtype='<u4').tobytes()
+        key = np.array(self.SENTINEL, dtype='<f8').tobytes()
+        self._stamp_at, at = data.find(stamp), data.find(key)
+        if self._stamp_at < 0 or data.find(stamp, self._stamp_at + 1) >= 0 or at < 0 or \
+                data.find(key, at + 1) >= 0:
+            raise ValueError('sentinel stamp or pose not found exactly once')
+        count = next((c for c in (at - 4, at - 8)
+                      if c >= 4 and int.from_bytes(data[c:c + 4], 'little') == 1), None)
+        if count is None or not self._stamp_at + 8 <= count:
+            raise ValueError('element count not found before the sequence')
+        self._head, self._pad, self._tail = data[:count], data[count + 4:at], data[at + 56:]
+        for n, t in ((2, 12.25), (3, 1.0e9 + 0.5)):  # must read back as the serializer's
+            pts = np.arange(3 * n, dtype=np.float64).reshape(n, 3) + 0.5
+            got = deserialize_message(self.serialize(pts, sec_to_stamp(t)), PoseArray)
+            if got != deserialize_message(serialize_message(
+                    points_to_pose_array(pts, sec_to_stamp(t), frame_id)), PoseArray):
+                raise ValueError('the splice does not reproduce the serializer')
+
+    def serialize(self, points, stamp):
+        """points: (N, 3) array-like; stamp: builtin_interfaces/Time -> bytes for
+        ``Publisher.publish``."""
+        pts = np.asarray(points, dtype='<f8').reshape(-1, 3)
+        poses = np.zeros((len(pts), 7), dtype='<f8')
+        poses[:, :3] = pts
+        poses[:, 6] = 1.0  # orientation (x, y, z, w) = identity
+        head = self._head
+        return b''.join((head[:self._stamp_at],
+                         np.array([stamp.sec], dtype='<i4').tobytes(),
+                         np.array([stamp.nanosec], dtype='<u4').tobytes(),
+                         head[self._stamp_at + 8:], len(pts).to_bytes(4, 'little'),
+                         self._pad, poses.tobytes(), self._tail))
+
+
 class PointsSplicer:
     """Serialized messages with one long ``geometry_msgs/Point[]`` field, built from a numpy
     array in one copy instead of one Python Point object per point.

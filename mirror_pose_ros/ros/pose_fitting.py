@@ -208,18 +208,28 @@ class PoseFitting(Node):
                                                     common.KEPT)}
         fid = self.p['frame_id']
         pubs['joint_states'].publish(convert.smpl_to_msg(res.real, res.mirror, stamp, fid))
-        pubs['joints3d'].publish(convert.points_to_pose_array(res.keypoints, stamp, fid))
+        pubs['joints3d'].publish(self._pose_array(res.keypoints, stamp))
         if res.mirror_keypoints is not None:
-            pubs['reflection'].publish(convert.points_to_pose_array(res.mirror_keypoints,
-                                                                    stamp, fid))
+            pubs['reflection'].publish(self._pose_array(res.mirror_keypoints, stamp))
+
+    def _pose_array(self, points, stamp):
+        """A PoseArray of points (N, 3), serialized by splicing (convert.PoseArraySplicer:
+        ~5 us instead of ~0.3 ms of Pose objects; the node publishes two a body and frame)."""
+        fid = self.p['frame_id']
+        splicer = getattr(self, '_splicer', None)
+        if splicer is None or splicer.frame_id != fid:
+            try:
+                splicer = self._splicer = convert.PoseArraySplicer(fid)
+            except ValueError:  # (another middleware's layout: build the objects)
+                return convert.points_to_pose_array(points, stamp, fid)
+        return splicer.serialize(points, stamp)
 
     def _publish(self, stamp, res):
         fid = self.p['frame_id']
         self.pub['smpl'].publish(convert.smpl_to_msg(res.real, res.mirror, stamp, fid))
-        self.pub['joints'].publish(convert.points_to_pose_array(res.keypoints, stamp, fid))
+        self.pub['joints'].publish(self._pose_array(res.keypoints, stamp))
         if res.mirror_keypoints is not None:
-            self.pub['mirror_joints'].publish(convert.points_to_pose_array(
-                res.mirror_keypoints, stamp, fid))
+            self.pub['mirror_joints'].publish(self._pose_array(res.mirror_keypoints, stamp))
         if res.plane_normal is not None:
             # The stream's plane (one per stream: the mirror is static), not this frame's
             # fit, which jitters around it.

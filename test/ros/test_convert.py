@@ -133,6 +133,26 @@ def test_points_splicer_serializes_a_mesh_marker_as_the_middleware_would():
         convert.PointsSplicer(MarkerArray(markers=[marker()]), m)
 
 
+def test_pose_array_splicer_serializes_as_the_middleware_would():
+    """25 keypoints spliced into a PoseArray read back as points_to_pose_array's message
+    (header stamp and frame id, positions, identity orientations) at several stamps, with
+    another frame id, and with 0 points."""
+    from geometry_msgs.msg import PoseArray
+    from rclpy.serialization import deserialize_message
+    pts = np.random.default_rng(2).normal(size=(25, 3))
+    for frame_id in ('camera_optical', 'a_longer_frame_name'):
+        splicer = convert.PoseArraySplicer(frame_id)
+        for t in (0.0, 1797427629.726, 2.1e9):
+            stamp = convert.sec_to_stamp(t)
+            back = deserialize_message(splicer.serialize(pts, stamp), PoseArray)
+            assert back == convert.points_to_pose_array(pts, stamp, frame_id)
+            assert (back.header.stamp.sec, back.header.stamp.nanosec) == \
+                (stamp.sec, stamp.nanosec)
+            assert back.poses[24].position.z == pts[24, 2] and back.poses[3].orientation.w == 1.0
+    empty = deserialize_message(splicer.serialize(np.zeros((0, 3)), stamp), PoseArray)
+    assert empty.poses == [] and empty.header.frame_id == 'a_longer_frame_name'
+
+
 def test_stamp_rounding_carries_into_the_seconds():
     """101.99999999999999 s (100.7 + 1.3) once became 101 s 0 ns, a stamp 1 s early."""
     stamp = convert.sec_to_stamp(100.7 + 1.3)
