@@ -10,17 +10,17 @@ import json
 from pathlib import Path
 
 import numpy as np
-import torch
 
-from mirror_pose_ros.body.lbs import batch_rodrigues
+from mirror_pose_ros.body.kinematics import rodrigues
 from mirror_pose_ros.io.annotations import atomic_write_json
 from mirror_pose_ros.types import BodyParams
 
 
 def easymocap_smpl_entry(person_id, params, rest_root):
     """One entry of an EasyMocap SMPL file from BodyParams and the rest pelvis (3,)."""
-    rot = batch_rodrigues(torch.as_tensor(params.global_orient, dtype=torch.float64)[None])[0]
-    rot = rot.numpy()
+    # (numpy Rodrigues, = body.lbs.batch_rodrigues to 1e-12: a torch call per entry was
+    # ~8% of mirror-pose fit's time, two entries per frame and pass)
+    rot = rodrigues(np.asarray(params.global_orient, dtype=np.float64))
     th = params.transl + rest_root - rot @ rest_root
     poses = np.concatenate([np.zeros(3), params.body_pose])
     return {'id': int(person_id), 'Rh': [params.global_orient.tolist()], 'Th': [th.tolist()],
@@ -33,7 +33,7 @@ def params_from_easymocap(entry, rest_root_fn):
     orient = np.asarray(entry['Rh'], dtype=np.float64).reshape(3)
     poses = np.asarray(entry['poses'], dtype=np.float64).reshape(-1)
     th = np.asarray(entry['Th'], dtype=np.float64).reshape(3)
-    rot = batch_rodrigues(torch.as_tensor(orient)[None])[0].numpy()
+    rot = rodrigues(orient)
     j0 = rest_root_fn(betas)
     return BodyParams(betas, orient, poses[3:72], th - j0 + rot @ j0)
 
