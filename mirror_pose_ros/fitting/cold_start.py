@@ -136,9 +136,11 @@ class ColdStart:
         state['plane'] = plane.expand(len(hyps), -1).clone()
         for stage in self.config['stages']['reflect_init']:
             self._run_stage(state, data, stage, None, per_row=True, form=form)
-        with torch.no_grad():
-            cost = self._objective(state, data, {'data3d': True}, None, form=form)[0]
-        best = int(torch.argmin(cost))  # the first of equal costs, as before
+        best = 0
+        if len(hyps) > 1:  # (one hypothesis left: nothing to compare)
+            with torch.no_grad():
+                cost = self._objective(state, data, {'data3d': True}, None, form=form)[0]
+            best = int(torch.argmin(cost))  # the first of equal costs, as before
         return {k: v[best:best + 1].detach().clone() for k, v in state.items()}
 
     def _closed_form_cost(self, hyp, plane, data, full, valid, form):

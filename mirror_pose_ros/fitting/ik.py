@@ -130,7 +130,7 @@ def limb_ik(kin, betas, orient, transl, target, valid):
             pivot = joints[SPINE[0]]
             delta = _swing(kp[NECK] - pivot, target[NECK] - target[MID_HIP] +
                            kp[MID_HIP] - pivot)
-            third = _axis_angle_matrix(*_split(delta, 3))
+            third = cv2.Rodrigues((_to_axis_angle(delta) / 3.0).reshape(3, 1))[0]
             for j in SPINE:
                 _local_update(world, parents, j, third, pose)
             kp, joints, world = forward()
@@ -158,11 +158,3 @@ def limb_ik(kin, betas, orient, transl, target, valid):
             _local_update(world, parents, mid, delta, pose)
     return pose[3:]
 
-
-def _split(rot, parts):
-    """(axis, angle / parts) of a rotation matrix."""
-    aa = _to_axis_angle(rot)
-    angle = np.linalg.norm(aa)
-    if angle < 1e-12:
-        return np.array([1.0, 0.0, 0.0]), 0.0
-    return aa / angle, angle / parts

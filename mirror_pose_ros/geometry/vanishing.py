@@ -174,11 +174,12 @@ def estimate_vanishing_point(a, b, weights=None, threshold_px=6.0, iterations=50
     if not ok.any():
         raise ValueError('all segments lie on one line: no vanishing point')
     hyp = hyp[ok] / nv[ok, None]
-    sub = np.arange(n) if score_max is None or n <= score_max else \
-        np.sort(rng.choice(n, score_max, replace=False))
-    scores = np.concatenate([(wu[sub][None] * (_segment_errors_many(au[sub], bu[sub], part) <
-                                               threshold_px)).sum(1)
-                             for part in np.array_split(hyp, -(-len(hyp) // 64))])
+    sa, sb, sw = au, bu, wu  # the segments the hypotheses are scored on
+    if score_max is not None and n > score_max:
+        sub = np.sort(rng.choice(n, score_max, replace=False))
+        sa, sb, sw = au[sub], bu[sub], wu[sub]
+    scores = np.concatenate([(sw[None] * (_segment_errors_many(sa, sb, part) < threshold_px))
+                             .sum(1) for part in np.array_split(hyp, -(-len(hyp) // 64))])
     best_v = hyp[int(np.argmax(scores))]  # the first best, as the scan in order would
     inl = segment_errors(au, bu, best_v) < threshold_px
     if inl.sum() < 2:

@@ -240,6 +240,22 @@ def points_to_pose_array(points, stamp, frame_id='camera_optical'):
                                  orientation=Quaternion(w=1.0)) for x, y, z in points])
 
 
+def _sequence_layout(data, key, size):
+    """(head up to the element count, padding after it, tail after the element) of a
+    serialized message holding one sentinel element (its first bytes ``key``, ``size``
+    bytes long) in a sequence; ValueError where the layout is not CDR as expected."""
+    if data[:2] not in (b'\x00\x01', b'\x00\x03'):  # CDR / PL_CDR little-endian only
+        raise ValueError(f'unsupported encapsulation {data[:2]!r}')
+    at = data.find(key)
+    if at < 0 or data.find(key, at + 1) >= 0:
+        raise ValueError('sentinel element not found exactly once')
+    count = next((c for c in (at - 4, at - 8)
+                  if c >= 4 and int.from_bytes(data[c:c + 4], 'little') == 1), None)
+    if count is None:
+        raise ValueError('element count not found before the sequence')
+    return data[:count], data[count + 4:at], data[at + size:]
+
+
 class PoseArraySplicer:
     """Serialized ``geometry_msgs/PoseArray`` messages of points (N, 3) with identity
     orientations (what :func:`points_to_pose_array` builds), at any stamp, in one copy.
@@ -264,19 +280,12 @@ class PoseArraySplicer:
                                                    z=self.SENTINEL[2]),
                                     orientation=Quaternion(w=1.0))])
         data = serialize_message(msg)
-        if data[:2] not in (b'\x00\x01', b'\x00\x03'):  # CDR / PL_CDR little-endian only
-            raise ValueError(f'unsupported encapsulation {data[:2]!r}')
+        self._head, self._pad, self._tail = _sequence_layout(
+            data, np.array(self.SENTINEL, dtype='<f8').tobytes(), 56)
         stamp = np.array(self.STAMP, dtype='<u4').tobytes()
-        key = np.array(self.SENTINEL, dtype='<f8').tobytes()
-        self._stamp_at, at = data.find(stamp), data.find(key)
-        if self._stamp_at < 0 or data.find(stamp, self._stamp_at + 1) >= 0 or at < 0 or \
-                data.find(key, at + 1) >= 0:
-            raise ValueError('sentinel stamp or pose not found exactly once')
-        count = next((c for c in (at - 4, at - 8)
-                      if c >= 4 and int.from_bytes(data[c:c + 4], 'little') == 1), None)
-        if count is None or not self._stamp_at + 8 <= count:
-            raise ValueError('element count not found before the sequence')
-        self._head, self._pad, self._tail = data[:count], data[count + 4:at], data[at + 56:]
+        self._stamp_at = self._head.find(stamp)
+        if self._stamp_at < 0 or self._head.find(stamp, self._stamp_at + 1) >= 0:
+            raise ValueError('sentinel stamp not found exactly once before the sequence')
         for n, t in ((2, 12.25), (3, 1.0e9 + 0.5)):  # must read back as the serializer's
             pts = np.arange(3 * n, dtype=np.float64).reshape(n, 3) + 0.5
             got = deserialize_message(self.serialize(pts, sec_to_stamp(t)), PoseArray)
@@ -325,18 +334,8 @@ class PointsSplicer:
         self.message, self.holder, self.field = message, holder, field
         setattr(holder, field, [Point(x=self.SENTINEL[0], y=self.SENTINEL[1],
                                       z=self.SENTINEL[2])])
-        data = serialize_message(message)
-        if data[:2] not in (b'\x00\x01', b'\x00\x03'):  # CDR / PL_CDR little-endian only
-            raise ValueError(f'unsupported encapsulation {data[:2]!r}')
-        key = np.array(self.SENTINEL, dtype='<f8').tobytes()
-        at = data.find(key)
-        if at < 0 or data.find(key, at + 1) >= 0:
-            raise ValueError('sentinel point not found exactly once')
-        count = next((c for c in (at - 4, at - 8)
-                      if c >= 4 and int.from_bytes(data[c:c + 4], 'little') == 1), None)
-        if count is None:
-            raise ValueError('element count not found before the sequence')
-        self._head, self._pad, self._tail = data[:count], data[count + 4:at], data[at + 24:]
+        self._head, self._pad, self._tail = _sequence_layout(
+            serialize_message(message), np.array(self.SENTINEL, dtype='<f8').tobytes(), 24)
         for n in (2, 3):  # the splice must read back as the message it stands for
             pts = np.arange(3 * n, dtype=np.float64).reshape(n, 3) + 0.5
             setattr(holder, field, [Point(x=a, y=b, z=c) for a, b, c in pts.tolist()])

@@ -80,6 +80,7 @@ class PoseFitting(Node):
         model = load_body_model(self.p['model'] or None)
         self.session = LiveSession(model, params, worker=worker, worker_error=error)
         self.bodies = {}  # track -> its humans/bodies/<id>/ publishers
+        self._splicer = None  # PoseArrays as bytes (_pose_array), for the frame id in use
         self._handle(self.session.startup)
         self.mesh = markers.MeshMarker(model, self.p['mesh_faces'])
         self.pub = {
@@ -216,7 +217,7 @@ class PoseFitting(Node):
         """A PoseArray of points (N, 3), serialized by splicing (convert.PoseArraySplicer:
         ~5 us instead of ~0.3 ms of Pose objects; the node publishes two a body and frame)."""
         fid = self.p['frame_id']
-        splicer = getattr(self, '_splicer', None)
+        splicer = self._splicer
         if splicer is None or splicer.frame_id != fid:
             try:
                 splicer = self._splicer = convert.PoseArraySplicer(fid)
