@@ -13,6 +13,14 @@ swaps. So roles belong to **tracks**, not frames:
   (no acceptable pair) keep the pair's roles and its left/right labelling of the last good
   frame. A pair is established by ``min_votes`` agreeing frames' worth of evidence and is
   kept while both tracks live.
+* labels: a reflection is taken as its detector labelled it (a reflection's looks: the
+  flipped labelling) unless the pair's frames show it the other way. Before v0 is known
+  one frame cannot tell: a side-on body fits both labellings within the noise and the
+  pair's own v0 (fitted to each labelling) favours the wrong one (crowd bench: every
+  whole-body relabelling in seeds 0-3 before v0 was known was wrong, and a cold start on
+  it held a wrong basin for 40 frames, 146 mm). So until v0 is known the relabelling
+  takes ``relabel_votes`` frames' worth of agreeing evidence (decayed like the roles);
+  once v0 is known, the frame's own geometry decides, as it did.
 * v0: once enough pairs were seen, the vanishing point of their correspondences (RANSAC)
   is given to the geometric test, as :func:`assign_roles_sequence` does for a whole clip.
 
@@ -179,11 +187,13 @@ class RoleTracker:
     """
 
     def __init__(self, max_score=25.0, decay=0.97, min_votes=0.5, v0_after=15,
-                 v0_every=30, v0_frames=40):
+                 v0_every=30, v0_frames=40, relabel_votes=3.5):
         self.max_score, self.decay, self.min_votes = max_score, decay, min_votes
+        self.relabel_votes = relabel_votes
         self.v0_after, self.v0_every, self.v0_frames = v0_after, v0_every, v0_frames
         self.associator = Associator()
-        # (track a, track b) with a < b -> {'votes': > 0 when a is the person, 'relabel'}
+        # (track a, track b) with a < b -> {'votes': > 0 when a is the person, 'relabel':
+        # the labelling in use, 'relabel_votes': > 0 for relabelled frames, 'seen'}
         self.pairs: Dict[Tuple[int, int], dict] = {}
         self.v0: Optional[np.ndarray] = None
         self._corr: List[Tuple[np.ndarray, np.ndarray, np.ndarray]] = []
@@ -223,12 +233,18 @@ class RoleTracker:
         for r in assign_roles(people, v0, self.max_score):
             a, b = ids[r.real], ids[r.mirror]
             key = (min(a, b), max(a, b))
-            pair = self.pairs.setdefault(key, {'votes': 0.0, 'relabel': False, 'seen': 0})
+            pair = self.pairs.setdefault(key, {'votes': 0.0, 'relabel': False, 'seen': 0,
+                                               'relabel_votes': 0.0})
             pair['votes'] += 1.0 if a == key[0] else -1.0
-            pair['relabel'] = r.mirror_relabelled
+            rv = pair.get('relabel_votes', 0.0) * self.decay + \
+                (1.0 if r.mirror_relabelled else -1.0)
+            pair['relabel_votes'] = float(np.clip(rv, -5.0, 5.0))  # (a change takes ~8)
+            pair['relabel'] = r.mirror_relabelled if v0 is not None else \
+                pair['relabel_votes'] >= self.relabel_votes
             pair['seen'] += 1
             geometric[key] = r
-            self._remember(people[r.real], people[r.mirror], r.mirror_relabelled)
+            if pair['relabel'] == r.mirror_relabelled:  # (a disputed frame: not for v0)
+                self._remember(people[r.real], people[r.mirror], r.mirror_relabelled)
         self._update_v0()
         # Established pairs whose two tracks are both here, most evidence first, greedily
         # (a track in one pair only).
@@ -248,7 +264,7 @@ class RoleTracker:
         pair = self.pairs[key]
         real_t, mirror_t = key if pair['votes'] > 0 else key[::-1]
         real, mirror = by_id[real_t], by_id[mirror_t]
-        relabel = r.mirror_relabelled if r is not None else pair['relabel']
+        relabel = pair['relabel']  # (this frame's, or the pair's votes': update)
         kp = people[mirror][FLIP25] if relabel else people[mirror]
         return Pairing(real, mirror, real_t, mirror_t, kp,
                        'geometry' if r is not None and r.real == real else 'tracks',

@@ -79,3 +79,21 @@ def test_associator_follows_people_through_a_swap_of_the_list():
     moved = [b + [15, 0, 0], a + [15, 0, 0]]
     assert assoc(moved) == [1, 0]
     assert assoc([moved[1] + [5000, 0, 0]]) == [2]  # far away: someone new
+
+
+def test_one_ambiguous_frame_does_not_relabel_the_reflection(body_model):
+    """A side-on squat (crowd seed 0, its first person alone): its first frame fits the
+    whole-body relabelled reflection better than the detector's labels, though the
+    generator never relabels. Taken as is, that cold start held a wrong basin for 40 frames
+    (146 mm); until v0 is known the relabelling needs several frames' evidence."""
+    from mirror_pose_ros.eval.crowd import alone
+    from mirror_pose_ros.synth.crowd import make_crowd
+    crowd = alone(make_crowd(body_model, np.random.default_rng(0), people=3, frames=60), 0)
+    first = assign_roles(crowd.frames[0])
+    assert len(first) == 1 and first[0].mirror_relabelled  # the frame alone: relabelled
+    tracker = RoleTracker()
+    for t, frame in enumerate(crowd.frames):
+        for p in tracker.update(frame):
+            assert crowd.truth[t][p.real] == (0, 0) and crowd.truth[t][p.mirror] == (0, 1)
+            assert np.array_equal(p.mirror_kp, frame[p.mirror]), t  # the detector's labels
+
