@@ -33,6 +33,7 @@ from typing import Dict, List, Optional, Sequence, Tuple
 import numpy as np
 
 from mirror_pose_ros.geometry.roles import FLIP25, assign_roles, pair_score
+from mirror_pose_ros.geometry.vanishing import epipolar_distance, refine
 
 
 def _height(kp):
@@ -101,20 +102,63 @@ def keypoint_distances(a, b):
     return np.where((na == 0)[:, None] | (nb == 0)[None], np.inf, out)
 
 
-def frame_v0(people):
-    """v0 of one frame with several people: the vanishing point of the candidate pair whose
-    correspondence lines meet best. A person and their own reflection meet exactly at v0
-    (up to noise); a person and someone else's reflection only roughly somewhere, however
-    many such pairs there are (measured on a hand-built frame: 2.7-3.8 px per 1000 px for
-    the right pair, 8-37 for the wrong ones, which agreed on a false v0 among themselves and
-    outvoted the right pair in a RANSAC over all lines). None with no candidate."""
-    best = (np.inf, None)
-    for i in range(len(people)):
-        for j in range(i + 1, len(people)):
+def frame_v0(people, candidates=6, max_score=25.0):
+    """:func:`frame_v0_support`'s v0 alone: (3,) or None."""
+    return frame_v0_support(people, candidates, max_score)[0]
+
+
+def frame_v0_support(people, candidates=6, max_score=25.0):
+    """v0 of one frame with several people, by consensus: each of the ``candidates`` pairs
+    whose correspondence lines meet best proposes its own v0, and the proposal under which
+    most pairs (a matching: no one in two) meet well wins (support: the sum of
+    ``max_score`` - score over them), refined on their inlying correspondences. Returns (v0 (3,) or
+    None with no candidate, the supporting pairs [(i, j)]).
+
+    A person and their own reflection meet exactly at v0 (up to noise); a person and
+    someone else's reflection only roughly somewhere (measured on a hand-built frame:
+    2.7-3.8 px per 1000 px for the right pair, 8-37 for the wrong ones, which agreed on a
+    false v0 among themselves and outvoted the right pair in a RANSAC over all lines).
+    The single best-meeting pair alone is not enough: in a frame of the crowd bench
+    (seed 3, frame 0) a person and someone else's reflection met at 5.2, their v0 14.6 deg
+    off, where under it only they paired; under the v0 of a right pair (7.9) all three
+    people paired with their own reflections."""
+    n = len(people)
+    free = []
+    for i in range(n):
+        for j in range(i + 1, n):
             score, v = pair_score(people[i], people[j], FLIP25, None)
-            if score < best[0]:
-                best = (score, v)
-    return best[1]
+            if np.isfinite(score) and v is not None:
+                free.append((score, i, j, v))
+    if not free:
+        return None, []
+    free.sort(key=lambda c: c[0])
+    best, best_support, best_pairs = free[0][3], -1.0, []
+    for _, _, _, v in free[:candidates]:
+        scored = sorted((pair_score(people[i], people[j], FLIP25, v)[0], i, j)
+                        for i in range(n) for j in range(i + 1, n))
+        used, pairs, support = set(), [], 0.0
+        for score, i, j in scored:
+            if score > max_score:
+                break
+            if i in used or j in used:
+                continue
+            used |= {i, j}
+            pairs.append((i, j))
+            support += max_score - score
+        if support > best_support:
+            best, best_support, best_pairs = v, support, pairs
+    if len(best_pairs) > 1:  # refined on every supporting pair's inlying correspondences
+        pts_a, pts_b, w = [], [], []
+        for i, j in best_pairs:
+            a, bb = people[i], people[j][FLIP25]
+            ok = (a[:, 2] > 0) & (bb[:, 2] > 0)
+            d = epipolar_distance(a[ok, :2], bb[ok, :2], best)
+            inl = d <= max(3.0 * float(np.median(d)), 3.0)  # (swaps, outliers: out)
+            pts_a.append(a[ok, :2][inl])
+            pts_b.append(bb[ok, :2][inl])
+            w.append(np.minimum(a[ok, 2], bb[ok, 2])[inl])
+        best = refine(np.concatenate(pts_a), np.concatenate(pts_b), np.concatenate(w), best)
+    return best, best_pairs
 
 
 class Associator:
@@ -187,15 +231,17 @@ class RoleTracker:
     """
 
     def __init__(self, max_score=25.0, decay=0.97, min_votes=0.5, v0_after=15,
-                 v0_every=30, v0_frames=40, relabel_votes=3.5):
+                 v0_every=30, v0_frames=40, relabel_votes=3.5,
+                 contradicted=0.5):
         self.max_score, self.decay, self.min_votes = max_score, decay, min_votes
-        self.relabel_votes = relabel_votes
+        self.relabel_votes, self.contradicted = relabel_votes, contradicted
         self.v0_after, self.v0_every, self.v0_frames = v0_after, v0_every, v0_frames
         self.associator = Associator()
         # (track a, track b) with a < b -> {'votes': > 0 when a is the person, 'relabel':
         # the labelling in use, 'relabel_votes': > 0 for relabelled frames, 'seen'}
         self.pairs: Dict[Tuple[int, int], dict] = {}
         self.v0: Optional[np.ndarray] = None
+        self._frame_v0: Optional[np.ndarray] = None  # the last agreed frame_v0_support
         self._corr: List[Tuple[np.ndarray, np.ndarray, np.ndarray]] = []
         self.frames = self._since = 0
         self.unpaired: List[int] = []
@@ -229,7 +275,18 @@ class RoleTracker:
             return []
         by_id = dict(zip(ids, range(len(people))))
         geometric = {}
-        v0 = self.v0 if self.v0 is not None or len(people) < 3 else frame_v0(people)
+        v0 = self.v0
+        if v0 is None and len(people) >= 3:
+            # Before the correspondences' v0: this frame's consensus, or the last frame's
+            # where two pairs or more agreed (the mirror is static; one frame's detections
+            # may be too noisy for any pair's own v0: crowd seed 8, frame 1).
+            v0, support = frame_v0_support(people)
+            if len(support) >= 2:
+                self._frame_v0 = v0
+            elif self._frame_v0 is not None:
+                v0 = self._frame_v0
+        elif v0 is None:
+            v0 = self._frame_v0
         for r in assign_roles(people, v0, self.max_score):
             a, b = ids[r.real], ids[r.mirror]
             key = (min(a, b), max(a, b))
@@ -246,6 +303,16 @@ class RoleTracker:
             if pair['relabel'] == r.mirror_relabelled:  # (a disputed frame: not for v0)
                 self._remember(people[r.real], people[r.mirror], r.mirror_relabelled)
         self._update_v0()
+        if v0 is not None and geometric:
+            # A pair the geometry contradicts (both tracks here, one of them paired with
+            # someone else this frame, against a known v0) loses half its votes a frame:
+            # after two people cross and their tracks swap, the old pairs' accumulated
+            # votes held the wrong pairing for 14+ frames (crowd seed 7, 4 people).
+            paired_now = {t for key in geometric for t in key}
+            for key, pair in self.pairs.items():
+                if key not in geometric and key[0] in by_id and key[1] in by_id and \
+                        (key[0] in paired_now or key[1] in paired_now):
+                    pair['votes'] *= self.contradicted
         # Established pairs whose two tracks are both here, most evidence first, greedily
         # (a track in one pair only).
         live = sorted(((abs(p['votes']), k) for k, p in self.pairs.items()

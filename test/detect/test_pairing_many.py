@@ -114,3 +114,44 @@ def test_batched_distances_equal_the_pairwise_ones():
     fin = np.isfinite(want)
     assert np.allclose(got[fin], want[fin], rtol=1e-12, atol=1e-12)
     assert got[5, 4] < 0.05
+
+
+def _angle_deg(a, b):
+    return float(np.degrees(np.arccos(min(1.0, abs(a @ b) / np.linalg.norm(a) /
+                                          np.linalg.norm(b)))))
+
+
+def test_a_frames_v0_is_the_one_most_pairs_agree_on(body_model):
+    """Crowd bench seed 3, frame 0: a person and someone else's reflection meet best (their
+    own v0 14.6 deg off); the v0 under which every person pairs with their own wins."""
+    from mirror_pose_ros.detect.pairing import frame_v0
+    from mirror_pose_ros.geometry.roles import assign_roles, pair_score
+    from mirror_pose_ros.synth.crowd import make_crowd
+    crowd = make_crowd(body_model, np.random.default_rng(3), people=3, frames=60)
+    people, truth = crowd.frames[0], crowd.truth[0]
+    true_v0 = crowd.scene.K @ crowd.scene.plane_normal
+    free = [pair_score(people[i], people[j], FLIP25, None)
+            for i in range(len(people)) for j in range(i + 1, len(people))]
+    best_single = min(free, key=lambda c: c[0])[1]
+    assert _angle_deg(best_single, true_v0) > 5.0
+    v0 = frame_v0(people)
+    assert _angle_deg(v0, true_v0) < 1.0
+    pairs = {(truth[r.real], truth[r.mirror]) for r in assign_roles(people, v0)}
+    assert pairs == {((k, 0), (k, 1)) for k in range(3)}
+
+
+@pytest.mark.parametrize('seed, people, most_wrong', [(7, 4, 4), (8, 3, 0)])
+def test_crowds_whose_tracks_cross_or_start_noisy_stay_paired(body_model, seed, people,
+                                                              most_wrong):
+    """Seed 7: two people cross and their reflections' tracks swap; the old pairs' votes
+    held the wrong pairing for 14 frames (29 of 240 person-frames wrong), now 4 (a pair
+    the geometry contradicts loses half its votes a frame). Seed 8: frame 1's detections
+    are too noisy for any pair's own v0 (1 wrong, 2 unpaired); frame 0's agreed v0 pairs
+    it."""
+    from mirror_pose_ros.synth.crowd import make_crowd, score_pairing
+    crowd = make_crowd(body_model, np.random.default_rng(seed), people=people, frames=60)
+    tracker = RoleTracker()
+    answers = [[(p.real, p.mirror, p.real_track) for p in tracker.update(f)]
+               for f in crowd.frames]
+    score = score_pairing(crowd, answers)
+    assert score['wrong'] <= most_wrong and score['accuracy'] >= 0.98, score
