@@ -10,7 +10,11 @@ SceneFitter (one body per track, one mirror normal). The 1-person rows are the s
 scenes with only their first person; with --alone, rows "N alone" fit each person of the
 N-person crowds on their own (their detections only): the per-person reference.
 
-    python tools/bench_crowd.py --seeds 0 1 2 3 --people 1 2 3 4 --frames 60
+    python tools/bench_crowd.py --people 1 2 3 4 --frames 60 --alone
+
+Seeds 0-11 by default: per-person figures of 4 seeds move by 10-25% with one track's
+cold start (docs/benchmarks.md). The last lines give each crowd row against the 1-person
+row and against the same people alone.
 """
 
 import argparse
@@ -22,7 +26,7 @@ import numpy as np
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
-    p.add_argument('--seeds', type=int, nargs='+', default=[0, 1, 2, 3])
+    p.add_argument('--seeds', type=int, nargs='+', default=list(range(12)))
     p.add_argument('--people', type=int, nargs='+', default=[1, 2, 3, 4])
     p.add_argument('--frames', type=int, default=60)
     p.add_argument('--alone', action='store_true', help='also fit each person of a crowd on '
@@ -65,6 +69,7 @@ def main(argv=None):
           f'{"normal":>8}{"ms p50":>8}{"ms p99":>8}')
     labels = [p for p in args.people] + ([f'{p} alone' for p in args.people if p > 1]
                                          if args.alone else [])
+    means = {}
     for people in labels:
         sel = [r for r in rows if r['people'] == people]
         pairable = sum(r['pairable'] for r in sel)
@@ -73,11 +78,19 @@ def main(argv=None):
 
         def avg(k, sel=sel, w=w):
             return float((w * np.array([r[k] for r in sel])).sum() / max(w.sum(), 1))
+        means[people] = [avg(k) for k in ('mpjpe_mm', 'pa_mpjpe_mm', 'n_mpjpe_mm')]
         print(f'{str(people):>8}{100 * right / max(pairable, 1):>8.1f}%'
               f'{1000 * sum(r["id_switches"] for r in sel) / max(right, 1):>10.2f}'
               f'{avg("mpjpe_mm"):>8.1f}{avg("pa_mpjpe_mm"):>7.1f}{avg("n_mpjpe_mm"):>7.1f}'
               f'{avg("normal_err_deg"):>8.2f}{np.median([r["ms_p50"] for r in sel]):>8.1f}'
               f'{max(r["ms_p99"] for r in sel):>8.1f}')
+    for people in [p for p in args.people if p > 1]:
+        for ref in (1, f'{people} alone'):
+            if ref in means:
+                change = '  '.join(f'{name} {100 * (a / b - 1):+.1f}%' for name, a, b in
+                                   zip(('MPJPE', 'PA', 'N'), means[people], means[ref]))
+                print(f'{people} people against {"the 1-person row" if ref == 1 else ref}: '
+                      f'{change}')
     if args.json:
         with open(args.json, 'w') as fh:
             json.dump(rows, fh, indent=1)

@@ -61,6 +61,9 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
         self.method = method
         self.form = FORMULATIONS[method]  # what is optimised (formulations.py)
         self.config = config or load_config()
+        # after how many frames of a stream the early-track check runs (_maybe_restart);
+        # off while a sequence with a reverse pass is fitted (SequenceRun.run)
+        self.restart_checks = tuple(int(n) for n in self.config.get('restart_checks', ()))
         self.w = self.config['weights']
         fast.limit_blas_threads(int(self.config.get('blas_threads', 1)))
         self.K = torch.as_tensor(camera.K, dtype=torch.float32)
@@ -180,6 +183,7 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
             # (a window still being solved finishes first, at its own pace: no stall)
             previous, locked = self._lock_shape(previous)
             applied = applied or locked
+        raw = obs
         obs, swaps = self._correct_swaps(obs, previous)
         data = self._data(obs)
         state, iterations, cost = self._solve(obs, data, previous)
@@ -188,6 +192,11 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
             state, cost, reinit, extra = self._maybe_reinitialize(obs, data, previous, state,
                                                                   cost)
             iterations += extra
+            if not reinit and self.form.has_plane and \
+                    self.seq_count in self.restart_checks:
+                state, cost, reinit, extra, obs, data = self._maybe_restart(raw, obs, data,
+                                                                            state, cost)
+                iterations += extra
         self._recent_costs.append(cost)
         self._update_sequence(state)
         window = False

@@ -87,6 +87,16 @@ class SequenceRun:
             step: Optional[Callable[[], None]] = None) -> None:
         """The shape pass (unless resumed past it), then the passes still to do."""
         f = self.fitter
+        checks = f.restart_checks
+        if self.backward:  # (the reverse pass is what undoes a wrong start here)
+            f.restart_checks = ()
+        try:
+            self._run(keep, skip, step)
+        finally:
+            f.restart_checks = checks
+
+    def _run(self, keep, skip, step):
+        f = self.fitter
         if self.shape_first and self.betas is None and len(self.obs) > 1:
             self.betas = f.estimate_shape(self.obs[:self.shape_first])
             f.set_shape(self.betas)

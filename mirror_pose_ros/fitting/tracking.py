@@ -134,6 +134,36 @@ class Tracking:
             return cold, cold_cost, True, iters
         return state, cost, False, iters
 
+    def _maybe_restart(self, raw, obs, data, state, cost):
+        """The early-track check (config ``restart_checks``: after that many frames of a
+        stream): a cold start on this frame's detections ``raw`` (as a cold start takes
+        them: not swap-corrected towards the warm fit), both fits scored on them alone (no
+        temporal or stream terms). When the cold start costs less than ``restart_margin``
+        times the warm fit, the stream restarts from it (its running beta and plane
+        forgotten): a stream whose first cold start went to a wrong basin otherwise kept
+        it, and through its first shape window its scale (crowd bench seed 6: 76 mm
+        PA-MPJPE for 50 frames, each costing 2-9x what the same person's fit from a good
+        start did). Returns (state, cost, restarted, evaluations, obs, data)."""
+        keep = self.seq_betas, self.seq_plane
+        if self.fixed_betas is None:
+            self.seq_betas = None
+        self.seq_plane = None
+        try:
+            cold_obs, _ = self._correct_swaps(raw, None)
+            cold_data = self._data(cold_obs)
+            cold, evals, _ = self._solve(cold_obs, cold_data, None)
+            with torch.no_grad():
+                warm_cost = float(self._objective(state, cold_data, {}, None)[0][0])
+                cold_cost = float(self._objective(cold, cold_data, {}, None)[0][0])
+        except ValueError:
+            self.seq_betas, self.seq_plane = keep
+            return state, cost, False, 0, obs, data
+        if cold_cost < float(self.config.get('restart_margin', 0.5)) * warm_cost:
+            self.reset()
+            return cold, cold_cost, True, evals, cold_obs, cold_data
+        self.seq_betas, self.seq_plane = keep
+        return state, cost, False, evals, obs, data
+
     def _far_from_triangulation(self, obs, state, far_m=0.2):
         """How many keypoints of the fit are far from this frame's mirror triangulation.
 

@@ -336,3 +336,33 @@ def test_stage_schema_is_checked_when_the_config_is_read(tmp_path):
         with pytest.raises(ValueError, match=message):
             load_config(path)
     assert load_config() == good  # the copies handed out are the callers' own
+
+
+def test_a_stream_started_in_a_wrong_basin_restarts_early(body_model):
+    """Crowd bench seed 6, its third person: frame 0's cold start lands 105 mm PA-MPJPE
+    off (a cold start of frame 3 or 10: 17-18 mm). Warm-started from it, the stream stayed
+    75-125 mm off for 50 frames; the early-track check (config restart_checks) refits the
+    frame cold, scores both on its detections alone, and restarts from the cold fit."""
+    from mirror_pose_ros.eval import metrics
+    from mirror_pose_ros.synth.crowd import make_crowd
+    from mirror_pose_ros.types import Camera, Observation
+    crowd = make_crowd(body_model, np.random.default_rng(6), people=3, frames=60)
+    obs = []
+    for t in range(12):
+        f, truth = crowd.frames[t], crowd.truth[t]
+        obs.append(Observation(real=f[truth.index((2, 0))], mirror=f[truth.index((2, 1))],
+                               image_size=crowd.scene.image_size, stamp=t / 30.0,
+                               frame=f'{t:06d}'))
+    pa = {}
+    for checks in ([], [3, 10]):
+        cfg = load_config()
+        cfg['restart_checks'] = checks
+        fitter = MirrorFitter(body_model, Camera(crowd.scene.K), 'reflect',
+                              normal_prior=crowd.scene.plane_normal, config=cfg)
+        res = []
+        for o in obs:
+            res.append(fitter.fit_frame(o, fitter.previous_state))
+        pa[len(checks)] = [float(metrics.pa_mpjpe(r.keypoints[None], crowd.kp3d[2, t][None])[0])
+                           for t, r in enumerate(res)]
+    assert pa[0][0] > 80 and min(pa[0][3:]) > 60          # no check: the basin is kept
+    assert max(pa[2][3:]) < 35                            # restarted at frame 3
