@@ -64,6 +64,11 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
         # after how many frames of a stream the early-track check runs (_maybe_restart);
         # off while a sequence with a reverse pass is fitted (SequenceRun.run)
         self.restart_checks = tuple(int(n) for n in self.config.get('restart_checks', ()))
+        # (fitter) -> bool, or None: whether a due check may run on this frame (a live
+        # stream defers it while frames are late, and skips it where a cold start does not
+        # fit its frame budget); a deferred check runs on the next frame allowed
+        self.restart_gate = None
+        self.cold_ms = 50.0  # how long this fitter's cold starts take (running mean)
         self.w = self.config['weights']
         fast.limit_blas_threads(int(self.config.get('blas_threads', 1)))
         self.K = torch.as_tensor(camera.K, dtype=torch.float32)
@@ -113,6 +118,7 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
         self._recent_costs = collections.deque(maxlen=30)
         self._last_reinit_check = -10 ** 9
         self._reinit_interval = int(self.config.get('reinit_every', 1))
+        self._checks_done = 0  # of restart_checks, this stream
         window = self._window_config()
         self._shape_buf = collections.deque(maxlen=window['span'] if window else 1)
         self._shape_windows = 0
@@ -132,6 +138,7 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
                 'recent_costs': list(self._recent_costs),
                 'last_reinit_check': self._last_reinit_check,
                 'reinit_interval': self._reinit_interval,
+                'checks_done': self._checks_done,
                 'shape_buf': [(copy.copy(d), copy_(st)) for d, st in self._shape_buf],
                 'shape_windows': self._shape_windows, 'last_window': self._last_window,
                 'window_job': None if self._window_job is None else {
@@ -149,6 +156,7 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
         self._last_reinit_check = saved['last_reinit_check']
         self._reinit_interval = int(saved.get('reinit_interval',
                                               self.config.get('reinit_every', 1)))
+        self._checks_done = int(saved.get('checks_done', len(self.restart_checks)))
         self._shape_buf.extend(saved.get('shape_buf', []))
         self._shape_windows = int(saved.get('shape_windows', 0))
         self._last_window = int(saved.get('last_window', 0))
@@ -192,11 +200,14 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
             state, cost, reinit, extra = self._maybe_reinitialize(obs, data, previous, state,
                                                                   cost)
             iterations += extra
-            if not reinit and self.form.has_plane and \
-                    self.seq_count in self.restart_checks:
+            if not reinit and self.form.has_plane and self._check_due() and \
+                    (self.restart_gate is None or self.restart_gate(self)):
+                self._checks_done += 1
                 state, cost, reinit, extra, obs, data = self._maybe_restart(raw, obs, data,
                                                                             state, cost)
                 iterations += extra
+        if previous is None:
+            self.cold_ms = 0.5 * self.cold_ms + 0.5 * 1000.0 * (time.perf_counter() - t0)
         self._recent_costs.append(cost)
         self._update_sequence(state)
         window = False

@@ -134,6 +134,12 @@ class Tracking:
             return cold, cold_cost, True, iters
         return state, cost, False, iters
 
+    def _check_due(self):
+        """Whether an early-track check is due: the stream has fitted at least the next
+        of ``restart_checks`` frames (a check deferred by ``restart_gate`` stays due)."""
+        done = self._checks_done
+        return done < len(self.restart_checks) and self.seq_count >= self.restart_checks[done]
+
     def _maybe_restart(self, raw, obs, data, state, cost):
         """The early-track check (config ``restart_checks``: after that many frames of a
         stream): a cold start on this frame's detections ``raw`` (as a cold start takes

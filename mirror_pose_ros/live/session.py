@@ -104,6 +104,7 @@ class LiveSession:
                                    p.max_ahead_s, p.rewind_after)
         self.schedule = CalibrationSchedule(p.calibration_delay_s)
         self.fitter = self.camera = self.size = self.normal = None
+        self._checks_left = 0  # early-track checks this frame may still run (_restart_gate)
         self.frames = self.dropped = 0
         self.waiting = []         # (people, stamp, received, tag, frame) before a camera
         self.flush_at = None      # when the held ones are fitted without a plane
@@ -186,6 +187,7 @@ class LiveSession:
                                    config=config)
         if not self.warmed:
             self.fitter.warm_up()  # first calls off the stream's first frames
+        self.fitter.restart_gate = self._restart_gate
         if self.shape is not None:
             self.shape.reset()  # a new stream (new intrinsics): its own first frames
         normal = None if self.normal is None else np.round(self.normal, 3)
@@ -257,6 +259,7 @@ class LiveSession:
         # (within catch_up_s of the stream's start a late frame is fitted, not skipped:
         # the cold start and the frames held for the camera make the first ones late, and
         # the queue is caught up on a warm start's few milliseconds a frame)
+        self._checks_left = int(self.timing.on_time(stamp, now))
         fitter = self.fitter if primary == self.primary else None
         res = None
         if fitter is None:  # the primary track is briefly gone: the others only
@@ -340,8 +343,27 @@ class LiveSession:
         config = load_config()
         window = config.get('shape_window') or {}
         config['shape_window'] = {**window, 'lock_after': self.p.shape_frames}
-        return MirrorFitter(self.model, self.camera, self.p.method, normal_prior=self.normal,
-                            height=self.p.height or None, config=config)
+        fitter = MirrorFitter(self.model, self.camera, self.p.method,
+                              normal_prior=self.normal, height=self.p.height or None,
+                              config=config)
+        fitter.restart_gate = self._restart_gate
+        return fitter
+
+    def _restart_gate(self, fitter):
+        """Whether a fitter's early-track check (a cold start) may run on this frame: one
+        a frame, on a frame that is on time (a late one defers it to one that is: the first
+        second of a crowd held 6 checks and 3 cold starts), and only where the stream's
+        frame budget holds a cold start: the frames behind it must stay within
+        stale_frames of their time, (1 + stale_frames) x the frame interval with a 20%
+        margin. At 30 fps that is 67 ms; at 60 fps 33 ms, less than a cold start here
+        (40-50 ms), which made 2-16 frames stale a run: no checks there."""
+        t = self.timing
+        if self._checks_left <= 0 or (t.period is not None and t.skip_stale and
+                                      fitter.cold_ms > 0.8 * (1.0 + t.stale_frames) *
+                                      1000.0 * t.period):
+            return False
+        self._checks_left -= 1
+        return True
 
     def _shape_event(self, tag, event):
         if event is None:

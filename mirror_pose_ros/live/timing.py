@@ -101,6 +101,15 @@ class StreamTiming:
                            'due)', reset=reset, missing=missing, stale=True)
         return Verdict(True, reset=reset, missing=missing)
 
+    def on_time(self, stamp, now, frames=0.5):
+        """Whether the observation stamped ``stamp`` is within ``frames`` frame intervals
+        of the stream's usual lag (no backlog): a frame that may take longer to fit.
+        Always True without skip_stale (deterministic replays)."""
+        period = self.period
+        if not self.skip_stale or period is None or not self.lags:
+            return True
+        return (now - stamp) - min(self.lags) <= frames * period
+
     def _stale(self, stamp, now):
         period = self.period
         return bool(self.skip_stale and period is not None and

@@ -83,6 +83,9 @@ class OutputProbe:
             r.update(frames_out_steady=len(steady), output_fps_steady=_rate(steady),
                      latency_p50_ms_steady=_percentile(late, 50),
                      latency_p99_ms_steady=_percentile(late, 99))
+            half = min(received) + 0.5 - 1e-6  # (issue 16's 60 fps bar counts from 0.5 s)
+            r.update(frames_out_half=sum(1 for t in received if t >= half),
+                     latency_p99_ms_half=_percentile([v for t, v in lat if t >= half], 99))
         if gt is not None and received:
             r.update(self._accuracy(mcap_path, gt, frame_of_stamp))
         return r

@@ -126,6 +126,8 @@ def format_report(r):
         f'{f(r.get("output_fps_steady"), " fps")}, latency p50 '
         f'{f(r.get("latency_p50_ms_steady"), " ms")}, p99 '
         f'{f(r.get("latency_p99_ms_steady"), " ms")}',
+        *([f'from 0.5 s on: {r["frames_out_half"]} out, latency p99 '
+           f'{f(r.get("latency_p99_ms_half"), " ms")}'] if 'frames_out_half' in r else []),
         f'accuracy: MPJPE {f(r["mpjpe_mm"], " mm")}, PA-MPJPE '
         f'{f(r.get("pa_mpjpe_mm"), " mm")}, MRPE {f(r["mrpe_mm"], " mm")} (scale-aligned '
         f'{f(r["mrpe_scaled_mm"], " mm")}), normal {f(r["normal_err_deg"], " deg", "{:.2f}")}'

@@ -164,3 +164,35 @@ def test_late_frames_are_fitted_in_the_first_second_and_skipped_after(body_model
     assert verdicts[12] == ['fitted']  # 0.4 s in: caught up, not skipped
     assert verdicts[40] == ['warn']    # 1.33 s in: stale, skipped
     assert all(verdicts[i] == ['fitted'] for i in range(45) if i not in (12, 40))
+
+
+@pytest.mark.parametrize('period, late_until, checks', [
+    (1 / 30, 0, 2),     # on time, a cold start fits the frame budget: checks at 3 and 10
+    (1 / 30, 8, 2),     # frames 0-7 late: the check due at 3 waits for frame 8
+    (1 / 60, 0, 0)])    # 60 fps: a cold start (50 ms) would make the next frames stale
+def test_early_track_checks_run_on_time_and_where_a_cold_start_fits(body_model, scene,
+                                                                    period, late_until,
+                                                                    checks):
+    s = LiveSession(body_model, SessionParams(shape='per_frame'))
+    s.on_camera(Camera(scene.K), scene.image_size, 0.0, 0.0)
+    s.on_plane(scene.plane_normal, 0.0, 0.0)
+    s.fitter.cold_ms = 50.0  # (what a cold start takes here, not measured in the test)
+    ran = []
+    check = s.fitter._maybe_restart
+
+    def counted(*args):
+        ran.append(s.fitter.seq_count)
+        out = check(*args)
+        s.fitter.cold_ms = 50.0
+        return out
+    s.fitter._maybe_restart = counted
+    obs = observations_from_scene(scene)
+    for i in range(12):
+        o = obs[i]
+        t = 100.0 + i * period
+        late = 0.15 if i < late_until else 0.005
+        s.on_observation([o.real, o.mirror], t, t + 0.005, t + late, tag=i)
+        s.fitter.cold_ms = 50.0
+    assert len(ran) == checks, ran
+    if late_until:
+        assert ran[0] == late_until  # (the seq_count when it ran: the frame's index)
