@@ -136,9 +136,14 @@ class Tracking:
 
     def _check_due(self):
         """Whether an early-track check is due: the stream has fitted at least the next
-        of ``restart_checks`` frames (a check deferred by ``restart_gate`` stays due)."""
+        of ``restart_checks`` frames (a check deferred by ``restart_gate`` stays due), and
+        the mirror normal is known (a calibration's prior). Without it the cold start fits
+        its own frame's normal, cheaper on that frame than a warm fit held to the stream's
+        plane but no better a body: a live stream whose calibration had not arrived
+        restarted and ended at 31 mm against 15.5 offline (test/ros/test_pipeline.py)."""
         done = self._checks_done
-        return done < len(self.restart_checks) and self.seq_count >= self.restart_checks[done]
+        return done < len(self.restart_checks) and self.normal_prior is not None and \
+            self.seq_count >= self.restart_checks[done]
 
     def _maybe_restart(self, raw, obs, data, state, cost):
         """The early-track check (config ``restart_checks``: after that many frames of a
@@ -158,9 +163,15 @@ class Tracking:
             cold_obs, _ = self._correct_swaps(raw, None)
             cold_data = self._data(cold_obs)
             cold, evals, _ = self._solve(cold_obs, cold_data, None)
+            # Scored on the keypoints neither start relabelled or dropped: a warm start's
+            # swap correction (towards its own basin) and a cold start's epipolar drops
+            # each favour their own fit (a detector swap the warm start undid made the cold
+            # fit of it look 2x cheaper: test/ros/test_pipeline.py's stream restarted for
+            # the worse).
+            common = self._data(_unchanged(raw, obs, cold_obs))
             with torch.no_grad():
-                warm_cost = float(self._objective(state, cold_data, {}, None)[0][0])
-                cold_cost = float(self._objective(cold, cold_data, {}, None)[0][0])
+                warm_cost = float(self._objective(state, common, {}, None)[0][0])
+                cold_cost = float(self._objective(cold, common, {}, None)[0][0])
         except ValueError:
             self.seq_betas, self.seq_plane = keep
             return state, cost, False, 0, obs, data
@@ -206,3 +217,14 @@ class Tracking:
         with torch.no_grad():
             cost = float(self._objective(refit, data, {}, None)[0][0])
         return refit, evals, cost
+
+
+def _unchanged(raw, *others):
+    """``raw`` with the confidence of every keypoint that any of ``others`` (observations
+    of the same detections) moved or dropped set to 0, in each view."""
+    real, mirror = raw.real.copy(), raw.mirror.copy()
+    for o in others:
+        real[np.any(o.real != raw.real, axis=1), 2] = 0.0
+        mirror[np.any(o.mirror != raw.mirror, axis=1), 2] = 0.0
+    return Observation(real=real, mirror=mirror, image_size=raw.image_size, stamp=raw.stamp,
+                       frame=raw.frame)
