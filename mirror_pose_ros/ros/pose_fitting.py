@@ -98,10 +98,21 @@ class PoseFitting(Node):
         }
         self.create_subscription(CameraInfo, 'camera_info', self.on_camera, common.LATCHED)
         self.create_subscription(PoseStamped, 'mirror/plane', self.on_plane, common.LATCHED)
+        # The observation subscription is made on the first turn of the executor, not
+        # here: a stream starts when its subscribers are there (keypoint_ingestion waits
+        # for them), and between this constructor and spinning the process still freezes
+        # its startup heap (a full collection, ~80 ms): the first frames queued behind it
+        # and a 60 fps stream took ~0.8 s to catch up (frames out after 0.5 s: p99 92 ms).
+        self._subscribe = self.create_timer(0.0, self._subscribe_observations)
+        self.create_timer(0.1, lambda: self._handle(self.session.tick(self._now())))
+
+    def _subscribe_observations(self):
+        """One-shot timer: the observation subscription, once the node spins."""
+        self._subscribe.cancel()
+        self.destroy_timer(self._subscribe)
         self.create_subscription(PolygonStamped, 'observation', self._receive,
                                  QoSProfile(depth=self.p['queue_depth'],
                                             reliability=ReliabilityPolicy.RELIABLE))
-        self.create_timer(0.1, lambda: self._handle(self.session.tick(self._now())))
 
     def _on_change(self, name, value):
         t, s = self.session.timing, self.session.schedule
