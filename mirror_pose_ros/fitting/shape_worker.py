@@ -44,6 +44,10 @@ def _serve(conn_in, conn_out, model_path):
     from mirror_pose_ros.types import Camera, Observation
     torch.set_num_threads(1)
     model = load_body_model(model_path)
+    try:
+        conn_out.send(('ready', None))  # (the owner may wait for it: ShapeWorker.ready)
+    except OSError:
+        return
     fitter, error = None, None
     while True:
         try:
@@ -120,6 +124,20 @@ class ShapeWorker:
         self._busy = False  # a pass ended, its answer not yet read
         self._discard = 0   # answers of cancelled passes still to come
         self._calib = None  # (K, prior) the open pass was last sent
+        self._ready = False  # the worker has loaded torch and the model
+
+    def ready(self, timeout=0.0):
+        """Whether the worker has loaded torch and the model (waiting up to ``timeout``
+        s): its ~1 s of loading competes with a stream's first frames on a small machine,
+        so the fitting node subscribes to the stream after it. False if the worker died."""
+        if not self._ready and not self._busy:
+            try:
+                if self._in.poll(timeout):
+                    kind, _ = self._in.recv()
+                    self._ready = kind == 'ready'
+            except (EOFError, OSError):
+                return False
+        return self._ready
 
     @staticmethod
     def _calibration(fitter):
@@ -177,6 +195,9 @@ class ShapeWorker:
                                    f'{exc or "end of pipe"}') from exc
             if kind is None:
                 return None
+            if kind == 'ready':  # (not read by ready(): the load announcement)
+                self._ready = True
+                continue
             if self._discard:  # a cancelled pass's answer
                 self._discard -= 1
                 continue

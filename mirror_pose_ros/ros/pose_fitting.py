@@ -98,16 +98,23 @@ class PoseFitting(Node):
         }
         self.create_subscription(CameraInfo, 'camera_info', self.on_camera, common.LATCHED)
         self.create_subscription(PoseStamped, 'mirror/plane', self.on_plane, common.LATCHED)
-        # The observation subscription is made on the first turn of the executor, not
-        # here: a stream starts when its subscribers are there (keypoint_ingestion waits
-        # for them), and between this constructor and spinning the process still freezes
-        # its startup heap (a full collection, ~80 ms): the first frames queued behind it
-        # and a 60 fps stream took ~0.8 s to catch up (frames out after 0.5 s: p99 92 ms).
-        self._subscribe = self.create_timer(0.0, self._subscribe_observations)
+        # The observation subscription is made once the node spins and its shape worker
+        # has loaded (at most 10 s), not here: a stream starts when its subscribers are
+        # there (keypoint_ingestion waits for them), and between this constructor and
+        # spinning the process still freezes its startup heap (a full collection, ~80 ms)
+        # while the worker loads torch (~1 s of a core): the first frames queued behind
+        # them and a 60 fps stream took ~0.8 s to catch up (frames out after 0.5 s: p99
+        # 92-142 ms).
+        self._worker, self._since = worker, time.monotonic()
+        self._subscribe = self.create_timer(0.02, self._subscribe_observations)
         self.create_timer(0.1, lambda: self._handle(self.session.tick(self._now())))
 
     def _subscribe_observations(self):
-        """One-shot timer: the observation subscription, once the node spins."""
+        """Timer until it subscribes: the observation subscription, once the node spins
+        and its shape worker is ready (or after 10 s without it)."""
+        if self._worker is not None and not self._worker.ready() and \
+                time.monotonic() - self._since < 10.0:
+            return
         self._subscribe.cancel()
         self.destroy_timer(self._subscribe)
         self.create_subscription(PolygonStamped, 'observation', self._receive,
