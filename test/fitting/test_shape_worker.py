@@ -257,3 +257,24 @@ def test_streamed_pass_follows_the_streams_calibration(body_model, scene):
     expected, unchanged = local(True), local(False)
     assert np.abs(betas - expected).max() < 1e-6
     assert np.abs(unchanged - expected).max() > 1e-4
+
+
+def test_worker_announces_itself_once_loaded(body_model, scene):
+    """ready(): False while the worker loads torch and the model (~1 s), then True; its
+    announcement does not stand in for a pass's answer. A killed worker is not ready."""
+    obs = observations_from_scene(scene)[:4]
+    fitter = MirrorFitter(body_model, Camera(scene.K), 'reflect',
+                          normal_prior=scene.plane_normal)
+    worker = ShapeWorker()
+    try:
+        assert not worker.ready()         # (no wait: it is still importing torch)
+        assert worker.ready(timeout=120.0)
+        worker.submit(fitter, obs)
+        assert worker.result(timeout=120.0).shape == (1, body_model.num_betas)
+    finally:
+        worker.close()
+    dead = ShapeWorker()
+    dead.proc.kill()
+    dead.proc.wait()
+    assert not dead.ready(timeout=5.0)
+    dead.close()
