@@ -101,19 +101,24 @@ class StreamTiming:
                            'due)', reset=reset, missing=missing, stale=True)
         return Verdict(True, reset=reset, missing=missing)
 
+    def late_frames(self, stamp, now):
+        """How late the observation stamped ``stamp`` is at ``now``, in frame intervals
+        beyond the stream's usual lag; None before the period and a lag are known."""
+        period = self.period
+        if period is None or period <= 0 or not self.lags:
+            return None
+        return ((now - stamp) - min(self.lags)) / period
+
     def on_time(self, stamp, now, frames=0.5):
         """Whether the observation stamped ``stamp`` is within ``frames`` frame intervals
         of the stream's usual lag (no backlog): a frame that may take longer to fit.
         Always True without skip_stale (deterministic replays)."""
-        period = self.period
-        if not self.skip_stale or period is None or not self.lags:
-            return True
-        return (now - stamp) - min(self.lags) <= frames * period
+        late = self.late_frames(stamp, now)
+        return not self.skip_stale or late is None or late <= frames
 
     def _stale(self, stamp, now):
-        period = self.period
-        return bool(self.skip_stale and period is not None and
-                    (now - stamp) - min(self.lags) > self.stale_frames * period)
+        late = self.late_frames(stamp, now)
+        return bool(self.skip_stale and late is not None and late > self.stale_frames)
 
 
 class CalibrationSchedule:

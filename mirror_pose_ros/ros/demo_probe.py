@@ -76,16 +76,18 @@ class OutputProbe:
         r.update(_shape_summary(self.shapes, received, scene))
         # Steady state: frames stamped at least 1 s after the first one (the first second
         # holds the cold start, ~0.2-0.3 s, during which the fitting queue drops frames).
+        # (and from 0.5 s: issue 16's 60 fps bar counts from there)
         if received:
-            start = min(received) + 1.0 - 1e-6
-            steady = [arrival[t] for t in received if t >= start]
-            late = [v for t, v in lat if t >= start]
+            def window(after_s):
+                start = min(received) + after_s - 1e-6
+                return ([arrival[t] for t in received if t >= start],
+                        [v for t, v in lat if t >= start])
+            steady, late = window(1.0)
             r.update(frames_out_steady=len(steady), output_fps_steady=_rate(steady),
                      latency_p50_ms_steady=_percentile(late, 50),
                      latency_p99_ms_steady=_percentile(late, 99))
-            half = min(received) + 0.5 - 1e-6  # (issue 16's 60 fps bar counts from 0.5 s)
-            r.update(frames_out_half=sum(1 for t in received if t >= half),
-                     latency_p99_ms_half=_percentile([v for t, v in lat if t >= half], 99))
+            out, late = window(0.5)
+            r.update(frames_out_half=len(out), latency_p99_ms_half=_percentile(late, 99))
         if gt is not None and received:
             r.update(self._accuracy(mcap_path, gt, frame_of_stamp))
         return r

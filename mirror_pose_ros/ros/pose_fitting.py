@@ -115,7 +115,6 @@ class PoseFitting(Node):
         if self._worker is not None and not self._worker.ready() and \
                 time.monotonic() - self._since < 10.0:
             return
-        self._subscribe.cancel()
         self.destroy_timer(self._subscribe)
         self.create_subscription(PolygonStamped, 'observation', self._receive,
                                  QoSProfile(depth=self.p['queue_depth'],
