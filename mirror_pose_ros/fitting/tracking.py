@@ -27,7 +27,9 @@ class Tracking:
         """Undo a detector's left/right swaps before fitting. Returns (observation, count).
 
         Warm start: a left/right pair whose swapped labels land much nearer the previous
-        fit's projection is swapped back. Cold start (two views): a pair that is off the
+        fit's projection is swapped back, unless the two views as labelled agree on the
+        mirror's epipolar lines and swapped do not (then the previous fit is what is
+        wrong: ``_views_agree_as_labelled``). Cold start (two views): a pair that is off the
         mirror's epipolar lines as labelled but on them when swapped is swapped in one of
         the views, and we cannot tell which: it is dropped from both.
         """
@@ -37,18 +39,28 @@ class Tracking:
         count = 0
         if previous is not None:
             pred_real, pred_mirror = self._predict_2d(previous)
-            views = [(real, pred_real, FLIP25_PAIRS)]
+            views = [(real, pred_real)]
             if mirror is not None and pred_mirror is not None:
-                views.append((mirror, pred_mirror, FLIP25_PAIRS))
+                views.append((mirror, pred_mirror))
             a, b = PAIR_A, PAIR_B
-            for kp, pred, _ in views:
+            swaps = []
+            for kp, pred in views:
                 margin = 60.0 * person_scale(kp)  # px: 60 per 1000 px of body height
                 seen = (kp[a, 2] > 0) & (kp[b, 2] > 0)
                 as_is = np.linalg.norm(kp[a, :2] - pred[a], axis=1) + \
                     np.linalg.norm(kp[b, :2] - pred[b], axis=1)
                 swapped = np.linalg.norm(kp[b, :2] - pred[a], axis=1) + \
                     np.linalg.norm(kp[a, :2] - pred[b], axis=1)
-                swap = seen & (swapped + margin < as_is) & (swapped < 0.5 * as_is)
+                swaps.append(seen & (swapped + margin < as_is) & (swapped < 0.5 * as_is))
+            v0 = self._warm_v0(previous) if len(views) == 2 else None
+            if v0 is not None and (swaps[0] ^ swaps[1]).any():
+                # A pair to swap in one view only, where the views agree as labelled: the
+                # previous fit is what is wrong. (In both views at once, e.g. a detector
+                # swap beside a whole-body relabelling, the views agree either way.)
+                keep = self._views_agree_as_labelled(real, mirror, v0) & \
+                    (swaps[0] ^ swaps[1])
+                swaps = [s & ~keep for s in swaps]
+            for (kp, _), swap in zip(views, swaps):
                 if swap.any():  # the pairs are disjoint: all swapped at once
                     sa, sb = a[swap], b[swap]
                     kp[np.concatenate([sa, sb])] = kp[np.concatenate([sb, sa])]
@@ -71,6 +83,37 @@ class Tracking:
             return obs, 0
         return Observation(real=real, mirror=mirror, image_size=obs.image_size,
                            stamp=obs.stamp, frame=obs.frame), count
+
+    def _warm_v0(self, state):
+        """The mirror's vanishing point (3,) under a state's plane, or None."""
+        if not fast.supports(self.form) or not self.form.has_plane:
+            return None
+        v = fast.state_row(state)['plane']
+        norm = np.linalg.norm(v[:3])
+        return None if norm < 1e-9 else self.camera.K @ (v[:3] / norm)
+
+    def _views_agree_as_labelled(self, real, mirror, v0):
+        """Per left/right pair (a, b) of FLIP25_PAIRS: True where this frame's two views,
+        as labelled, meet on the mirror's epipolar lines (each within the gate) and with
+        the pair swapped in one view they do not. (P,) bool.
+
+        Such a pair is not swapped towards the previous fit: that fit is what is wrong. A
+        basin with an arm swapped in one view (a detector swap at a cold start) predicts
+        the swapped labels, so every later frame's right labels were "corrected" to it
+        (seed 3's second person in a 3-person crowd: 116-142 mm PA for 16 frames)."""
+        mas = mirror[FLIP25]                       # the reflection in real labels
+        gate = self.w.get('epipolar_gate', 40.0) * person_scale(mirror)
+        a, b = PAIR_A, PAIR_B
+
+        def worst(pairs):  # (P,) the largest distance of the pairs seen, -1 if none is
+            out = np.full(len(a), -1.0)
+            for i, j in pairs:                     # (real joint, mirror-as-real joint)
+                d = epipolar_distance(real[i, :2], mas[j, :2], v0)
+                seen = (real[i, 2] > 0) & (mas[j, 2] > 0)
+                out = np.where(seen, np.maximum(out, d), out)
+            return out
+        as_labelled, swapped = worst([(a, a), (b, b)]), worst([(a, b), (b, a)])
+        return (as_labelled >= 0) & (as_labelled < gate) & (swapped > gate)
 
     def _predict_2d(self, state):
         """Projected BODY_25 keypoints of a state: real (25, 2), mirror (25, 2) or None."""

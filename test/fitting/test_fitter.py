@@ -338,12 +338,15 @@ def test_stage_schema_is_checked_when_the_config_is_read(tmp_path):
     assert load_config() == good  # the copies handed out are the callers' own
 
 
-def test_a_stream_started_in_a_wrong_basin_restarts_early(body_model):
+def test_a_stream_started_in_a_wrong_basin_restarts_early(body_model, monkeypatch):
     """Crowd bench seed 6, its third person: frame 0's cold start lands 105 mm PA-MPJPE
-    off (a cold start of frame 3 or 10: 17-18 mm). Warm-started from it, the stream stayed
-    75-125 mm off for 50 frames; the early-track check (config restart_checks) refits the
-    frame cold, scores both on its detections alone, and restarts from the cold fit."""
+    off (a cold start of frame 3 or 10: 17-18 mm). Warm-started from it, with swaps made
+    towards it, the stream stayed 75-125 mm off for 50 frames; the early-track check
+    (config restart_checks) refits the frame cold, scores both on its detections alone,
+    and restarts from the cold fit. (The epipolar veto on such swaps also gets it out:
+    it is turned off for the first two runs, to test the check on its own.)"""
     from mirror_pose_ros.eval import metrics
+    from mirror_pose_ros.fitting.tracking import PAIR_A, Tracking
     from mirror_pose_ros.synth.crowd import make_crowd
     from mirror_pose_ros.types import Camera, Observation
     crowd = make_crowd(body_model, np.random.default_rng(6), people=3, frames=60)
@@ -353,8 +356,12 @@ def test_a_stream_started_in_a_wrong_basin_restarts_early(body_model):
         obs.append(Observation(real=f[truth.index((2, 0))], mirror=f[truth.index((2, 1))],
                                image_size=crowd.scene.image_size, stamp=t / 30.0,
                                frame=f'{t:06d}'))
-    pa = {}
-    for checks in ([], [3, 10]):
+    veto = Tracking._views_agree_as_labelled
+    pa = {}  # frame 0, 1, 2 ... with the veto: 105, 54, 25, 20, 13 ...
+    for name, checks, vetoed in (('none', [], False), ('checks', [3, 10], False),
+                                 ('veto', [], True)):
+        monkeypatch.setattr(Tracking, '_views_agree_as_labelled', veto if vetoed else
+                            lambda self, real, mirror, v0: np.zeros(len(PAIR_A), bool))
         cfg = load_config()
         cfg['restart_checks'] = checks
         fitter = MirrorFitter(body_model, Camera(crowd.scene.K), 'reflect',
@@ -362,7 +369,72 @@ def test_a_stream_started_in_a_wrong_basin_restarts_early(body_model):
         res = []
         for o in obs:
             res.append(fitter.fit_frame(o, fitter.previous_state))
-        pa[len(checks)] = [float(metrics.pa_mpjpe(r.keypoints[None], crowd.kp3d[2, t][None])[0])
-                           for t, r in enumerate(res)]
-    assert pa[0][0] > 80 and min(pa[0][3:]) > 60          # no check: the basin is kept
-    assert max(pa[2][3:]) < 35                            # restarted at frame 3
+        pa[name] = [float(metrics.pa_mpjpe(r.keypoints[None], crowd.kp3d[2, t][None])[0])
+                    for t, r in enumerate(res)]
+    assert pa['none'][0] > 80 and min(pa['none'][3:]) > 60   # the basin is kept
+    assert max(pa['checks'][3:]) < 35                          # restarted at frame 3
+    assert max(pa['veto'][3:]) < 35                            # out by frame 3
+
+
+def test_a_detector_swap_at_the_cold_start_is_not_carried_on(body_model, monkeypatch):
+    """Crowd bench seed 3, its second person: frame 0's reflection has its arms swapped by
+    the detector while the real view misses the left arm, so the cold start lands 131 mm
+    PA-MPJPE off with the arm swapped in the mirror view. Frames 1-15 are detected right,
+    but the warm start "corrected" them towards its own swapped arm (116-142 mm for 16
+    frames). A swap the two views' epipolar geometry contradicts is no longer made."""
+    from mirror_pose_ros.eval import metrics
+    from mirror_pose_ros.fitting.tracking import PAIR_A, Tracking
+    from mirror_pose_ros.synth.crowd import make_crowd
+    from mirror_pose_ros.types import Camera, Observation
+    crowd = make_crowd(body_model, np.random.default_rng(3), people=3, frames=60)
+    obs = []
+    for t in range(6):
+        f, truth = crowd.frames[t], crowd.truth[t]
+        obs.append(Observation(real=f[truth.index((1, 0))], mirror=f[truth.index((1, 1))],
+                               image_size=crowd.scene.image_size, stamp=t / 30.0,
+                               frame=f'{t:06d}'))
+
+    def run():
+        cfg = load_config()
+        cfg['restart_checks'] = []        # the warm start alone
+        fitter = MirrorFitter(body_model, Camera(crowd.scene.K), 'reflect',
+                              normal_prior=crowd.scene.plane_normal, config=cfg)
+        res = [fitter.fit_frame(o, fitter.previous_state) for o in obs]
+        return [float(metrics.pa_mpjpe(r.keypoints[None], crowd.kp3d[1, t][None])[0])
+                for t, r in enumerate(res)], [r.extras['swaps_corrected'] for r in res]
+    pa, swaps = run()
+    assert pa[0] > 100                    # the cold start's wrong basin
+    assert max(pa[2:]) < 35 and sum(swaps[1:]) == 0
+    monkeypatch.setattr(Tracking, '_views_agree_as_labelled',
+                        lambda self, real, mirror, v0: np.zeros(len(PAIR_A), bool))
+    pa, swaps = run()                     # without the check: "corrected" into the basin
+    assert min(pa[1:]) > 100 and min(swaps[1:]) >= 1
+
+
+def test_the_views_agree_as_labelled_unless_a_pair_is_swapped_in_one(body_model):
+    """A clean body seen in both views (scene seed 1): its wrists, as labelled, meet on
+    the mirror's epipolar lines (0 px) and swapped in one view they do not (65 and 85 px,
+    the gate 17 px): a swap towards a previous fit is vetoed. With the reflection's wrists
+    swapped, or unseen, it is not. Seed 0's wrists meet either way (0 px / 3-4 px): no
+    veto, the previous fit decides."""
+    from mirror_pose_ros.body.keypoints import BODY25
+    from mirror_pose_ros.fitting.tracking import FLIP25_PAIRS
+    lw, rw = BODY25.index('left_wrist'), BODY25.index('right_wrist')
+    wrists = FLIP25_PAIRS.index((min(lw, rw), max(lw, rw)))
+
+    def views(seed):
+        scene = make_scene(body_model, np.random.default_rng(seed), frames=1, noise=EXACT)
+        fitter = MirrorFitter(body_model, Camera(scene.K), 'reflect',
+                              normal_prior=scene.plane_normal, config=load_config())
+        return (fitter, scene.kp2d[0].copy(), scene.mirror_kp2d[0].copy(),
+                scene.K @ scene.plane_normal)
+    fitter, real, mirror, v0 = views(0)
+    assert not fitter._views_agree_as_labelled(real, mirror, v0)[wrists]
+    fitter, real, mirror, v0 = views(1)
+    assert fitter._views_agree_as_labelled(real, mirror, v0)[wrists]
+    swapped = mirror.copy()
+    swapped[[lw, rw]] = swapped[[rw, lw]]
+    assert not fitter._views_agree_as_labelled(real, swapped, v0)[wrists]
+    unseen = mirror.copy()
+    unseen[[lw, rw], 2] = 0.0
+    assert not fitter._views_agree_as_labelled(real, unseen, v0)[wrists]
