@@ -36,6 +36,7 @@ warm_velocity: 0.0
 shape_every: 5            # frames between beta refinements in sequences
 reinit_every: 5           # the track check (and a re-initialization) at most every N frames
 spike_factor: 10.0       # a frame costing this many times the recent median is refitted cold
+jump_factor: 0.3          # a view this far from the warm start (median, x its size): cold start
 # reflect streams: after this many frames, a cold start on the frame is scored against the
 # warm fit (on the frame alone); costing less than restart_margin x the warm fit, the
 # stream restarts from it, its beta and plane forgotten (tracking.py _maybe_restart).

@@ -191,8 +191,12 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
             # (a window still being solved finishes first, at its own pace: no stall)
             previous, locked = self._lock_shape(previous)
             applied = applied or locked
+        pred = None if previous is None else self._predict_2d(previous)  # (real, mirror)
+        jumped = pred is not None and self._jumped(obs, pred)
+        if jumped:  # another person or reflection than the warm start's: a cold start
+            previous, pred, self.seq_plane = None, None, None
         raw = obs
-        obs, swaps = self._correct_swaps(obs, previous)
+        obs, swaps = self._correct_swaps(obs, previous, pred)
         data = self._data(obs)
         state, iterations, cost = self._solve(obs, data, previous)
         reinit = False
@@ -218,6 +222,7 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
         self.previous_state = {k: v.detach().clone() for k, v in state.items()}
         result = self._result(state, obs, iterations, (time.perf_counter() - t0) * 1000.0)
         result.extras['reinitialized'] = reinit
+        result.extras['jumped'] = jumped
         result.extras['swaps_corrected'] = swaps
         result.extras['cost'] = cost
         result.extras['shape_window'] = window      # a window started on this frame

@@ -23,8 +23,9 @@ class Tracking:
     """Swap correction and re-initialization (state: ``_recent_costs``,
     ``_last_reinit_check``)."""
 
-    def _correct_swaps(self, obs, previous):
+    def _correct_swaps(self, obs, previous, pred=None):
         """Undo a detector's left/right swaps before fitting. Returns (observation, count).
+        ``pred``: the previous fit's projections (:meth:`_predict_2d`), if made already.
 
         Warm start: a left/right pair whose swapped labels land much nearer the previous
         fit's projection is swapped back, unless the two views as labelled agree on the
@@ -38,7 +39,7 @@ class Tracking:
         real, mirror = obs.real.copy(), None if obs.mirror is None else obs.mirror.copy()
         count = 0
         if previous is not None:
-            pred_real, pred_mirror = self._predict_2d(previous)
+            pred_real, pred_mirror = self._predict_2d(previous) if pred is None else pred
             views = [(real, pred_real)]
             if mirror is not None and pred_mirror is not None:
                 views.append((mirror, pred_mirror))
@@ -83,6 +84,35 @@ class Tracking:
             return obs, 0
         return Observation(real=real, mirror=mirror, image_size=obs.image_size,
                            stamp=obs.stamp, frame=obs.frame), count
+
+    def _jumped(self, obs, pred, factor=None):
+        """Whether a view's detection is not the one the warm start fitted: its visible
+        keypoints lie, in median, more than ``factor`` (config ``jump_factor``) times the
+        detection's size from the previous fit's projection. A pairing that changes the
+        reflection it gives a track (a wrong pair on a crowd's first frame, put right on
+        the next) is such a jump: warm-started across it, the fit kept the wrong pair's
+        plane, 14-18 deg off, until a re-initialization 3 frames on (crowd bench seed 9, 2
+        people: 188 / 168 / 146 mm PA-MPJPE on frames 0-2). A view near the projection
+        with its left and right swapped has not jumped (crowd seed 3, 1 person, frame 40:
+        a whole-body relabelling taken for a jump cost 15 frames over 90 mm)."""
+        factor = float(self.config.get('jump_factor', 0.3) if factor is None else factor)
+        if factor <= 0:
+            return False
+        pred_real, pred_mirror = pred  # the previous fit's projections (_predict_2d)
+        views = [(obs.real, pred_real)]
+        if obs.mirror is not None and pred_mirror is not None:
+            views.append((obs.mirror, pred_mirror))
+        for kp, pred in views:
+            seen = kp[:, 2] > 0
+            if seen.sum() < 6:
+                continue
+            # (either labelling: a whole-body relabelling of the view is a swap, for
+            # _correct_swaps, not another person)
+            off = min(np.median(np.linalg.norm(kp[seen, :2] - pred[seen], axis=1)),
+                      np.median(np.linalg.norm(kp[seen, :2] - pred[FLIP25][seen], axis=1)))
+            if off > factor * 1000.0 * person_scale(kp):
+                return True
+        return False
 
     def _warm_v0(self, state):
         """The mirror's vanishing point (3,) under a state's plane, or None."""

@@ -438,3 +438,55 @@ def test_the_views_agree_as_labelled_unless_a_pair_is_swapped_in_one(body_model)
     unseen = mirror.copy()
     unseen[[lw, rw], 2] = 0.0
     assert not fitter._views_agree_as_labelled(real, unseen, v0)[wrists]
+
+
+def test_a_warm_start_across_a_changed_pairing_starts_cold(body_model):
+    """Crowd bench seed 9 (2 people): on frame 0 the pairing gave the first person the
+    second one's reflection (their v0 unknown yet), on frame 1 their own. Warm-started
+    across the change, the fit kept frame 0's plane (14-18 deg off) and its mirror view
+    199 px off: 168 mm PA-MPJPE. The reflection lies far from the warm start's
+    projection, so frame 1 starts cold: 27 mm."""
+    from mirror_pose_ros.synth.crowd import make_crowd
+    crowd = make_crowd(body_model, np.random.default_rng(9), people=2, frames=60)
+
+    def obs(t, mirror_of):
+        f, truth = crowd.frames[t], crowd.truth[t]
+        return Observation(real=f[truth.index((0, 0))], mirror=f[truth.index((mirror_of, 1))],
+                           image_size=crowd.scene.image_size, stamp=t / 30.0,
+                           frame=f'{t:06d}')
+    pa, jumped = {}, {}
+    for factor in (0.0, 0.3):
+        cfg = load_config()
+        cfg['jump_factor'] = factor
+        fitter = MirrorFitter(body_model, Camera(crowd.scene.K), 'reflect',
+                              normal_prior=crowd.scene.plane_normal, config=cfg)
+        fitter.fit_frame(obs(0, 1))
+        res = fitter.fit_frame(obs(1, 0), fitter.previous_state)
+        pa[factor] = float(metrics.pa_mpjpe(res.keypoints[None], crowd.kp3d[0, 1][None])[0])
+        jumped[factor] = res.extras['jumped']
+    assert not jumped[0.0] and pa[0.0] > 100
+    assert jumped[0.3] and pa[0.3] < 40
+
+
+def test_fast_motion_is_not_taken_for_a_changed_pairing(body_model):
+    """Every 4th frame of a jumping jack (7.5 fps: wrists move up to 96 px a frame, a
+    body 494 px tall) at the default noise, swaps and outliers included: every frame
+    warm-started, none taken for a changed pairing (the threshold: a median offset of
+    0.3 x 494 = 150 px; another person's reflection lies hundreds of px away)."""
+    scene = make_scene(body_model, np.random.default_rng(1), frames=160, motion='jumping_jack')
+    fitter = MirrorFitter(body_model, Camera(scene.K), 'reflect',
+                          normal_prior=scene.plane_normal, config=load_config())
+    obs = observations_from_scene(scene)[::4]
+    jumped = [fitter.fit_frame(o, fitter.previous_state).extras['jumped'] for o in obs]
+    assert len(jumped) == 40 and not any(jumped)
+    # Nor is a reflection relabelled left for right as a whole (a pairing's relabelling:
+    # swaps to undo, crowd seed 3's frame 40), unlike someone else's, 1 m to the side.
+    from mirror_pose_ros.body.keypoints import FLIP
+    pred = fitter._predict_2d(fitter.previous_state)
+    relabelled = Observation(real=obs[-1].real, mirror=obs[-1].mirror[FLIP['body25']],
+                             image_size=obs[-1].image_size)
+    assert not fitter._jumped(relabelled, pred)
+    aside = obs[-1].mirror.copy()
+    aside[:, 0] += 1.0 * scene.K[0, 0] / scene.mirror_kp3d[-1, :, 2].mean()
+    assert fitter._jumped(Observation(real=obs[-1].real, mirror=aside,
+                                      image_size=obs[-1].image_size), pred)
