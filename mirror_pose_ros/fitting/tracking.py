@@ -5,6 +5,7 @@ far from this frame's mirror triangulation) refitted from scratch."""
 import numpy as np
 import torch
 
+from mirror_pose_ros.body.keypoints import BODY25
 from mirror_pose_ros.fitting import fast
 from mirror_pose_ros.fitting import init as finit
 from mirror_pose_ros.fitting.formulations import FLIP25, unit
@@ -15,6 +16,10 @@ from mirror_pose_ros.geometry.vanishing import epipolar_distance
 from mirror_pose_ros.types import Observation
 
 FLIP25_PAIRS = [(i, j) for i, j in enumerate(FLIP25) if i < j]
+TORSO25 = [BODY25.index(n) for n in ('neck', 'right_shoulder', 'left_shoulder', 'mid_hip',
+                                     'right_hip', 'left_hip')]
+LIMB25 = [BODY25.index(f'{side}_{j}') for side in ('right', 'left')
+          for j in ('elbow', 'wrist', 'knee', 'ankle')]
 PAIR_A = np.array([i for i, _ in FLIP25_PAIRS])
 PAIR_B = np.array([j for _, j in FLIP25_PAIRS])
 
@@ -248,11 +253,38 @@ class Tracking:
         except ValueError:
             self.seq_betas, self.seq_plane = keep
             return state, cost, False, 0, obs, data
-        if cold_cost < float(self.config.get('restart_margin', 0.5)) * warm_cost:
+        margin = float(self.config.get('restart_margin', 0.5))
+        if cold_cost < margin * warm_cost or (
+                cold_cost < warm_cost and
+                self._unexplained_misses(raw, cold) + 2 <= self._unexplained_misses(raw, state)):
             self.reset()
             return cold, cold_cost, True, evals, cold_obs, cold_data
         self.seq_betas, self.seq_plane = keep
         return state, cost, False, evals, obs, data
+
+    def _unexplained_misses(self, obs, state, margin_px=10.0):
+        """Limb joints (elbows, wrists, knees, ankles) a view did not detect although the
+        state puts them where it would see them: in the image and nearer to that view than
+        the torso (not behind it). Two fits that reproject alike can differ here: an arm
+        seen only in the mirror, out of the real image, can be fitted into it at the same
+        cost (crowd seed 8, 2 people: 130 mm PA-MPJPE against a cold start's 22)."""
+        kp = self._keypoints_np(state)
+        v = fast.state_row(state)['plane']
+        n = v[:3] / max(np.linalg.norm(v[:3]), 1e-9)
+        views = [(obs.real, kp)]
+        if obs.mirror is not None:
+            views.append((obs.mirror, reflect_points(kp, n, v[3])[FLIP25]))
+        w, h = obs.image_size
+        count = 0
+        for det, pts in views:
+            z = pts[:, 2]
+            front = z < pts[TORSO25, 2].mean()
+            uv = fast.project(pts, self.camera.K)
+            inside = (uv[:, 0] >= margin_px) & (uv[:, 0] <= w - margin_px) & \
+                (uv[:, 1] >= margin_px) & (uv[:, 1] <= h - margin_px) & (z > 0)
+            miss = det[:, 2] <= 0
+            count += int((miss & front & inside)[LIMB25].sum())
+        return count
 
     def _far_from_triangulation(self, obs, state, far_m=0.2):
         """How many keypoints of the fit are far from this frame's mirror triangulation.

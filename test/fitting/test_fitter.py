@@ -490,3 +490,34 @@ def test_fast_motion_is_not_taken_for_a_changed_pairing(body_model):
     aside[:, 0] += 1.0 * scene.K[0, 0] / scene.mirror_kp3d[-1, :, 2].mean()
     assert fitter._jumped(Observation(real=obs[-1].real, mirror=aside,
                                       image_size=obs[-1].image_size), pred)
+
+
+def test_an_early_check_prefers_the_fit_that_explains_what_a_view_missed(body_model,
+                                                                          monkeypatch):
+    """Crowd bench seed 8 (2 people), the second person: the left arm is seen in the
+    mirror only (out of the real image). Frame 0's cold start put it in the real image
+    instead, at the same cost (130-160 mm PA-MPJPE); the check at frame 3 finds a cold
+    start of 22 mm costing a little less, not half. Its arm is where the real view would
+    not see it; the warm fit's is not (2 unexplained misses): it restarts from the cold
+    start."""
+    from mirror_pose_ros.fitting.tracking import Tracking
+    from mirror_pose_ros.synth.crowd import make_crowd
+    crowd = make_crowd(body_model, np.random.default_rng(8), people=2, frames=60)
+    obs = []
+    for t in range(6):
+        f, truth = crowd.frames[t], crowd.truth[t]
+        obs.append(Observation(real=f[truth.index((1, 0))], mirror=f[truth.index((1, 1))],
+                               image_size=crowd.scene.image_size, stamp=t / 30.0,
+                               frame=f'{t:06d}'))
+
+    def run():
+        fitter = MirrorFitter(body_model, Camera(crowd.scene.K), 'reflect',
+                              normal_prior=crowd.scene.plane_normal, config=load_config())
+        res = [fitter.fit_frame(o, fitter.previous_state) for o in obs]
+        return [float(metrics.pa_mpjpe(r.keypoints[None], crowd.kp3d[1, t][None])[0])
+                for t, r in enumerate(res)], [r.extras['reinitialized'] for r in res]
+    pa, restarted = run()
+    assert min(pa[:3]) > 100 and restarted[3] and max(pa[3:]) < 35
+    monkeypatch.setattr(Tracking, '_unexplained_misses', lambda self, obs, state: 0)
+    pa, restarted = run()
+    assert not any(restarted) and min(pa[3:5]) > 60
