@@ -348,14 +348,8 @@ def test_a_stream_started_in_a_wrong_basin_restarts_early(body_model, monkeypatc
     from mirror_pose_ros.eval import metrics
     from mirror_pose_ros.fitting.tracking import PAIR_A, Tracking
     from mirror_pose_ros.synth.crowd import make_crowd
-    from mirror_pose_ros.types import Camera, Observation
     crowd = make_crowd(body_model, np.random.default_rng(6), people=3, frames=60)
-    obs = []
-    for t in range(12):
-        f, truth = crowd.frames[t], crowd.truth[t]
-        obs.append(Observation(real=f[truth.index((2, 0))], mirror=f[truth.index((2, 1))],
-                               image_size=crowd.scene.image_size, stamp=t / 30.0,
-                               frame=f'{t:06d}'))
+    obs = _crowd_stream(crowd, 2, 12)
     veto = Tracking._views_agree_as_labelled
     pa = {}  # frame 0, 1, 2 ... with the veto: 105, 54, 25, 20, 13 ...
     for name, checks, vetoed in (('none', [], False), ('checks', [3, 10], False),
@@ -385,14 +379,8 @@ def test_a_detector_swap_at_the_cold_start_is_not_carried_on(body_model, monkeyp
     from mirror_pose_ros.eval import metrics
     from mirror_pose_ros.fitting.tracking import PAIR_A, Tracking
     from mirror_pose_ros.synth.crowd import make_crowd
-    from mirror_pose_ros.types import Camera, Observation
     crowd = make_crowd(body_model, np.random.default_rng(3), people=3, frames=60)
-    obs = []
-    for t in range(6):
-        f, truth = crowd.frames[t], crowd.truth[t]
-        obs.append(Observation(real=f[truth.index((1, 0))], mirror=f[truth.index((1, 1))],
-                               image_size=crowd.scene.image_size, stamp=t / 30.0,
-                               frame=f'{t:06d}'))
+    obs = _crowd_stream(crowd, 1, 6)
 
     def run():
         cfg = load_config()
@@ -448,20 +436,15 @@ def test_a_warm_start_across_a_changed_pairing_starts_cold(body_model):
     projection, so frame 1 starts cold: 27 mm."""
     from mirror_pose_ros.synth.crowd import make_crowd
     crowd = make_crowd(body_model, np.random.default_rng(9), people=2, frames=60)
-
-    def obs(t, mirror_of):
-        f, truth = crowd.frames[t], crowd.truth[t]
-        return Observation(real=f[truth.index((0, 0))], mirror=f[truth.index((mirror_of, 1))],
-                           image_size=crowd.scene.image_size, stamp=t / 30.0,
-                           frame=f'{t:06d}')
+    wrong, right = _crowd_stream(crowd, 0, 1, mirror_of=1)[0], _crowd_stream(crowd, 0, 2)[1]
     pa, jumped = {}, {}
     for factor in (0.0, 0.3):
         cfg = load_config()
         cfg['jump_factor'] = factor
         fitter = MirrorFitter(body_model, Camera(crowd.scene.K), 'reflect',
                               normal_prior=crowd.scene.plane_normal, config=cfg)
-        fitter.fit_frame(obs(0, 1))
-        res = fitter.fit_frame(obs(1, 0), fitter.previous_state)
+        fitter.fit_frame(wrong)
+        res = fitter.fit_frame(right, fitter.previous_state)
         pa[factor] = float(metrics.pa_mpjpe(res.keypoints[None], crowd.kp3d[0, 1][None])[0])
         jumped[factor] = res.extras['jumped']
     assert not jumped[0.0] and pa[0.0] > 100
@@ -503,12 +486,7 @@ def test_an_early_check_prefers_the_fit_that_explains_what_a_view_missed(body_mo
     from mirror_pose_ros.fitting.tracking import Tracking
     from mirror_pose_ros.synth.crowd import make_crowd
     crowd = make_crowd(body_model, np.random.default_rng(8), people=2, frames=60)
-    obs = []
-    for t in range(6):
-        f, truth = crowd.frames[t], crowd.truth[t]
-        obs.append(Observation(real=f[truth.index((1, 0))], mirror=f[truth.index((1, 1))],
-                               image_size=crowd.scene.image_size, stamp=t / 30.0,
-                               frame=f'{t:06d}'))
+    obs = _crowd_stream(crowd, 1, 6)
 
     def run():
         fitter = MirrorFitter(body_model, Camera(crowd.scene.K), 'reflect',
@@ -521,3 +499,16 @@ def test_an_early_check_prefers_the_fit_that_explains_what_a_view_missed(body_mo
     monkeypatch.setattr(Tracking, '_unexplained_misses', lambda self, obs, state: 0)
     pa, restarted = run()
     assert not any(restarted) and min(pa[3:5]) > 60
+
+
+def _crowd_stream(crowd, person, frames, mirror_of=None):
+    """Observations of one person of a synthetic crowd over its first ``frames`` frames:
+    their detection and their reflection's (another person's with ``mirror_of``)."""
+    obs = []
+    for t in range(frames):
+        f, truth = crowd.frames[t], crowd.truth[t]
+        m = person if mirror_of is None else mirror_of
+        obs.append(Observation(real=f[truth.index((person, 0))], mirror=f[truth.index((m, 1))],
+                               image_size=crowd.scene.image_size, stamp=t / 30.0,
+                               frame=f'{t:06d}'))
+    return obs
