@@ -77,7 +77,8 @@ def main(argv=None):
         w = np.array([r['fitted'] for r in sel], float)
 
         def avg(k, sel=sel, w=w):
-            return float((w * np.array([r[k] for r in sel])).sum() / max(w.sum(), 1))
+            v, ok = np.array([r[k] for r in sel], float), w > 0  # (a person never fitted
+            return float((w[ok] * v[ok]).sum() / max(w[ok].sum(), 1))  # alone: no figure)
         means[people] = [avg(k) for k in ('mpjpe_mm', 'pa_mpjpe_mm', 'n_mpjpe_mm')]
         print(f'{str(people):>8}{100 * right / max(pairable, 1):>8.1f}%'
               f'{1000 * sum(r["id_switches"] for r in sel) / max(right, 1):>10.2f}'

@@ -180,12 +180,15 @@ class Associator:
             missing = np.array([self.tracks[t]['missing'] for t in tids], dtype=np.float64)
             preds[..., :2] += np.stack([self.tracks[t]['vel'] for t in tids]) * \
                 (missing + 1)[:, None, None]
-            dist = keypoint_distances(np.stack(people), preds) / (1 + missing)[None]
-            costs = [(float(dist[i, k]), i, tid) for i in range(len(people))
-                     for k, tid in enumerate(tids)]
+            dist = keypoint_distances(np.stack(people), preds)
+            # Nearest first, each within max_distance x (1 + frames missing). (Sorted by
+            # the distance over (1 + missing), a lost track drew a moving person away from
+            # their own: crowd seed 17, 4 people, a person's ids alternated every frame.)
+            costs = [(float(dist[i, k]), i, tid, float(missing[k]))
+                     for i in range(len(people)) for k, tid in enumerate(tids)]
         ids, used = [None] * len(people), set()
-        for cost, i, tid in sorted(costs):
-            if cost > self.max_distance or ids[i] is not None or tid in used:
+        for cost, i, tid, gone in sorted(costs):
+            if cost > self.max_distance * (1 + gone) or ids[i] is not None or tid in used:
                 continue
             ids[i] = tid
             used.add(tid)

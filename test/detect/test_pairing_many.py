@@ -155,3 +155,30 @@ def test_crowds_whose_tracks_cross_or_start_noisy_stay_paired(body_model, seed, 
                for f in crowd.frames]
     score = score_pairing(crowd, answers)
     assert score['wrong'] <= most_wrong and score['accuracy'] >= 0.98, score
+
+
+def test_a_lost_track_does_not_draw_a_moving_person_away_from_their_own():
+    """Person A stands at x = 500 px for 5 frames and leaves; B walks left 30 px a frame
+    (8 px detector jitter), passing 40 px below where A was. B keeps its id: a track lost
+    for n frames may take a detection up to (1 + n) x max_distance away, but the nearest
+    track still wins (the distance was divided by 1 + n: crowd seed 17's ids alternated)."""
+    from mirror_pose_ros.detect.pairing import Associator
+    rng = np.random.default_rng(0)
+    body = np.zeros((25, 3))
+    body[:, 0] = np.linspace(-50, 50, 25)[rng.permutation(25)]
+    body[:, 1] = np.linspace(-200, 200, 25)
+    body[:, 2] = 1.0
+
+    def at(x, y, jitter=0.0):
+        kp = body.copy()
+        kp[:, 0] += x
+        kp[:, 1] += y
+        kp[:, :2] += rng.normal(0, jitter, (25, 2)) if jitter else 0.0
+        return kp
+    assoc = Associator()
+    ids_b = []
+    for t in range(20):
+        people = [at(900 - 30 * t, 540, jitter=8.0)] + ([at(500, 500)] if t < 5 else [])
+        ids = assoc(people)
+        ids_b.append(ids[0])
+    assert len(set(ids_b)) == 1                      # B: one id throughout
