@@ -113,8 +113,8 @@ class Tracking:
                 continue
             # (either labelling: a whole-body relabelling of the view is a swap, for
             # _correct_swaps, not another person)
-            off = min(np.median(np.linalg.norm(kp[seen, :2] - pred[seen], axis=1)),
-                      np.median(np.linalg.norm(kp[seen, :2] - pred[FLIP25][seen], axis=1)))
+            both = np.stack([pred[seen], pred[FLIP25][seen]])          # (2, n, 2)
+            off = np.median(np.linalg.norm(kp[seen, :2] - both, axis=-1), axis=1).min()
             if off > factor * 1000.0 * person_scale(kp):
                 return True
         return False
