@@ -12,7 +12,9 @@ N-person crowds on their own (their detections only): the per-person reference.
 
     python tools/bench_crowd.py --people 1 2 3 4 --frames 60 --alone
 
-Seeds 0-11 by default: per-person figures of 4 seeds move by 10-25% with one track's
+``--rays 8`` also splits PA-MPJPE by person-frames whose reflection stands almost straight
+behind its person (the rays to both under 8 deg apart) and the others. Seeds 0-11 by
+default: per-person figures of 4 seeds move by 10-25% with one track's
 cold start (docs/benchmarks.md). The last lines give each crowd row against the 1-person
 row and against the same people alone.
 """
@@ -31,13 +33,17 @@ def main(argv=None):
     p.add_argument('--frames', type=int, default=60)
     p.add_argument('--alone', action='store_true', help='also fit each person of a crowd on '
                    'their own (rows "N alone"): the per-person reference on the same noise')
+    p.add_argument('--rays', type=float, default=None, metavar='DEG',
+                   help='also split each row\'s PA-MPJPE by person-frames whose rays to the '
+                   'person and to the reflection are under DEG degrees apart (near-degenerate '
+                   'views) and the others')
     p.add_argument('--json', help='write the rows here')
     args = p.parse_args(argv)
 
     import torch
 
     from mirror_pose_ros.body.io import load_body_model
-    from mirror_pose_ros.eval.crowd import alone, run_crowd, score_crowd
+    from mirror_pose_ros.eval.crowd import alone, ray_angles, run_crowd, score_crowd
     from mirror_pose_ros.synth.crowd import make_crowd, score_pairing
 
     torch.set_num_threads(1)
@@ -52,9 +58,11 @@ def main(argv=None):
             row = {'people': people, 'seed': seed, **score_pairing(crowd, answers),
                    **score_crowd(crowd, pairings, fits),
                    'ms_p50': float(np.median(ms[1:])), 'ms_p99': float(np.percentile(ms[1:], 99))}
+            if args.rays is not None:
+                row['rays'] = ray_angles(crowd, pairings, fits).tolist()
             rows.append(row)
             print(json.dumps({k: round(v, 3) if isinstance(v, float) else v
-                              for k, v in row.items()}), flush=True)
+                              for k, v in row.items() if k != 'rays'}), flush=True)
             if people > 1 and args.alone:  # the same people, each fitted on their own
                 for k in range(people):
                     solo = alone(crowd, k)
@@ -92,6 +100,15 @@ def main(argv=None):
                                    zip(('MPJPE', 'PA', 'N'), means[people], means[ref]))
                 print(f'{people} people against {"the 1-person row" if ref == 1 else ref}: '
                       f'{change}')
+    if args.rays is not None:
+        for people in args.people:
+            d = np.array([x for r in rows if r['people'] == people for x in r['rays']])
+            if not len(d):
+                continue
+            low = d[:, 0] < args.rays
+            there, other = (f'{d[m, 1].mean():.1f}' if m.any() else 'n/a' for m in (low, ~low))
+            print(f'{people} people: {100 * low.mean():.1f}% of person-frames with rays under '
+                  f'{args.rays:g} deg apart, PA-MPJPE {there} mm there, {other} elsewhere')
     if args.json:
         with open(args.json, 'w') as fh:
             json.dump(rows, fh, indent=1)

@@ -95,6 +95,25 @@ def score_crowd(crowd, pairings, fits):
             'tracks': len(by_track)}
 
 
+def ray_angles(crowd, pairings, fits):
+    """Per fitted person-frame: (the angle in degrees between the camera's rays to the
+    person's mid hip and to their reflection's, their PA-MPJPE mm), (M, 2). Under a few
+    degrees the reflection stands almost straight behind its person and the two views
+    barely triangulate (docs/benchmarks.md)."""
+    hip = kpfmt.BODY25.index('mid_hip')
+    out = []
+    for t, (answer, fit) in enumerate(zip(pairings, fits)):
+        for p in answer:
+            if p.real_track not in fit:
+                continue
+            k, _ = crowd.truth[t][p.real]
+            a, b = crowd.kp3d[k, t, hip], crowd.mirror_kp3d[k, t, hip]
+            cos = float(a @ b / (np.linalg.norm(a) * np.linalg.norm(b)))
+            pa = metrics.pa_mpjpe(fit[p.real_track].keypoints[None], crowd.kp3d[k, t][None])
+            out.append((float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))), float(pa[0])))
+    return np.array(out).reshape(-1, 2)
+
+
 def alone(crowd, person):
     """The crowd with only ``person``'s detections (their person and reflection, the same
     noisy keypoints): what fitting them on their own gives, for per-person comparisons."""

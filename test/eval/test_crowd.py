@@ -1,0 +1,26 @@
+"""The crowd bench's per person-frame split by the angle between a person's and their
+reflection's rays (eval/crowd.py ray_angles)."""
+
+import types
+
+import numpy as np
+
+
+def test_ray_angles_of_a_reflection_straight_behind_and_of_one_aside(body_model):
+    """Seed 15's scene puts its person almost in line with their reflection (the rays to
+    the two mid hips 1.0 deg apart), seed 1's not (17.5 deg, 10 frames); fits equal to the truth
+    score 0 mm PA-MPJPE. One row per fitted person-frame; a person-frame without a fit
+    has none."""
+    from mirror_pose_ros.detect.pairing import RoleTracker
+    from mirror_pose_ros.eval.crowd import ray_angles
+    from mirror_pose_ros.synth.crowd import make_crowd
+    for seed, angle in ((15, 1.0), (1, 17.5)):
+        crowd = make_crowd(body_model, np.random.default_rng(seed), people=1, frames=10)
+        tracker = RoleTracker()
+        pairings = [tracker.update(f) for f in crowd.frames]
+        fits = [{p.real_track: types.SimpleNamespace(keypoints=crowd.kp3d[0, t])
+                 for p in answer} for t, answer in enumerate(pairings)]
+        fits[-1] = {}
+        rows = ray_angles(crowd, pairings, fits)
+        assert len(rows) == sum(len(a) for a in pairings[:-1]) > 0
+        assert np.allclose(rows[:, 0], angle, atol=0.1) and np.allclose(rows[:, 1], 0, atol=1e-6)
