@@ -107,10 +107,10 @@ def ray_angles(crowd, pairings, fits):
             if p.real_track not in fit:
                 continue
             k, _ = crowd.truth[t][p.real]
-            a, b = crowd.kp3d[k, t, hip], crowd.mirror_kp3d[k, t, hip]
-            cos = float(a @ b / (np.linalg.norm(a) * np.linalg.norm(b)))
+            # (both rays point away from the camera: the sign-insensitive angle is theirs)
+            angle = metrics.normal_angle_deg(crowd.kp3d[k, t, hip], crowd.mirror_kp3d[k, t, hip])
             pa = metrics.pa_mpjpe(fit[p.real_track].keypoints[None], crowd.kp3d[k, t][None])
-            out.append((float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))), float(pa[0])))
+            out.append((angle, float(pa[0])))
     return np.array(out).reshape(-1, 2)
 
 

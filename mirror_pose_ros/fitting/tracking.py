@@ -16,8 +16,6 @@ from mirror_pose_ros.geometry.vanishing import epipolar_distance
 from mirror_pose_ros.types import Observation
 
 FLIP25_PAIRS = [(i, j) for i, j in enumerate(FLIP25) if i < j]
-TORSO25 = [BODY25.index(n) for n in ('neck', 'right_shoulder', 'left_shoulder', 'mid_hip',
-                                     'right_hip', 'left_hip')]
 LIMB25 = [BODY25.index(f'{side}_{j}') for side in ('right', 'left')
           for j in ('elbow', 'wrist', 'knee', 'ankle')]
 PAIR_A = np.array([i for i, _ in FLIP25_PAIRS])
@@ -50,13 +48,13 @@ class Tracking:
                 views.append((mirror, pred_mirror))
             a, b = PAIR_A, PAIR_B
             swaps = []
-            for kp, pred in views:
+            for kp, proj in views:
                 margin = 60.0 * person_scale(kp)  # px: 60 per 1000 px of body height
                 seen = (kp[a, 2] > 0) & (kp[b, 2] > 0)
-                as_is = np.linalg.norm(kp[a, :2] - pred[a], axis=1) + \
-                    np.linalg.norm(kp[b, :2] - pred[b], axis=1)
-                swapped = np.linalg.norm(kp[b, :2] - pred[a], axis=1) + \
-                    np.linalg.norm(kp[a, :2] - pred[b], axis=1)
+                as_is = np.linalg.norm(kp[a, :2] - proj[a], axis=1) + \
+                    np.linalg.norm(kp[b, :2] - proj[b], axis=1)
+                swapped = np.linalg.norm(kp[b, :2] - proj[a], axis=1) + \
+                    np.linalg.norm(kp[a, :2] - proj[b], axis=1)
                 swaps.append(seen & (swapped + margin < as_is) & (swapped < 0.5 * as_is))
             v0 = self._warm_v0(previous) if len(views) == 2 else None
             if v0 is not None and (swaps[0] ^ swaps[1]).any():
@@ -90,9 +88,9 @@ class Tracking:
         return Observation(real=real, mirror=mirror, image_size=obs.image_size,
                            stamp=obs.stamp, frame=obs.frame), count
 
-    def _jumped(self, obs, pred, factor=None):
+    def _jumped(self, obs, pred):
         """Whether a view's detection is not the one the warm start fitted: its visible
-        keypoints lie, in median, more than ``factor`` (config ``jump_factor``) times the
+        keypoints lie, in median, more than config ``jump_factor`` times the
         detection's size from the previous fit's projection. A pairing that changes the
         reflection it gives a track (a wrong pair on a crowd's first frame, put right on
         the next) is such a jump: warm-started across it, the fit kept the wrong pair's
@@ -100,32 +98,36 @@ class Tracking:
         people: 188 / 168 / 146 mm PA-MPJPE on frames 0-2). A view near the projection
         with its left and right swapped has not jumped (crowd seed 3, 1 person, frame 40:
         a whole-body relabelling taken for a jump cost 15 frames over 90 mm)."""
-        factor = float(self.config.get('jump_factor', 0.3) if factor is None else factor)
+        factor = float(self.config.get('jump_factor', 0.3))
         if factor <= 0:
             return False
         pred_real, pred_mirror = pred  # the previous fit's projections (_predict_2d)
         views = [(obs.real, pred_real)]
         if obs.mirror is not None and pred_mirror is not None:
             views.append((obs.mirror, pred_mirror))
-        for kp, pred in views:
+        for kp, proj in views:
             seen = kp[:, 2] > 0
             if seen.sum() < 6:
                 continue
             # (either labelling: a whole-body relabelling of the view is a swap, for
             # _correct_swaps, not another person)
-            both = np.stack([pred[seen], pred[FLIP25][seen]])          # (2, n, 2)
+            both = np.stack([proj[seen], proj[FLIP25][seen]])          # (2, n, 2)
             off = np.median(np.linalg.norm(kp[seen, :2] - both, axis=-1), axis=1).min()
             if off > factor * 1000.0 * person_scale(kp):
                 return True
         return False
 
+    @staticmethod
+    def _plane_np(state):
+        """A state's mirror plane: (unit normal (3,), offset d), float64."""
+        v = fast.state_row(state)['plane']
+        return v[:3] / max(np.linalg.norm(v[:3]), 1e-9), float(v[3])
+
     def _warm_v0(self, state):
         """The mirror's vanishing point (3,) under a state's plane, or None."""
         if not fast.supports(self.form) or not self.form.has_plane:
             return None
-        v = fast.state_row(state)['plane']
-        norm = np.linalg.norm(v[:3])
-        return None if norm < 1e-9 else self.camera.K @ (v[:3] / norm)
+        return self.camera.K @ self._plane_np(state)[0]
 
     def _views_agree_as_labelled(self, real, mirror, v0):
         """Per left/right pair (a, b) of FLIP25_PAIRS: True where this frame's two views,
@@ -157,9 +159,8 @@ class Tracking:
             real = fast.project(kp, self.camera.K)
             if not self.form.has_plane:
                 return real, None
-            v = fast.state_row(state)['plane']
-            n = v[:3] / max(np.linalg.norm(v[:3]), 1e-9)
-            return real, fast.project(reflect_points(kp, n, v[3])[FLIP25], self.camera.K)
+            n, d = self._plane_np(state)
+            return real, fast.project(reflect_points(kp, n, d)[FLIP25], self.camera.K)
         with torch.no_grad():
             kp = self.model(betas=state['betas'], body_pose=state['body_pose'],
                             global_orient=state['global_orient'],
@@ -269,16 +270,14 @@ class Tracking:
         seen only in the mirror, out of the real image, can be fitted into it at the same
         cost (crowd seed 8, 2 people: 130 mm PA-MPJPE against a cold start's 22)."""
         kp = self._keypoints_np(state)
-        v = fast.state_row(state)['plane']
-        n = v[:3] / max(np.linalg.norm(v[:3]), 1e-9)
         views = [(obs.real, kp)]
         if obs.mirror is not None:
-            views.append((obs.mirror, reflect_points(kp, n, v[3])[FLIP25]))
+            views.append((obs.mirror, reflect_points(kp, *self._plane_np(state))[FLIP25]))
         w, h = obs.image_size
         count = 0
         for det, pts in views:
             z = pts[:, 2]
-            front = z < pts[TORSO25, 2].mean()
+            front = z < pts[finit.TORSO, 2].mean()
             uv = fast.project(pts, self.camera.K)
             inside = (uv[:, 0] >= margin_px) & (uv[:, 0] <= w - margin_px) & \
                 (uv[:, 1] >= margin_px) & (uv[:, 1] <= h - margin_px) & (z > 0)
