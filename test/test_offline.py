@@ -21,7 +21,7 @@ from mirror_pose_ros.fitting import checkpoint as checkpoints
 from mirror_pose_ros.io.results import params_from_easymocap
 from mirror_pose_ros.offline import fit_folder, FitOptions
 from mirror_pose_ros.render.run import load_run, render_frame, render_run
-from mirror_pose_ros.synth.scene import make_scene
+from mirror_pose_ros.synth.scene import NoiseConfig, make_scene
 from mirror_pose_ros.synth.write import write_scene
 
 FRAMES = 12
@@ -388,7 +388,9 @@ def test_several_people_each_pair_fitted_under_its_own_ids(body_model, tmp_path)
     from mirror_pose_ros.detect.run import PairSlots
     from mirror_pose_ros.io.annotations import write_easymocap_frame
     from mirror_pose_ros.synth.crowd import make_crowd
-    crowd = make_crowd(body_model, np.random.default_rng(2), people=3, frames=24)
+    # (unoccluded: the scene as written, before synth/occlusion.py)
+    crowd = make_crowd(body_model, np.random.default_rng(2), people=3, frames=24,
+                       noise=NoiseConfig(hidden_drop=0.0))
     tracker, slots = RoleTracker(), PairSlots()
     annots = tmp_path / 'annots'
     truth = {}

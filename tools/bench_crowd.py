@@ -4,7 +4,9 @@ count, pairing accuracy, identity switches per 1,000 person-frames, per-person M
 PA-MPJPE / N-MPJPE, the mirror normal's error and ms per frame (all people of a frame).
 
 Synthetic crowds (synth/crowd.py: the bench scene's person plus others on the same floor,
-one crossing, people leaving the view, reflections cut by the image edge; default noise),
+one crossing, people leaving the view, reflections cut by the image edge, keypoints hidden
+behind nearer bodies: synth/occlusion.py, --no-occlusion for every keypoint seen as
+before; default noise),
 ID-less shuffled detections paired frame by frame (RoleTracker) and fitted by a
 SceneFitter (one body per track, one mirror normal). The 1-person rows are the same
 scenes with only their first person; with --alone, rows "N alone" fit each person of the
@@ -37,6 +39,8 @@ def main(argv=None):
                    help='also split each row\'s PA-MPJPE by person-frames whose rays to the '
                    'person and to the reflection are under DEG degrees apart (near-degenerate '
                    'views) and the others')
+    p.add_argument('--no-occlusion', action='store_true', help='every keypoint detected, '
+                   'also those hidden behind a nearer body (the crowds of before occlusion)')
     p.add_argument('--json', help='write the rows here')
     args = p.parse_args(argv)
 
@@ -45,14 +49,16 @@ def main(argv=None):
     from mirror_pose_ros.body.io import load_body_model
     from mirror_pose_ros.eval.crowd import alone, ray_angles, run_crowd, score_crowd
     from mirror_pose_ros.synth.crowd import make_crowd, score_pairing
+    from mirror_pose_ros.synth.scene import NoiseConfig
 
     torch.set_num_threads(1)
     model = load_body_model()
+    noise = NoiseConfig(hidden_drop=0.0) if args.no_occlusion else NoiseConfig()
     rows = []
     for people in args.people:
         for seed in args.seeds:
             crowd = make_crowd(model, np.random.default_rng(seed), people=people,
-                               frames=args.frames)
+                               frames=args.frames, noise=noise)
             pairings, fits, ms, _ = run_crowd(model, crowd)
             answers = [[(q.real, q.mirror, q.real_track) for q in a] for a in pairings]
             row = {'people': people, 'seed': seed, **score_pairing(crowd, answers),

@@ -4,9 +4,12 @@ person) and more people of other statures and motions on the same floor, at othe
 and places, some walking across, each reflected in the same mirror.
 
 Detections are detector-like (:func:`~mirror_pose_ros.synth.scene.detector_keypoints`);
-keypoints outside the image get confidence 0, and a body with fewer than 4 visible
-keypoints is out of view that frame (people enter and leave; a reflection may be cut off
-by the image edge). Frames list the visible bodies in a shuffled order, without IDs.
+keypoints outside the image get confidence 0, keypoints hidden behind a nearer body
+(:mod:`~mirror_pose_ros.synth.occlusion`: a person in front of their own or another's
+reflection, people crossing) are mostly missed (``noise.hidden_drop``), and a body with
+fewer than 4 visible keypoints is out of view that frame (people enter and leave; a
+reflection may be cut off by the image edge). Frames list the visible bodies in a
+shuffled order, without IDs.
 
 Shapes: ``truth[t]`` is a list of (person k, view) per detection of frame t, view 0 the
 person and 1 the reflection; ``frames[t]`` the matching (25, 3) keypoints.
@@ -20,6 +23,7 @@ import numpy as np
 import torch
 
 from mirror_pose_ros.geometry.mirror import reflect_points
+from mirror_pose_ros.synth import occlusion
 from mirror_pose_ros.synth.motions import MOTIONS, motion_sequence
 from mirror_pose_ros.synth.scene import FLIP25, FOOT_IDS, NoiseConfig, _axis_angle, \
     betas_for_stature, detector_keypoints, make_scene, project_np
@@ -85,6 +89,13 @@ def make_crowd(model, rng, people=3, frames=60, fps=30.0, noise=None, crossing=T
             (body[..., 2] < 0.2)
         d[outside] = 0.0
         dets.append(d)
+    if noise.hidden_drop > 0:  # bodies in front hide keypoints (synth/occlusion.py)
+        hide = occlusion.hidden(np.concatenate([kp3d, mkp3d]),
+                                np.arange(2 * people) < people, scene.K)
+        for d, h in zip(dets, hide):
+            missed = h & (rng.random(h.shape) < noise.hidden_drop)
+            d[missed] = 0.0
+            d[h & ~missed, 2] *= 0.5
     frames_out, truth = [], []
     for t in range(frames):
         items = [((k % people, k // people), dets[k][t]) for k in range(2 * people)

@@ -37,11 +37,13 @@ class NoiseConfig:
     occluded_drop: float = 0.18  # extra drop for joints on the far side of the body
     outliers: float = 0.03
     swap: float = 0.03           # probability per person per frame of a left/right swap
+    hidden_drop: float = 0.85    # crowds: a keypoint hidden behind a nearer body is missed
+                                 # (else guessed, at half its confidence); 0: no occlusion
 
     def scaled(self, factor):
-        """This noise with every rate and spread times ``factor``."""
+        """This noise with the jitter's spread times ``factor``."""
         return NoiseConfig(self.sigma_px * factor, self.drop, self.occluded_drop,
-                           self.outliers, self.swap)
+                           self.outliers, self.swap, self.hidden_drop)
 
 
 @dataclass

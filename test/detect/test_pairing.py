@@ -7,7 +7,7 @@ import pytest
 
 from mirror_pose_ros.detect.pairing import Associator, RoleTracker, pair_clip
 from mirror_pose_ros.geometry.roles import FLIP25, assign_roles
-from mirror_pose_ros.synth.scene import make_scene
+from mirror_pose_ros.synth.scene import NoiseConfig, make_scene
 
 BURSTS = [(20, 40), (60, 72)]
 
@@ -88,7 +88,9 @@ def test_one_ambiguous_frame_does_not_relabel_the_reflection(body_model):
     (146 mm); until v0 is known the relabelling needs several frames' evidence."""
     from mirror_pose_ros.eval.crowd import alone
     from mirror_pose_ros.synth.crowd import make_crowd
-    crowd = alone(make_crowd(body_model, np.random.default_rng(0), people=3, frames=60), 0)
+    # (unoccluded: the scene as written, before synth/occlusion.py)
+    crowd = alone(make_crowd(body_model, np.random.default_rng(0), people=3, frames=60,
+                             noise=NoiseConfig(hidden_drop=0.0)), 0)
     first = assign_roles(crowd.frames[0])
     assert len(first) == 1 and first[0].mirror_relabelled  # the frame alone: relabelled
     tracker = RoleTracker()

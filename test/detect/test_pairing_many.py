@@ -10,7 +10,7 @@ import pytest
 from mirror_pose_ros.detect.pairing import RoleTracker
 from mirror_pose_ros.geometry.mirror import reflect_points
 from mirror_pose_ros.geometry.roles import FLIP25
-from mirror_pose_ros.synth.scene import make_scene, project_np
+from mirror_pose_ros.synth.scene import NoiseConfig, make_scene, project_np
 
 
 @pytest.fixture(scope='module')
@@ -127,7 +127,9 @@ def test_a_frames_v0_is_the_one_most_pairs_agree_on(body_model):
     from mirror_pose_ros.detect.pairing import frame_v0
     from mirror_pose_ros.geometry.roles import assign_roles, pair_score
     from mirror_pose_ros.synth.crowd import make_crowd
-    crowd = make_crowd(body_model, np.random.default_rng(3), people=3, frames=60)
+    # (unoccluded: the scene as written, before synth/occlusion.py)
+    crowd = make_crowd(body_model, np.random.default_rng(3), people=3, frames=60,
+                       noise=NoiseConfig(hidden_drop=0.0))
     people, truth = crowd.frames[0], crowd.truth[0]
     true_v0 = crowd.scene.K @ crowd.scene.plane_normal
     free = [pair_score(people[i], people[j], FLIP25, None)

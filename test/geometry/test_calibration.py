@@ -10,7 +10,7 @@ import pytest
 from mirror_pose_ros.eval import metrics
 from mirror_pose_ros.geometry.calibration import calibrate, read_edges_file
 from mirror_pose_ros.io.annotations import read_folder
-from mirror_pose_ros.synth.scene import make_scene
+from mirror_pose_ros.synth.scene import NoiseConfig, make_scene
 from mirror_pose_ros.synth.write import write_scene
 
 
@@ -119,7 +119,9 @@ def test_every_pair_of_a_several_people_folder_calibrates(body_model):
     worse than from the first pair alone (seed 1: 0.11 deg from it, 0.04 from all)."""
     from mirror_pose_ros.io.annotations import Frame, Person
     from mirror_pose_ros.synth.crowd import make_crowd
-    crowd = make_crowd(body_model, np.random.default_rng(1), people=3, frames=30)
+    # (unoccluded: the scene as written, before synth/occlusion.py)
+    crowd = make_crowd(body_model, np.random.default_rng(1), people=3, frames=30,
+                       noise=NoiseConfig(hidden_drop=0.0))
 
     def frames(people):
         out = []

@@ -13,7 +13,10 @@ pytestmark = pytest.mark.ros
 @pytest.fixture(scope='module')
 def crowd(body_model):
     from mirror_pose_ros.synth.crowd import make_crowd
-    return make_crowd(body_model, np.random.default_rng(1), people=3, frames=30)
+    from mirror_pose_ros.synth.scene import NoiseConfig
+    # (unoccluded: the scene as written, before synth/occlusion.py)
+    return make_crowd(body_model, np.random.default_rng(1), people=3, frames=30,
+                      noise=NoiseConfig(hidden_drop=0.0))
 
 
 def _calibrate(crowd, people):
