@@ -69,15 +69,18 @@ def _heights(kp):
     return np.maximum(ext.max(1), 1.0)
 
 
-def keypoint_distances(a, b):
+def keypoint_distances(a, b, sizes_b=None):
     """:func:`keypoint_distance` of every detection in ``a`` (N, K, 3) to every one in
-    ``b`` (M, K, 3), in a few array operations: (N, M)."""
+    ``b`` (M, K, 3), in a few array operations: (N, M). ``sizes_b`` (M,): heights (px) the
+    ``b`` bodies are known to have, though less of them is in view."""
     a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
     if not len(a) or not len(b):
         return np.zeros((len(a), len(b)))
     va, vb = a[..., 2] > 0, b[..., 2] > 0                                    # (N, K) (M, K)
     na, nb = va.sum(1), vb.sum(1)
     ha, hb = _heights(a), _heights(b)
+    if sizes_b is not None:
+        hb = np.maximum(hb, sizes_b)
     h = np.maximum(ha[:, None], hb[None])                                   # (N, M)
     mean_a = (a[..., :2] * va[..., None]).sum(1) / np.maximum(na, 1)[:, None]
     mean_b = (b[..., :2] * vb[..., None]).sum(1) / np.maximum(nb, 1)[:, None]
@@ -164,10 +167,20 @@ def frame_v0_support(people, candidates=6, max_score=25.0):
 class Associator:
     """Track ids for detections that have none: greedy matching to the previous frame's
     people (constant-velocity prediction), ``max_distance`` body heights at most, growing
-    by that much a frame a track is missing (it comes back near where it was lost)."""
+    by that much a frame a track is missing (it comes back near where it was lost).
 
-    def __init__(self, max_distance=0.5, max_missing=10):
+    Partly hidden people (behind someone, crossing them): where the detection or the
+    track's last one shows fewer than ``partial`` joints, the match is on the track's
+    memory instead, each joint where it was last seen (moved on at its velocity) for up
+    to ``joint_memory`` frames, and distances are in the height of the whole remembered
+    body, not of the part in view. (Crowd seeds 4 and 5, 4 people with occlusion: a person
+    seen by 4-9 joints took a new id, or two crossing people swapped theirs. With the
+    memory for every detection, two fully seen people crossing swapped: seed 5, 3 people.)
+    """
+
+    def __init__(self, max_distance=0.5, max_missing=10, joint_memory=8, partial=15):
         self.max_distance, self.max_missing = max_distance, max_missing
+        self.joint_memory, self.partial = joint_memory, partial
         self.tracks: Dict[int, dict] = {}
         self.next_id = 0
 
@@ -176,15 +189,22 @@ class Associator:
         costs = []
         if len(people) and self.tracks:
             tids = list(self.tracks)
-            preds = np.stack([self.tracks[t]['kp'] for t in tids]).copy()
-            missing = np.array([self.tracks[t]['missing'] for t in tids], dtype=np.float64)
-            preds[..., :2] += np.stack([self.tracks[t]['vel'] for t in tids]) * \
-                (missing + 1)[:, None, None]
-            dist = keypoint_distances(np.stack(people), preds)
+            tracks = [self.tracks[t] for t in tids]
+            steps = np.array([t['missing'] + 1 for t in tracks], dtype=np.float64)
+            preds = np.stack([t['kp'] for t in tracks]).copy()
+            preds[..., :2] += np.stack([t['vel'] for t in tracks]) * steps[:, None, None]
+            memory = np.stack([t['memory'] for t in tracks]).copy()
+            memory[..., :2] += np.stack([t['mvel'] for t in tracks]) * steps[:, None, None]
+            dets = np.stack(people)
+            dist = keypoint_distances(dets, preds)
+            few = ((dets[..., 2] > 0).sum(1)[:, None] < self.partial) | \
+                ((preds[..., 2] > 0).sum(1)[None] < self.partial)
+            if few.any():
+                dist = np.where(few, keypoint_distances(dets, memory), dist)
             # Nearest first, each within max_distance x (1 + frames missing). (Sorted by
             # the distance over (1 + missing), a lost track drew a moving person away from
             # their own: crowd seed 17, 4 people, a person's ids alternated every frame.)
-            costs = [(float(dist[i, k]), i, tid, float(missing[k]))
+            costs = [(float(dist[i, k]), i, tid, float(steps[k] - 1))
                      for i in range(len(people)) for k, tid in enumerate(tids)]
         ids, used = [None] * len(people), set()
         for cost, i, tid, gone in sorted(costs):
@@ -197,19 +217,39 @@ class Associator:
             if ids[i] is None:
                 ids[i] = self.next_id
                 self.next_id += 1
-                self.tracks[ids[i]] = {'kp': kp, 'vel': np.zeros((25, 2)), 'missing': 0}
+                self.tracks[ids[i]] = {'kp': kp, 'vel': np.zeros((25, 2)), 'missing': 0,
+                                       'memory': kp.copy(), 'mvel': np.zeros((25, 2)),
+                                       'age': np.zeros(25)}
                 continue
-            t = self.tracks[ids[i]]
-            ok = (kp[:, 2] > 0) & (t['kp'][:, 2] > 0)
-            vel = np.zeros((25, 2))
-            vel[ok] = (kp[ok, :2] - t['kp'][ok, :2]) / (t['missing'] + 1)
-            t.update(kp=kp, vel=0.5 * vel + 0.5 * t['vel'], missing=0)
+            self._update(self.tracks[ids[i]], kp)
         for tid in list(self.tracks):
             if tid not in ids:
                 self.tracks[tid]['missing'] += 1
                 if self.tracks[tid]['missing'] > self.max_missing:
                     del self.tracks[tid]
         return ids
+
+    def _update(self, t, kp):
+        """Track ``t`` seen as ``kp`` (25, 3): its last detection and velocity; in its
+        memory, the joints in view replace the remembered ones and the others move on at
+        their velocity until ``joint_memory`` frames old."""
+        steps = t['missing'] + 1
+        ok = (kp[:, 2] > 0) & (t['kp'][:, 2] > 0)
+        vel = np.zeros((25, 2))
+        vel[ok] = (kp[ok, :2] - t['kp'][ok, :2]) / steps
+        seen = kp[:, 2] > 0
+        fresh = seen & (t['memory'][:, 2] > 0) & (t['age'] == 0)
+        mvel = t['mvel'].copy()
+        mvel[fresh] = 0.5 * (kp[fresh, :2] - t['memory'][fresh, :2]) / steps + \
+            0.5 * mvel[fresh]
+        mvel[seen & ~fresh] = 0.0
+        memory = t['memory'].copy()
+        memory[~seen, :2] += t['mvel'][~seen] * steps
+        memory[seen] = kp[seen]
+        age = np.where(seen, 0.0, t['age'] + steps)
+        memory[age > self.joint_memory] = 0.0
+        t.update(kp=kp, vel=0.5 * vel + 0.5 * t['vel'], missing=0, memory=memory,
+                 mvel=mvel, age=age)
 
 
 @dataclass

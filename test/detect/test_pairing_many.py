@@ -184,3 +184,34 @@ def test_a_lost_track_does_not_draw_a_moving_person_away_from_their_own():
         ids = assoc(people)
         ids_b.append(ids[0])
     assert len(set(ids_b)) == 1                      # B: one id throughout
+
+
+def test_a_person_half_hidden_behind_another_keeps_their_id():
+    """A walks right 10 px a frame; for frames 5-14 only 4-6 of their joints are in view,
+    a different part every frame (a crossing B hides the rest). Matched on the joints in
+    view alone, in the height of that part, A took a new id (crowd seed 4 with occlusion);
+    the track's memory of where each joint was keeps A's id, and B's."""
+    from mirror_pose_ros.detect.pairing import Associator
+    rng = np.random.default_rng(1)
+    body = np.zeros((25, 3))
+    body[:, 0] = np.linspace(-60, 60, 25)[rng.permutation(25)]
+    body[:, 1] = np.linspace(-250, 250, 25)
+    body[:, 2] = 1.0
+    parts = [np.arange(0, 6), np.arange(19, 25), np.arange(9, 14), np.arange(2, 8)]
+    assoc = Associator()
+    ids_a, ids_b = [], []
+    for t in range(20):
+        a = body.copy()
+        a[:, 0] += 400 + 10 * t
+        a[:, :2] += rng.normal(0, 4.0, (25, 2))
+        if 5 <= t < 15:
+            hidden = np.setdiff1d(np.arange(25), parts[t % 4])
+            a[hidden] = 0.0
+        b = body.copy()
+        b[:, 0] += 900 - 25 * t
+        b[:, 1] += 60
+        ids = assoc([b, a])
+        ids_b.append(ids[0])
+        ids_a.append(ids[1])
+    assert len(set(ids_a)) == 1 and len(set(ids_b)) == 1
+    assert ids_a[0] != ids_b[0]
