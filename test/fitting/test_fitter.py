@@ -348,7 +348,9 @@ def test_a_stream_started_in_a_wrong_basin_restarts_early(body_model, monkeypatc
     from mirror_pose_ros.eval import metrics
     from mirror_pose_ros.fitting.tracking import PAIR_A, Tracking
     from mirror_pose_ros.synth.crowd import make_crowd
-    crowd = make_crowd(body_model, np.random.default_rng(6), people=3, frames=60)
+    # (unoccluded: the scene as written, before synth/occlusion.py)
+    crowd = make_crowd(body_model, np.random.default_rng(6), people=3, frames=60,
+                       noise=NoiseConfig(hidden_drop=0.0))
     obs = _crowd_stream(crowd, 2, 12)
     veto = Tracking._views_agree_as_labelled
     pa = {}  # frame 0, 1, 2 ... with the veto: 105, 54, 25, 20, 13 ...
@@ -379,7 +381,9 @@ def test_a_detector_swap_at_the_cold_start_is_not_carried_on(body_model, monkeyp
     from mirror_pose_ros.eval import metrics
     from mirror_pose_ros.fitting.tracking import PAIR_A, Tracking
     from mirror_pose_ros.synth.crowd import make_crowd
-    crowd = make_crowd(body_model, np.random.default_rng(3), people=3, frames=60)
+    # (unoccluded: the scene as written, before synth/occlusion.py)
+    crowd = make_crowd(body_model, np.random.default_rng(3), people=3, frames=60,
+                       noise=NoiseConfig(hidden_drop=0.0))
     obs = _crowd_stream(crowd, 1, 6)
 
     def run():
@@ -435,7 +439,9 @@ def test_a_warm_start_across_a_changed_pairing_starts_cold(body_model):
     199 px off: 168 mm PA-MPJPE. The reflection lies far from the warm start's
     projection, so frame 1 starts cold: 27 mm."""
     from mirror_pose_ros.synth.crowd import make_crowd
-    crowd = make_crowd(body_model, np.random.default_rng(9), people=2, frames=60)
+    # (unoccluded: the scene as written, before synth/occlusion.py)
+    crowd = make_crowd(body_model, np.random.default_rng(9), people=2, frames=60,
+                       noise=NoiseConfig(hidden_drop=0.0))
     wrong, right = _crowd_stream(crowd, 0, 1, mirror_of=1)[0], _crowd_stream(crowd, 0, 2)[1]
     pa, jumped = {}, {}
     for factor in (0.0, 0.3):
@@ -485,7 +491,9 @@ def test_an_early_check_prefers_the_fit_that_explains_what_a_view_missed(body_mo
     start."""
     from mirror_pose_ros.fitting.tracking import Tracking
     from mirror_pose_ros.synth.crowd import make_crowd
-    crowd = make_crowd(body_model, np.random.default_rng(8), people=2, frames=60)
+    # (unoccluded: the scene as written, before synth/occlusion.py)
+    crowd = make_crowd(body_model, np.random.default_rng(8), people=2, frames=60,
+                       noise=NoiseConfig(hidden_drop=0.0))
     obs = _crowd_stream(crowd, 1, 6)
 
     def run():
@@ -512,3 +520,32 @@ def _crowd_stream(crowd, person, frames, mirror_of=None):
                                image_size=crowd.scene.image_size, stamp=t / 30.0,
                                frame=f'{t:06d}'))
     return obs
+
+
+def test_a_check_is_due_when_the_views_show_much_more_than_at_the_start(body_model):
+    """Config restart_on_view [1.5, 16]: a stream whose start saw 8 keypoints in both
+    views (its reflection mostly hidden) is checked again once 16 or more are, and 1.5 x
+    as many; the check then sets the new reference. Off without the scheduled checks."""
+    scene = make_scene(body_model, np.random.default_rng(1), frames=1, noise=EXACT)
+    cfg = load_config()
+    assert cfg['restart_on_view'] == [1.5, 16]
+    fitter = MirrorFitter(body_model, Camera(scene.K), 'reflect',
+                          normal_prior=scene.plane_normal, config=cfg)
+
+    def seen(n):
+        mirror = scene.mirror_kp2d[0].copy()
+        mirror[:, 2] = 1.0
+        real = scene.kp2d[0].copy()
+        real[:, 2] = 0.0
+        real[:n, 2] = 1.0  # the first n keypoints seen in both views
+        return Observation(real=real, mirror=mirror, image_size=scene.image_size)
+    assert fitter._seen_both(seen(12)) == 12
+    assert not fitter._view_check_due(seen(20))      # no start yet
+    fitter._checked_both = 8
+    assert not fitter._view_check_due(seen(14))      # under 16
+    assert fitter._view_check_due(seen(16))
+    fitter._checked_both = 12
+    assert not fitter._view_check_due(seen(17))      # under 1.5 x 12
+    assert fitter._view_check_due(seen(18))
+    fitter.restart_checks = ()
+    assert not fitter._view_check_due(seen(25))
