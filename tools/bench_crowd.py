@@ -15,7 +15,9 @@ N-person crowds on their own (their detections only): the per-person reference.
     python tools/bench_crowd.py --people 1 2 3 4 --frames 60 --alone
 
 ``--rays 8`` also splits PA-MPJPE by person-frames whose reflection stands almost straight
-behind its person (the rays to both under 8 deg apart) and the others. Seeds 0-11 by
+behind its person (the rays to both under 8 deg apart) and the others; ``--hidden 15`` by
+person-frames whose reflection was seen by fewer than 15 keypoints (hidden behind people
+or out of the image) and the others. Seeds 0-11 by
 default: per-person figures of 4 seeds move by 10-25% with one track's
 cold start (docs/benchmarks.md). The last lines give each crowd row against the 1-person
 row and against the same people alone.
@@ -39,6 +41,9 @@ def main(argv=None):
                    help='also split each row\'s PA-MPJPE by person-frames whose rays to the '
                    'person and to the reflection are under DEG degrees apart (near-degenerate '
                    'views) and the others')
+    p.add_argument('--hidden', type=int, default=None, metavar='N',
+                   help='also split each row\'s PA-MPJPE by person-frames whose reflection was '
+                   'seen by fewer than N keypoints and the others')
     p.add_argument('--no-occlusion', action='store_true', help='every keypoint detected, '
                    'also those hidden behind a nearer body (the crowds of before occlusion)')
     p.add_argument('--json', help='write the rows here')
@@ -47,7 +52,8 @@ def main(argv=None):
     import torch
 
     from mirror_pose_ros.body.io import load_body_model
-    from mirror_pose_ros.eval.crowd import alone, ray_angles, run_crowd, score_crowd
+    from mirror_pose_ros.eval.crowd import alone, mirror_seen, ray_angles, run_crowd, \
+        score_crowd
     from mirror_pose_ros.synth.crowd import make_crowd, score_pairing
     from mirror_pose_ros.synth.scene import NoiseConfig
 
@@ -66,9 +72,12 @@ def main(argv=None):
                    'ms_p50': float(np.median(ms[1:])), 'ms_p99': float(np.percentile(ms[1:], 99))}
             if args.rays is not None:
                 row['rays'] = ray_angles(crowd, pairings, fits).tolist()
+            if args.hidden is not None:
+                row['mirror_seen'] = mirror_seen(crowd, pairings, fits).tolist()
             rows.append(row)
             print(json.dumps({k: round(v, 3) if isinstance(v, float) else v
-                              for k, v in row.items() if k != 'rays'}), flush=True)
+                              for k, v in row.items() if k not in ('rays', 'mirror_seen')}),
+                  flush=True)
             if people > 1 and args.alone:  # the same people, each fitted on their own
                 for k in range(people):
                     solo = alone(crowd, k)
@@ -106,19 +115,29 @@ def main(argv=None):
                                    zip(('MPJPE', 'PA', 'N'), means[people], means[ref]))
                 print(f'{people} people against {"the 1-person row" if ref == 1 else ref}: '
                       f'{change}')
-    if args.rays is not None:
-        for people in args.people:
-            d = np.array([x for r in rows if r['people'] == people for x in r['rays']])
-            if not len(d):
-                continue
-            low = d[:, 0] < args.rays
-            there, other = (f'{d[m, 1].mean():.1f}' if m.any() else 'n/a' for m in (low, ~low))
-            print(f'{people} people: {100 * low.mean():.1f}% of person-frames with rays under '
-                  f'{args.rays:g} deg apart, PA-MPJPE {there} mm there, {other} elsewhere')
+    print_splits(rows, args)
     if args.json:
         with open(args.json, 'w') as fh:
             json.dump(rows, fh, indent=1)
     return 0
+
+
+def print_splits(rows, args):
+    """--rays / --hidden: each row's PA-MPJPE on the person-frames under the limit and on
+    the others."""
+    splits = [('rays', args.rays, 'with rays under {:g} deg apart'),
+              ('mirror_seen', args.hidden, 'whose reflection was seen by under {:g} keypoints')]
+    for key, limit, what in splits:
+        if limit is None:
+            continue
+        for people in args.people:
+            d = np.array([x for r in rows if r['people'] == people for x in r[key]])
+            if not len(d):
+                continue
+            low = d[:, 0] < limit
+            there, other = (f'{d[m, 1].mean():.1f}' if m.any() else 'n/a' for m in (low, ~low))
+            print(f'{people} people: {100 * low.mean():.1f}% of person-frames '
+                  f'{what.format(limit)}, PA-MPJPE {there} mm there, {other} elsewhere')
 
 
 if __name__ == '__main__':

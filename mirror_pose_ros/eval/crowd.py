@@ -114,6 +114,22 @@ def ray_angles(crowd, pairings, fits):
     return np.array(out).reshape(-1, 2)
 
 
+def mirror_seen(crowd, pairings, fits):
+    """Per fitted person-frame: (how many of the reflection's keypoints were detected, the
+    person-frame's PA-MPJPE mm), (M, 2). With occlusion (synth/occlusion.py) a reflection
+    behind its person, or behind anyone, is seen by a few joints: the other joints are
+    fitted from one view."""
+    out = []
+    for t, (answer, fit) in enumerate(zip(pairings, fits)):
+        for p in answer:
+            if p.real_track not in fit:
+                continue
+            k, _ = crowd.truth[t][p.real]
+            pa = metrics.pa_mpjpe(fit[p.real_track].keypoints[None], crowd.kp3d[k, t][None])
+            out.append((int((crowd.frames[t][p.mirror][:, 2] > 0).sum()), float(pa[0])))
+    return np.array(out).reshape(-1, 2)
+
+
 def alone(crowd, person):
     """The crowd with only ``person``'s detections (their person and reflection, the same
     noisy keypoints): what fitting them on their own gives, for per-person comparisons."""

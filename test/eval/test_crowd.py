@@ -1,5 +1,6 @@
-"""The crowd bench's per person-frame split by the angle between a person's and their
-reflection's rays (eval/crowd.py ray_angles)."""
+"""The crowd bench's per person-frame splits: by the angle between a person's and their
+reflection's rays (eval/crowd.py ray_angles), by the reflection's detected keypoints
+(mirror_seen)."""
 
 import types
 
@@ -24,3 +25,26 @@ def test_ray_angles_of_a_reflection_straight_behind_and_of_one_aside(body_model)
         rows = ray_angles(crowd, pairings, fits)
         assert len(rows) == sum(len(a) for a in pairings[:-1]) > 0
         assert np.allclose(rows[:, 0], angle, atol=0.1) and np.allclose(rows[:, 1], 0, atol=1e-6)
+
+
+def test_mirror_seen_counts_the_reflections_detected_keypoints(body_model):
+    """Seed 15 (one person, its reflection almost straight behind it): with occlusion its
+    reflection is seen by a few keypoints, unoccluded by nearly all; fits equal to the
+    truth score 0 mm."""
+    from mirror_pose_ros.detect.pairing import RoleTracker
+    from mirror_pose_ros.eval.crowd import mirror_seen
+    from mirror_pose_ros.synth.crowd import make_crowd
+    from mirror_pose_ros.synth.scene import NoiseConfig
+    seen = {}
+    for drop in (0.0, 1.0):
+        crowd = make_crowd(body_model, np.random.default_rng(15), people=1, frames=10,
+                           noise=NoiseConfig(hidden_drop=drop))
+        tracker = RoleTracker()
+        pairings = [tracker.update(f) for f in crowd.frames]
+        fits = [{p.real_track: types.SimpleNamespace(keypoints=crowd.kp3d[0, t])
+                 for p in answer} for t, answer in enumerate(pairings)]
+        rows = mirror_seen(crowd, pairings, fits)
+        assert len(rows) == sum(len(a) for a in pairings) > 0
+        assert np.allclose(rows[:, 1], 0, atol=1e-6)
+        seen[drop] = rows[:, 0].mean()
+    assert seen[0.0] > 20 and seen[1.0] < 15
