@@ -95,23 +95,28 @@ def score_crowd(crowd, pairings, fits):
             'tracks': len(by_track)}
 
 
-def ray_angles(crowd, pairings, fits):
-    """Per fitted person-frame: (the angle in degrees between the camera's rays to the
-    person's mid hip and to their reflection's, their PA-MPJPE mm), (M, 2). Under a few
-    degrees the reflection stands almost straight behind its person and the two views
-    barely triangulate (docs/benchmarks.md)."""
-    hip = kpfmt.BODY25.index('mid_hip')
+def _person_frames(crowd, pairings, fits, value):
+    """(value(t, person k, pairing), PA-MPJPE mm) per fitted person-frame: (M, 2)."""
     out = []
     for t, (answer, fit) in enumerate(zip(pairings, fits)):
         for p in answer:
             if p.real_track not in fit:
                 continue
             k, _ = crowd.truth[t][p.real]
-            # (both rays point away from the camera: the sign-insensitive angle is theirs)
-            angle = metrics.normal_angle_deg(crowd.kp3d[k, t, hip], crowd.mirror_kp3d[k, t, hip])
             pa = metrics.pa_mpjpe(fit[p.real_track].keypoints[None], crowd.kp3d[k, t][None])
-            out.append((angle, float(pa[0])))
+            out.append((value(t, k, p), float(pa[0])))
     return np.array(out).reshape(-1, 2)
+
+
+def ray_angles(crowd, pairings, fits):
+    """Per fitted person-frame: (the angle in degrees between the camera's rays to the
+    person's mid hip and to their reflection's, their PA-MPJPE mm), (M, 2). Under a few
+    degrees the reflection stands almost straight behind its person and the two views
+    barely triangulate (docs/benchmarks.md)."""
+    hip = kpfmt.BODY25.index('mid_hip')
+    # (both rays point away from the camera: the sign-insensitive angle is theirs)
+    return _person_frames(crowd, pairings, fits, lambda t, k, p: metrics.normal_angle_deg(
+        crowd.kp3d[k, t, hip], crowd.mirror_kp3d[k, t, hip]))
 
 
 def mirror_seen(crowd, pairings, fits):
@@ -119,15 +124,8 @@ def mirror_seen(crowd, pairings, fits):
     person-frame's PA-MPJPE mm), (M, 2). With occlusion (synth/occlusion.py) a reflection
     behind its person, or behind anyone, is seen by a few joints: the other joints are
     fitted from one view."""
-    out = []
-    for t, (answer, fit) in enumerate(zip(pairings, fits)):
-        for p in answer:
-            if p.real_track not in fit:
-                continue
-            k, _ = crowd.truth[t][p.real]
-            pa = metrics.pa_mpjpe(fit[p.real_track].keypoints[None], crowd.kp3d[k, t][None])
-            out.append((int((crowd.frames[t][p.mirror][:, 2] > 0).sum()), float(pa[0])))
-    return np.array(out).reshape(-1, 2)
+    return _person_frames(crowd, pairings, fits, lambda t, k, p: int(
+        (crowd.frames[t][p.mirror][:, 2] > 0).sum()))
 
 
 def alone(crowd, person):
