@@ -42,9 +42,6 @@ jump_factor: 0.3          # a view this far from the warm start (median, x its s
 # stream restarts from it, its beta and plane forgotten (tracking.py _maybe_restart).
 restart_checks: [3, 10]
 restart_margin: 0.5
-# ... and whenever the keypoints seen in both views are at least factor x (and at least
-# `least`) those of the stream's start or last check: [factor, least]; [] off.
-restart_on_view: [1.5, 16]
 # reflect sequences: one beta and plane fitted jointly to `frames` frames spread over the
 # last `span` (their poses fixed), every `every` frames and first once `first` frames are
 # in; the shape prior counted once; between windows beta is fixed. The solve (at most

@@ -119,7 +119,6 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
         self._last_reinit_check = -10 ** 9
         self._reinit_interval = int(self.config.get('reinit_every', 1))
         self._checks_done = 0  # of restart_checks, this stream
-        self._checked_both = None  # keypoints seen in both views at the last start/check
         window = self._window_config()
         self._shape_buf = collections.deque(maxlen=window['span'] if window else 1)
         self._shape_windows = 0
@@ -139,7 +138,7 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
                 'recent_costs': list(self._recent_costs),
                 'last_reinit_check': self._last_reinit_check,
                 'reinit_interval': self._reinit_interval,
-                'checks_done': self._checks_done, 'checked_both': self._checked_both,
+                'checks_done': self._checks_done,
                 'shape_buf': [(copy.copy(d), copy_(st)) for d, st in self._shape_buf],
                 'shape_windows': self._shape_windows, 'last_window': self._last_window,
                 'window_job': None if self._window_job is None else {
@@ -158,7 +157,6 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
         self._reinit_interval = int(saved.get('reinit_interval',
                                               self.config.get('reinit_every', 1)))
         self._checks_done = int(saved.get('checks_done', len(self.restart_checks)))
-        self._checked_both = saved.get('checked_both')
         self._shape_buf.extend(saved.get('shape_buf', []))
         self._shape_windows = int(saved.get('shape_windows', 0))
         self._last_window = int(saved.get('last_window', 0))
@@ -206,18 +204,14 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
             state, cost, reinit, extra = self._maybe_reinitialize(obs, data, previous, state,
                                                                   cost)
             iterations += extra
-            scheduled = self._check_due()
-            if not reinit and self.form.has_plane and (scheduled or self._view_check_due(raw)) \
-                    and (self.restart_gate is None or self.restart_gate(self)):
-                self._checks_done += int(scheduled)
-                seen_both = self._seen_both(raw)
+            if not reinit and self.form.has_plane and self._check_due() and \
+                    (self.restart_gate is None or self.restart_gate(self)):
+                self._checks_done += 1
                 state, cost, reinit, extra, obs, data = self._maybe_restart(raw, obs, data,
                                                                             state, cost)
-                self._checked_both = seen_both
                 iterations += extra
         if previous is None:
             self.cold_ms = 0.5 * self.cold_ms + 0.5 * 1000.0 * (time.perf_counter() - t0)
-            self._checked_both = self._seen_both(raw)
         self._recent_costs.append(cost)
         self._update_sequence(state)
         window = False

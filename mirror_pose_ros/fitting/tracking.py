@@ -224,28 +224,6 @@ class Tracking:
         return done < len(self.restart_checks) and self.normal_prior is not None and \
             self.seq_count >= self.restart_checks[done]
 
-    def _seen_both(self, obs):
-        """How many keypoints both views detected (0 without a mirror view)."""
-        if obs.mirror is None:
-            return 0
-        return int(((obs.real[:, 2] > 0) & (obs.mirror[FLIP25, 2] > 0)).sum())
-
-    def _view_check_due(self, obs):
-        """Whether the early-track check is due because the views show much more than
-        they did at the stream's start (or its last check): config ``restart_on_view``
-        [factor, at least], keypoints seen in both views. A cold start on a reflection
-        mostly hidden behind its person (or anyone) fits the hidden parts from one view;
-        the stream kept that basin once the reflection came out (crowd bench with
-        occlusion, 3 people, seed 13: 250 mm PA-MPJPE for 24 frames). Off with the
-        scheduled checks (``restart_checks`` empty) or without the mirror normal."""
-        rule = self.config.get('restart_on_view')
-        if not rule or not self.restart_checks or self.normal_prior is None or \
-                self._checked_both is None:
-            return False
-        factor, least = float(rule[0]), int(rule[1])
-        seen = self._seen_both(obs)
-        return seen >= least and seen >= factor * self._checked_both
-
     def _maybe_restart(self, raw, obs, data, state, cost):
         """The early-track check (config ``restart_checks``: after that many frames of a
         stream): a cold start on this frame's detections ``raw`` (as a cold start takes

@@ -521,31 +521,3 @@ def _crowd_stream(crowd, person, frames, mirror_of=None):
                                frame=f'{t:06d}'))
     return obs
 
-
-def test_a_check_is_due_when_the_views_show_much_more_than_at_the_start(body_model):
-    """Config restart_on_view [1.5, 16]: a stream whose start saw 8 keypoints in both
-    views (its reflection mostly hidden) is checked again once 16 or more are, and 1.5 x
-    as many; the check then sets the new reference. Off without the scheduled checks."""
-    scene = make_scene(body_model, np.random.default_rng(1), frames=1, noise=EXACT)
-    cfg = load_config()
-    assert cfg['restart_on_view'] == [1.5, 16]
-    fitter = MirrorFitter(body_model, Camera(scene.K), 'reflect',
-                          normal_prior=scene.plane_normal, config=cfg)
-
-    def seen(n):
-        mirror = scene.mirror_kp2d[0].copy()
-        mirror[:, 2] = 1.0
-        real = scene.kp2d[0].copy()
-        real[:, 2] = 0.0
-        real[:n, 2] = 1.0  # the first n keypoints seen in both views
-        return Observation(real=real, mirror=mirror, image_size=scene.image_size)
-    assert fitter._seen_both(seen(12)) == 12
-    assert not fitter._view_check_due(seen(20))      # no start yet
-    fitter._checked_both = 8
-    assert not fitter._view_check_due(seen(14))      # under 16
-    assert fitter._view_check_due(seen(16))
-    fitter._checked_both = 12
-    assert not fitter._view_check_due(seen(17))      # under 1.5 x 12
-    assert fitter._view_check_due(seen(18))
-    fitter.restart_checks = ()
-    assert not fitter._view_check_due(seen(25))
