@@ -18,7 +18,7 @@ import numpy as np
 
 from mirror_pose_ros.body import keypoints as kpfmt
 from mirror_pose_ros.geometry.vanishing import correspondence_lines, epipolar_distance, \
-    vanishing_point
+    homogeneous, vanishing_point
 
 FLIP25 = np.array(kpfmt.FLIP['body25'])
 IDENTITY = np.arange(25)
@@ -56,11 +56,42 @@ def _person_height(kp):
     return max(float(np.ptp(vis[:, 1])) if len(vis) > 1 else 0.0, 1.0)
 
 
-def pair_score(a, b, labelling, v0=None, min_points=4, mask=None):
+def robust_pair_v0(a, b, w, iterations=3):
+    """One pair's own v0 from its correspondences a, b (N, 2) px, weights w (N,): the
+    least-squares point of their correspondence lines, reweighted ``iterations`` times
+    (Cauchy weights on each line's distance from it, scale 1.5 x the median and at least
+    2 px). The least-squares point alone is pulled off by one outlier or limb swap: a true
+    pair then scored 22-68 px per 1000 against 4-12 at the true v0 and lost to a wrong one
+    (crowd seed 26, 2 people, frames 0-3: a person paired with the other person). Starting
+    from it, not from the best of the lines' intersections, keeps it near the points' common
+    structure. Returns (3,) unit."""
+    lines = correspondence_lines(a, b)
+    w = np.asarray(w, dtype=np.float64)
+    v = vanishing_point(lines, w)
+    for _ in range(iterations):
+        d = _median_distances(a, b, v[None])[1][0]
+        scale = max(1.5 * float(np.median(d)), 2.0)
+        v = vanishing_point(lines, w / (1.0 + (d / scale) ** 2))
+    return v
+
+
+def _median_distances(a, b, cand):
+    """Epipolar distances of b from a through each candidate v0 (M, 3): (median (M,),
+    all (M, N))."""
+    ah, bh = homogeneous(a), homogeneous(b)
+    lines = np.cross(ah[None], cand[:, None])                            # (M, N, 3)
+    d = np.abs((lines * bh[None]).sum(-1)) / np.maximum(
+        np.linalg.norm(lines[..., :2], axis=-1), 1e-12)
+    return np.median(d, axis=1), d
+
+
+def pair_score(a, b, labelling, v0=None, min_points=4, mask=None, robust=False):
     """Median epipolar distance (per 1000 px of height) of b's points against a's.
 
-    a, b: (25, 3); labelling: index array mapping a's joint i to b's joint. Returns
-    (score, v0 used) or (inf, None) with fewer than ``min_points`` correspondences.
+    a, b: (25, 3); labelling: index array mapping a's joint i to b's joint. Without ``v0``
+    the pair's own: the least-squares point of its correspondence lines, or with
+    ``robust`` :func:`robust_pair_v0`. Returns (score, v0 used) or (inf, None) with fewer
+    than ``min_points`` correspondences.
     """
     bb = b[labelling]
     ok = (a[:, 2] > 0) & (bb[:, 2] > 0)
@@ -69,7 +100,9 @@ def pair_score(a, b, labelling, v0=None, min_points=4, mask=None):
         min_points = min(min_points, 3)
     if ok.sum() < min_points:
         return np.inf, None
-    if v0 is None:
+    if v0 is None and robust:
+        v0 = robust_pair_v0(a[ok, :2], bb[ok, :2], np.minimum(a[ok, 2], bb[ok, 2]))
+    elif v0 is None:
         lines = correspondence_lines(a[ok, :2], bb[ok, :2])
         v0 = vanishing_point(lines, np.minimum(a[ok, 2], bb[ok, 2]))
     dist = epipolar_distance(a[ok, :2], bb[ok, :2], v0)

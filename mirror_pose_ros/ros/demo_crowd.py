@@ -22,8 +22,11 @@ from mirror_pose_ros.ros.processes import start_node, stop_nodes
 NODES = ('mcap_recorder', 'pose_fitting', 'mirror_calibration', 'keypoint_ingestion')
 
 
-def run_crowd_demo(out_dir=None, people=3, seed=0, frames=300, rate=30.0, log=print):
-    """Stream a crowd through the nodes; returns the report dict (:func:`format_crowd`)."""
+def run_crowd_demo(out_dir=None, people=3, seed=0, frames=300, rate=30.0, log=print,
+                   noise=None):
+    """Stream a crowd through the nodes; returns the report dict (:func:`format_crowd`).
+    ``noise``: the detections' :class:`~mirror_pose_ros.synth.scene.NoiseConfig` (default:
+    the bench's, with occlusion)."""
     import rclpy
     from geometry_msgs.msg import PolygonStamped, PoseArray
     from sensor_msgs.msg import JointState
@@ -40,7 +43,7 @@ def run_crowd_demo(out_dir=None, people=3, seed=0, frames=300, rate=30.0, log=pr
     # (the motion as filmed at 30 fps, whatever the stream's rate: a slower stream is the
     # same clip played slower, not faster motion between frames)
     crowd = make_crowd(load_body_model(), np.random.default_rng(seed), people=people,
-                       frames=frames, fps=30.0)
+                       frames=frames, fps=30.0, noise=noise)
     scene = crowd.scene
     # the scene's mirror edges, for the calibration's focal (as the one-person demo does)
     edges = _edges_from_annotation(write_scene(scene, out / 'clip'), out / 'edges.json')

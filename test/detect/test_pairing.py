@@ -37,10 +37,12 @@ def _clip(body_model, seed):
 @pytest.mark.parametrize('seed', [0, 1, 5])
 def test_roles_survive_bursts_that_break_single_frames(body_model, seed):
     frames, real = _clip(body_model, seed)
-    # Frame by frame, the geometry alone pairs them in about half of the frames ...
+    # Frame by frame, the geometry alone pairs them in about half of the bursts' frames
+    # (15-18 of 32; all 58 others) ...
+    burst = [t for t in range(len(frames)) if any(a <= t < b for a, b in BURSTS)]
     single = sum(bool(r) and r[0].real == real[t]
-                 for t, r in enumerate(assign_roles(f) for f in frames))
-    assert single < 0.75 * len(frames)
+                 for t, r in ((t, assign_roles(frames[t])) for t in burst))
+    assert single < 0.75 * len(burst)
     # ... tracks and votes in all but a few (and never the wrong way round).
     out = pair_clip(frames)
     right = sum(p is not None and p.real == real[t] for t, p in enumerate(out))

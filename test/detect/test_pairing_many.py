@@ -215,3 +215,47 @@ def test_a_person_half_hidden_behind_another_keeps_their_id():
         ids_a.append(ids[1])
     assert len(set(ids_a)) == 1 and len(set(ids_b)) == 1
     assert ids_a[0] != ids_b[0]
+
+
+def test_a_pair_off_the_known_v0_is_dropped_while_the_geometry_pairs_neither(body_model):
+    """Two tracks paired before v0 was known (here: a person and a copy of them 150 px
+    lower and 300 px aside, as "reflection") are kept by their votes while the geometry
+    accepts no pair of theirs. Once v0 is known, a pair far off its epipolar lines (over 3x
+    max_score) loses half its votes a frame and is soon no longer given out."""
+    from mirror_pose_ros.geometry.roles import pair_score
+    scene = make_scene(body_model, np.random.default_rng(1), frames=10)
+    v0 = scene.K @ scene.plane_normal
+    answers = {}
+    for rejected in (3.0, np.inf):
+        tracker = RoleTracker(rejected=rejected)
+        tracker.pairs[(0, 1)] = {'votes': 3.0, 'relabel': False, 'seen': 3,
+                                 'relabel_votes': 0.0}
+        tracker.v0 = v0
+        out = []
+        for t in range(10):
+            person = scene.kp2d[t]
+            other = person.copy()
+            other[:, :2] += [300.0, 150.0]
+            out.append(tracker.update([person, other], track_ids=[0, 1]))
+        answers[rejected] = out
+    score, _ = pair_score(scene.kp2d[0], scene.kp2d[0] + [300.0, 150.0, 0.0],
+                          FLIP25, v0)
+    assert score > 3 * 25.0
+    assert all(len(a) == 1 for a in answers[np.inf])          # kept by its votes
+    assert len(answers[3.0][0]) == 1 and not any(answers[3.0][5:])  # dropped
+
+
+def test_a_pairs_own_v0_survives_an_outlier(body_model):
+    """A person and their reflection with one keypoint of the reflection 150 px off: the
+    least-squares point of the correspondence lines is pulled away and the true pair
+    scores several times its score at the true v0; the reweighted one stays near it."""
+    from mirror_pose_ros.geometry.roles import pair_score
+    scene = make_scene(body_model, np.random.default_rng(4), frames=1)
+    real, mirror = scene.kp2d[0].copy(), scene.mirror_kp2d[0].copy()
+    first = int(np.flatnonzero(mirror[:, 2] > 0)[0])
+    mirror[first, :2] += [0.0, 150.0]
+    v0 = scene.K @ scene.plane_normal
+    at_true, _ = pair_score(real, mirror, FLIP25, v0)
+    plain, _ = pair_score(real, mirror, FLIP25, None)
+    robust, _ = pair_score(real, mirror, FLIP25, None, robust=True)
+    assert plain > 2 * at_true and robust < 1.5 * at_true
