@@ -13,6 +13,7 @@ scenes with only their first person; with --alone, rows "N alone" fit each perso
 N-person crowds on their own (their detections only): the per-person reference.
 
     python tools/bench_crowd.py --people 1 2 3 4 --frames 60 --alone
+    python tools/bench_crowd.py --people 2 3 4 --pairing-only --seeds 24 25 ... 35
 
 ``--rays 8`` also splits PA-MPJPE by person-frames whose reflection stands almost straight
 behind its person (the rays to both under 8 deg apart) and the others; ``--hidden 15`` by
@@ -26,6 +27,7 @@ row and against the same people alone.
 import argparse
 import json
 import sys
+import time
 
 import numpy as np
 
@@ -44,6 +46,8 @@ def main(argv=None):
     p.add_argument('--hidden', type=int, default=None, metavar='N',
                    help='also split each row\'s PA-MPJPE by person-frames whose reflection was '
                    'seen by fewer than N keypoints and the others')
+    p.add_argument('--pairing-only', action='store_true', help='pair, do not fit: '
+                   'pairing accuracy and identity switches per people count (seconds)')
     p.add_argument('--no-occlusion', action='store_true', help='every keypoint detected, '
                    'also those hidden behind a nearer body (the crowds of before occlusion)')
     p.add_argument('--json', help='write the rows here')
@@ -60,6 +64,8 @@ def main(argv=None):
     torch.set_num_threads(1)
     model = load_body_model()
     noise = NoiseConfig(hidden_drop=0.0) if args.no_occlusion else NoiseConfig()
+    if args.pairing_only:
+        return pairing_only(args, model, noise)
     rows = []
     for people in args.people:
         for seed in args.seeds:
@@ -119,6 +125,33 @@ def main(argv=None):
     if args.json:
         with open(args.json, 'w') as fh:
             json.dump(rows, fh, indent=1)
+    return 0
+
+
+def pairing_only(args, model, noise):
+    """--pairing-only: the RoleTracker over each crowd's frames, no fitting. Prints per
+    people count the pairing accuracy, wrong pairings and switches per 1,000."""
+    from mirror_pose_ros.detect.pairing import RoleTracker
+    from mirror_pose_ros.synth.crowd import make_crowd, score_pairing
+    print(f'{"people":>8}{"paired":>9}{"wrong":>7}{"switch/1k":>10}{"ms/frame":>10}')
+    for people in args.people:
+        total = {'pairable': 0, 'right': 0, 'wrong': 0, 'id_switches': 0}
+        seconds = frames = 0
+        for seed in args.seeds:
+            crowd = make_crowd(model, np.random.default_rng(seed), people=people,
+                               frames=args.frames, noise=noise)
+            tracker = RoleTracker()
+            t0 = time.perf_counter()
+            answers = [[(q.real, q.mirror, q.real_track) for q in tracker.update(f)]
+                       for f in crowd.frames]
+            seconds += time.perf_counter() - t0
+            frames += len(crowd.frames)
+            score = score_pairing(crowd, answers)
+            for k in total:
+                total[k] += score[k]
+        print(f'{people:>8}{100 * total["right"] / max(total["pairable"], 1):>8.2f}%'
+              f'{total["wrong"]:>7}{1000 * total["id_switches"] / max(total["right"], 1):>10.2f}'
+              f'{1000 * seconds / max(frames, 1):>10.1f}', flush=True)
     return 0
 
 
