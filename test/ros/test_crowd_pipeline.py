@@ -12,9 +12,10 @@ pytestmark = pytest.mark.ros
 def test_three_people_each_fitted_under_their_own_body_id(tmp_path):
     # 10 fps: every frame fitted on a loaded machine (rates: mirror-pose demo --people 3).
     # (Unoccluded: the scene as written, before synth/occlusion.py. With occlusion this
-    # clip's second person is fitted in the right pose, 10-30 mm PA-MPJPE, but 9-22% too
-    # big and 0.5-1.3 m too far through the nodes, 445 mm MPJPE, where the offline scene
-    # fitter on the same detections gives 35 mm: docs/benchmarks.md, 2026-12-16 late.)
+    # clip's second person is fitted through the nodes in the right pose, 10-30 mm
+    # PA-MPJPE, but 9-22% too big and 0.5-1.3 m too far, so nearer person 2's hip: two
+    # bodies map to person 2. The offline scene fitter on the same detections: 35 mm
+    # MPJPE. docs/benchmarks.md, 2026-12-16 (late).)
     from mirror_pose_ros.synth.scene import NoiseConfig
     report = run_crowd_demo(tmp_path, people=3, seed=1, frames=40, rate=10.0,
                             log=lambda m: None, noise=NoiseConfig(hidden_drop=0.0))
