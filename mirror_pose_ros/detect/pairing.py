@@ -69,18 +69,15 @@ def _heights(kp):
     return np.maximum(ext.max(1), 1.0)
 
 
-def keypoint_distances(a, b, sizes_b=None):
+def keypoint_distances(a, b):
     """:func:`keypoint_distance` of every detection in ``a`` (N, K, 3) to every one in
-    ``b`` (M, K, 3), in a few array operations: (N, M). ``sizes_b`` (M,): heights (px) the
-    ``b`` bodies are known to have, though less of them is in view."""
+    ``b`` (M, K, 3), in a few array operations: (N, M)."""
     a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
     if not len(a) or not len(b):
         return np.zeros((len(a), len(b)))
     va, vb = a[..., 2] > 0, b[..., 2] > 0                                    # (N, K) (M, K)
     na, nb = va.sum(1), vb.sum(1)
     ha, hb = _heights(a), _heights(b)
-    if sizes_b is not None:
-        hb = np.maximum(hb, sizes_b)
     h = np.maximum(ha[:, None], hb[None])                                   # (N, M)
     mean_a = (a[..., :2] * va[..., None]).sum(1) / np.maximum(na, 1)[:, None]
     mean_b = (b[..., :2] * vb[..., None]).sum(1) / np.maximum(nb, 1)[:, None]

@@ -18,7 +18,7 @@ import numpy as np
 
 from mirror_pose_ros.body import keypoints as kpfmt
 from mirror_pose_ros.geometry.vanishing import correspondence_lines, epipolar_distance, \
-    homogeneous, vanishing_point
+    vanishing_point
 
 FLIP25 = np.array(kpfmt.FLIP['body25'])
 IDENTITY = np.arange(25)
@@ -69,20 +69,10 @@ def robust_pair_v0(a, b, w, iterations=3):
     w = np.asarray(w, dtype=np.float64)
     v = vanishing_point(lines, w)
     for _ in range(iterations):
-        d = _median_distances(a, b, v[None])[1][0]
+        d = epipolar_distance(a, b, v)
         scale = max(1.5 * float(np.median(d)), 2.0)
         v = vanishing_point(lines, w / (1.0 + (d / scale) ** 2))
     return v
-
-
-def _median_distances(a, b, cand):
-    """Epipolar distances of b from a through each candidate v0 (M, 3): (median (M,),
-    all (M, N))."""
-    ah, bh = homogeneous(a), homogeneous(b)
-    lines = np.cross(ah[None], cand[:, None])                            # (M, N, 3)
-    d = np.abs((lines * bh[None]).sum(-1)) / np.maximum(
-        np.linalg.norm(lines[..., :2], axis=-1), 1e-12)
-    return np.median(d, axis=1), d
 
 
 def pair_score(a, b, labelling, v0=None, min_points=4, mask=None, robust=False):

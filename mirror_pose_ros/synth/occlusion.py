@@ -54,16 +54,22 @@ def _inside_quad(p, quad):
     return inside
 
 
-def covered(points, body, K):
-    """Points (T, N, 2) px inside the silhouette of ``body`` (T, 25, 3) camera frame:
-    (T, N) bool."""
-    z = np.maximum(body[..., 2], 1e-3)
-    uv = body[..., :2] / z[..., None] * K[[0, 1], [0, 1]] + K[:2, 2]
-    a = np.array([i for i, _, _ in BONES])
-    b = np.array([j for _, j, _ in BONES])
-    radius = np.array([r for _, _, r in BONES])
-    px = K[0, 0] * radius / (0.5 * (z[:, a] + z[:, b]))          # (T, S)
-    dist = _segment_distance(points, uv[:, a], uv[:, b])         # (T, N, S)
+def _project(points, K):
+    """(..., 3) camera-frame points -> pixels (..., 2) and depths (...,), clamped at 1 mm."""
+    z = np.maximum(points[..., 2], 1e-3)
+    return points[..., :2] / z[..., None] * K[[0, 1], [0, 1]] + K[:2, 2], z
+
+
+_BONE_A = np.array([i for i, _, _ in BONES])
+_BONE_B = np.array([j for _, j, _ in BONES])
+_BONE_R = np.array([r for _, _, r in BONES])
+
+
+def covered(points, uv, z, focal):
+    """Points (T, N, 2) px inside the silhouette of a body projected at uv (T, 25, 2), its
+    keypoints' depths z (T, 25), focal px: (T, N) bool."""
+    px = focal * _BONE_R / (0.5 * (z[:, _BONE_A] + z[:, _BONE_B]))  # (T, S)
+    dist = _segment_distance(points, uv[:, _BONE_A], uv[:, _BONE_B])  # (T, N, S)
     return (dist < px[:, None, :]).any(-1) | _inside_quad(points, uv[:, TORSO])
 
 
@@ -71,20 +77,16 @@ def hidden(kp3d, real, K):
     """(B, T, 25) True where a keypoint of body b is hidden by a nearer body."""
     kp3d = np.asarray(kp3d, float)
     real = np.asarray(real, bool)
-    n_bodies = len(kp3d)
-    uv = kp3d[..., :2] / np.maximum(kp3d[..., 2:3], 1e-3) * K[[0, 1], [0, 1]] + K[:2, 2]
+    uv, z = _project(kp3d, K)                                    # (B, T, 25, 2), (B, T, 25)
     depth = kp3d[:, :, TORSO_IDS, 2].mean(-1)                    # (B, T)
     out = np.zeros(kp3d.shape[:3], bool)
-    for b in range(n_bodies):
-        for o in range(n_bodies):
+    for b in range(len(kp3d)):
+        for o in range(len(kp3d)):
             if o == b or (real[b] and not real[o]):
                 continue  # a reflection never hides a person
-            if real[o] and not real[b]:
-                front = np.ones(kp3d.shape[1], bool)              # (T,)
-            else:
-                front = depth[o] < depth[b]
-            if not front.any():
-                continue
-            cover = covered(uv[b], kp3d[o], K)
-            out[b] |= cover & front[:, None]
+            # a person hides any reflection; otherwise the nearer body the farther
+            front = np.ones(len(depth[o]), bool) if real[o] and not real[b] else \
+                depth[o] < depth[b]                              # (T,)
+            if front.any():
+                out[b] |= covered(uv[b], uv[o], z[o], K[0, 0]) & front[:, None]
     return out
