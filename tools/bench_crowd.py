@@ -50,6 +50,8 @@ def main(argv=None):
                    'pairing accuracy and identity switches per people count (seconds)')
     p.add_argument('--no-occlusion', action='store_true', help='every keypoint detected, '
                    'also those hidden behind a nearer body (the crowds of before occlusion)')
+    p.add_argument('--own-scale', action='store_true', help='each track at its own scale '
+                   '(its stature estimate), not the scene\'s shared mirror offset')
     p.add_argument('--json', help='write the rows here')
     args = p.parse_args(argv)
 
@@ -71,7 +73,7 @@ def main(argv=None):
         for seed in args.seeds:
             crowd = make_crowd(model, np.random.default_rng(seed), people=people,
                                frames=args.frames, noise=noise)
-            pairings, fits, ms, _ = run_crowd(model, crowd)
+            pairings, fits, ms, _ = run_crowd(model, crowd, share_scale=not args.own_scale)
             answers = [[(q.real, q.mirror, q.real_track) for q in a] for a in pairings]
             row = {'people': people, 'seed': seed, **score_pairing(crowd, answers),
                    **score_crowd(crowd, pairings, fits),
@@ -95,7 +97,7 @@ def main(argv=None):
                                  'ms_p50': float(np.median(ms[1:])),
                                  'ms_p99': float(np.percentile(ms[1:], 99))})
     print(f'{"people":>8}{"paired":>9}{"switch/1k":>10}{"MPJPE":>8}{"PA":>7}{"N":>7}'
-          f'{"normal":>8}{"ms p50":>8}{"ms p99":>8}')
+          f'{"layout":>8}{"normal":>8}{"ms p50":>8}{"ms p99":>8}')
     labels = [p for p in args.people] + ([f'{p} alone' for p in args.people if p > 1]
                                          if args.alone else [])
     means = {}
@@ -112,7 +114,8 @@ def main(argv=None):
         print(f'{str(people):>8}{100 * right / max(pairable, 1):>8.1f}%'
               f'{1000 * sum(r["id_switches"] for r in sel) / max(right, 1):>10.2f}'
               f'{avg("mpjpe_mm"):>8.1f}{avg("pa_mpjpe_mm"):>7.1f}{avg("n_mpjpe_mm"):>7.1f}'
-              f'{avg("normal_err_deg"):>8.2f}{np.median([r["ms_p50"] for r in sel]):>8.1f}'
+              f'{avg("layout_mm"):>8.1f}{avg("normal_err_deg"):>8.2f}'
+              f'{np.median([r["ms_p50"] for r in sel]):>8.1f}'
               f'{max(r["ms_p99"] for r in sel):>8.1f}')
     for people in [p for p in args.people if p > 1]:
         for ref in (1, f'{people} alone'):

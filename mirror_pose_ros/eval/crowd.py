@@ -40,9 +40,10 @@ def scene_normal_prior(crowd, pairings, frames=30):
     return normal_from_vp(v0, crowd.scene.K)
 
 
-def run_crowd(model, crowd, config=None, fps=30.0):
+def run_crowd(model, crowd, config=None, fps=30.0, share_scale=True):
     """Pair and fit a crowd. Returns (pairings per frame, fits per frame {track:
-    FitResult}, ms per frame, normal prior)."""
+    FitResult}, ms per frame, normal prior). ``share_scale``: SceneFitter's (False: each
+    track at its own scale)."""
     from mirror_pose_ros.detect.pairing import RoleTracker
     from mirror_pose_ros.fitting.fitter import load_config, MirrorFitter
     from mirror_pose_ros.fitting.scene import SceneFitter
@@ -53,7 +54,8 @@ def run_crowd(model, crowd, config=None, fps=30.0):
     cfg = config or load_config()
     camera = Camera(crowd.scene.K)
     scene = SceneFitter(lambda: MirrorFitter(model, camera, 'reflect', normal_prior=prior,
-                                             config=cfg), normal_prior=prior)
+                                             config=cfg), normal_prior=prior,
+                         share_scale=share_scale)
     fits, ms = [], []
     for t, answer in enumerate(pairings):
         pairs = {p.real_track: Observation(real=crowd.frames[t][p.real], mirror=p.mirror_kp,
@@ -67,8 +69,13 @@ def run_crowd(model, crowd, config=None, fps=30.0):
 
 def score_crowd(crowd, pairings, fits):
     """Per-person accuracy of the fits: {mpjpe_mm, pa_mpjpe_mm, n_mpjpe_mm (one scale per
-    track), fitted person-frames, normal_err_deg (mean over frames of the scene normal),
-    tracks}."""
+    track), layout_mm, fitted person-frames, normal_err_deg (mean over frames of the scene
+    normal), tracks}.
+
+    layout_mm: where the people stand, the error of every fitted mid hip (camera frame)
+    after one least-squares scale of the whole clip about the camera centre (the scene's
+    scale, which one camera cannot see); a track fitted at a scale of its own, too big and
+    too far, shows here."""
     by_track = {}
     for t, (answer, fit) in enumerate(zip(pairings, fits)):
         for p in answer:
@@ -76,10 +83,12 @@ def score_crowd(crowd, pairings, fits):
                 continue
             person, view = crowd.truth[t][p.real]
             by_track.setdefault(p.real_track, []).append((t, person, view, fit[p.real_track]))
-    mp, pa, nm, normals = [], [], [], []
+    mp, pa, nm, normals, hips = [], [], [], [], []
+    hip = kpfmt.BODY25.index('mid_hip')
     for items in by_track.values():
         pred = np.stack([res.keypoints for _, _, _, res in items])
         gt = np.stack([crowd.kp3d[k, t] for t, k, _, _ in items])
+        hips.append((pred[:, hip], gt[:, hip]))
         mp.append(metrics.mpjpe(pred, gt))
         pa.append(metrics.pa_mpjpe(pred, gt))
         nm.append(metrics.n_mpjpe(pred, gt))
@@ -89,7 +98,13 @@ def score_crowd(crowd, pairings, fits):
 
     def cat(v):
         return float(np.mean(np.concatenate(v))) if v else float('nan')
+    layout = float('nan')
+    if hips:
+        p, g = (np.concatenate(v) for v in zip(*hips))  # (M, 3) each
+        scale = float((p * g).sum() / max((p * p).sum(), 1e-12))
+        layout = 1000.0 * float(np.linalg.norm(scale * p - g, axis=1).mean())
     return {'mpjpe_mm': cat(mp), 'pa_mpjpe_mm': cat(pa), 'n_mpjpe_mm': cat(nm),
+            'layout_mm': layout,
             'fitted': int(sum(len(v) for v in by_track.values())),
             'normal_err_deg': float(np.mean(normals)) if normals else float('nan'),
             'tracks': len(by_track)}

@@ -76,7 +76,7 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
         self.model64 = model.double_precision()
         self.normal_prior = None if normal_prior is None else \
             np.asarray(normal_prior, dtype=np.float64) / np.linalg.norm(normal_prior)
-        self.height = height
+        self.height = self.given_height = height  # (match_scale may set height: reset)
         lo, hi = body_pose_limits()
         self.lo = torch.as_tensor(lo, dtype=torch.float32)
         self.hi = torch.as_tensor(hi, dtype=torch.float32)
@@ -110,6 +110,7 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
         if self._shape_locked:
             self.fixed_betas = None
         self._shape_locked = False
+        self.height = self.given_height
         self.seq_betas = None if self.fixed_betas is None else self.fixed_betas.clone()
         self.seq_plane = None
         self.seq_count = 0

@@ -13,17 +13,24 @@ and every track's fit is pulled towards that one normal (the fitter's stream-pla
 * without one, the tracks' running normals are averaged, weighted by their precision
   (frames fitted over the spread of their per-frame normals).
 
-The offset stays each track's own:
-one camera cannot see metric scale, and each track's scene is scaled by its own stature
-estimate (a shared offset in metres would contradict the image of every body whose
-stature is off). A track unseen for longer than ``reset_gap_s`` restarts cold when it
-comes back (keeping its beta and the scene's normal); one unseen for longer than
-``forget_s`` is forgotten.
+The offset is shared too, up to one scale for the scene. One camera cannot see metric
+scale: a track's scene (body, distance, mirror) can be scaled about the camera centre
+without changing an image point, and each track starts at its own stature estimate (the
+shape prior's, from the body's proportions). But every track sees the same mirror, so
+once two tracks have fitted ``scale_after`` frames, each one's scene is rescaled
+(:meth:`~.shape.ShapePolicy.match_scale`) so that its mirror offset is the median (in log)
+of all of theirs: the people's statures relative to each other are then what the mirror
+says, and the scene's one scale is the median of their stature estimates. (Without it a
+track fitted 12% too big stood 0.5-1.3 m too far, behind another person.)
+
+A track unseen for longer than ``reset_gap_s`` restarts cold when it comes back (keeping
+its beta and the scene's normal); one unseen for longer than ``forget_s`` is forgotten.
 
 Shapes: an observation holds real (25, 3) and mirror (25, 3) BODY_25 pixels and
 confidence, as for one pair.
 """
 
+import math
 from dataclasses import dataclass
 from typing import Callable, Dict, List, Optional
 
@@ -75,9 +82,17 @@ class SceneFitter:
     """
 
     def __init__(self, make_fitter: Callable[[], object], reset_gap_s: float = 1.0,
-                 forget_s: float = 5.0, normal_prior: Optional[np.ndarray] = None):
+                 forget_s: float = 5.0, normal_prior: Optional[np.ndarray] = None,
+                 share_scale: bool = True, scale_after: int = 10,
+                 scale_tolerance: float = 0.02):
         self.make_fitter = make_fitter
         self.reset_gap_s, self.forget_s = reset_gap_s, forget_s
+        # the mirror offset shared (up to the scene's scale): after scale_after frames of
+        # two tracks or more, a track off the median offset by more than scale_tolerance
+        # (relative) is rescaled to it (False: each track keeps its own scale, e.g. a
+        # stature given for every track)
+        self.share_scale, self.scale_after = share_scale, scale_after
+        self.scale_tolerance = scale_tolerance
         self.tracks: Dict[int, Track] = {}
         self.normal: Optional[np.ndarray] = None  # (3,) the mirror's, shared
         self.normal_prior = normal_prior
@@ -125,6 +140,8 @@ class SceneFitter:
             track.frames += 1
             track.observe_normal(results[tid].plane_normal)
         self._share_plane()
+        if self.share_scale:
+            self._share_scale()
         for track in self.tracks.values():  # every track's next fit pulled to the normal
             f = track.fitter
             if self.normal is not None and f.seq_plane is not None:
@@ -161,6 +178,31 @@ class SceneFitter:
         normals[normals @ ref < 0] *= -1.0  # one orientation
         mean = (np.array(weights)[:, None] * normals).sum(0)
         self.normal = mean / np.linalg.norm(mean)
+
+    def _share_scale(self):
+        """Rescale each track whose mirror offset is off the tracks' median (in log) by
+        more than ``scale_tolerance``, once two tracks have ``scale_after`` frames (only
+        tracks seen within ``reset_gap_s`` count). A track more than 1.5x off is left
+        alone: a plane that far off is another failure (a wrong pairing), not a stature."""
+        offsets = {}
+        latest = max((tr.last_seen for tr in self.tracks.values()), default=0.0)
+        for tid, track in self.tracks.items():
+            p = track.fitter.seq_plane
+            if p is None or track.frames < self.scale_after or \
+                    latest - track.last_seen > self.reset_gap_s:
+                continue
+            d = abs(float(p[3]))
+            if d > 1e-6:
+                offsets[tid] = d
+        if len(offsets) < 2:
+            return
+        ref = float(np.exp(np.median(np.log(list(offsets.values())))))
+        for tid, d in offsets.items():
+            ratio = ref / d
+            if abs(math.log(ratio)) > math.log(1.5):
+                continue
+            if abs(ratio - 1.0) > self.scale_tolerance:
+                self.tracks[tid].fitter.match_scale(ratio)
 
     def tracked(self) -> List[int]:
         """Ids of the tracks with a fitter, in order."""

@@ -64,6 +64,53 @@ class ShapePolicy:
         self._window_job = None  # a window still being solved would overwrite it
         self.previous_state = self._fix_stream_shape(self.previous_state, new)
 
+    def match_scale(self, ratio):
+        """Scale this stream's scene by ``ratio`` about the camera centre: the body (the
+        beta whose rest joints and keypoints are nearest the old ones scaled by ``ratio``
+        about the root, :meth:`_scaled_betas`), its root and the mirror's offset, so every
+        image point stays (within what beta can scale: under a pixel for 10%). Then the
+        stature is held there (``height``: the windows and the frames keep it; a beta
+        fixed for the stream is replaced by the rescaled one).
+
+        What one camera cannot see for one person (their scale), a shared mirror fixes
+        between people: :meth:`~.scene.SceneFitter` calls this so that every track's mirror
+        lies where the others' does. Returns whether the stream was rescaled (False: no
+        frame fitted yet)."""
+        if self.seq_betas is None or self.seq_plane is None or not ratio > 0:
+            return False
+        old = self.seq_betas.double()
+        new = self._scaled_betas(old, ratio)
+        if self.previous_state is not None:
+            self.previous_state = self._rescaled(self.previous_state, old, new)
+        if self._before_previous is not None:
+            self._before_previous = self._rescaled(self._before_previous, old, new)
+        self._window_job = None  # (solved at the old scale and without the stature)
+        self.seq_plane = self.seq_plane.clone()
+        self.seq_plane[3] = self.seq_plane[3] * ratio
+        self.seq_betas = new.float().clone()
+        if self.fixed_betas is not None:
+            self.fixed_betas = new.float().clone()
+        self._last_window_betas = None  # (a lock waits for a window at the new stature)
+        self.height = float(self.stature(new)[0])
+        return True
+
+    def _scaled_betas(self, betas, ratio):
+        """The beta (1, S) whose rest body (joints and BODY_25 keypoints about the root,
+        linear in beta) is nearest, in least squares, ``betas``' (1, S) scaled by
+        ``ratio``: the body's shape kept, its size changed."""
+        m = self.model64
+        nb = betas.shape[1]
+        with torch.no_grad():
+            basis = torch.cat([torch.zeros(1, nb, dtype=torch.float64),
+                               torch.eye(nb, dtype=torch.float64), betas.double()])
+            out = m(betas=basis)
+            points = torch.cat([out.joints, out.keypoints], 1)         # (S + 2, J, 3)
+            points = (points - out.joints[:, :1]).reshape(nb + 2, -1)  # about the root
+        zero, dirs, current = points[0], points[1:nb + 1] - points[0], points[nb + 1]
+        target = ratio * current - zero
+        new = torch.linalg.lstsq(dirs.T, target[:, None]).solution       # (S, 1)
+        return new.T.to(betas.dtype)
+
     def lock_windows_shape(self):
         """Lock the running stream's beta to its last finished shape window's (the
         fallback when a live stream's shape pass fails; :meth:`_lock_shape`), the previous

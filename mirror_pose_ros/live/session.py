@@ -327,8 +327,9 @@ class LiveSession:
             if not others:
                 return []
             from mirror_pose_ros.fitting.scene import SceneFitter
+            # (a stature given for the stream holds every track's scale: none to share)
             self.scene = SceneFitter(self._body_fitter, self.p.reset_gap_s,
-                                     normal_prior=self.normal)
+                                     normal_prior=self.normal, share_scale=not self.p.height)
         fitted = {} if result is None or primary != self.primary else \
             {primary: (self.fitter, result)}
         results = self.scene.fit(others, stamp, fitted)

@@ -28,6 +28,7 @@ def run_crowd_demo(out_dir=None, people=3, seed=0, frames=300, rate=30.0, log=pr
     ``noise``: the detections' :class:`~mirror_pose_ros.synth.scene.NoiseConfig` (default:
     the bench's, with occlusion)."""
     import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import PolygonStamped, PoseArray
     from sensor_msgs.msg import JointState
 
@@ -76,6 +77,15 @@ def run_crowd_demo(out_dir=None, people=3, seed=0, frames=300, rate=30.0, log=pr
                         np.array([(p.position.x, p.position.y, p.position.z)
                                   for p in m.poses])), common.KEPT)
     node.create_subscription(JointState, 'humans/bodies/tracked', on_tracked, common.KEPT)
+    matched = {}  # keypoint_ingestion's readers of observation, as its diagnostics say
+
+    def on_diag(msg):
+        for st in msg.status:
+            if st.name == 'keypoint_ingestion':
+                kv = {v.key: v.value for v in st.values}
+                if 'subscribers' in kv:
+                    matched['observation'] = int(kv['subscribers'])
+    node.create_subscription(DiagnosticArray, 'diagnostics', on_diag, 50)
 
     def spin_until(done, timeout):
         deadline = time.time() + timeout
@@ -86,9 +96,11 @@ def run_crowd_demo(out_dir=None, people=3, seed=0, frames=300, rate=30.0, log=pr
         for name in NODES:
             logs[name] = open(out / f'{name}.log', 'w')
             procs[name] = start_node(name, params[name], logs[name])
+        # Ready once ingestion's writer has matched its 3 readers (its diagnostics say so,
+        # once a second): a reader on the graph may not be matched yet, and what it misses
+        # is lost (the fitting node once missed a run's first 9 frames).
         spin_until(lambda: pub.get_subscription_count() >= 1 and
-                   node.count_subscribers('observation') >= 3, 60)
-        spin_until(lambda: False, 1.0)  # (the readers matched)
+                   matched.get('observation', 0) >= 3, 60)
         log(f'demo: streaming {frames} frames of {people} people at {rate:.0f} fps: '
             'keypoints -> ingestion -> calibration -> fitting')
         t0 = time.time() + 0.2

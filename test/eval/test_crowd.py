@@ -48,3 +48,29 @@ def test_mirror_seen_counts_the_reflections_detected_keypoints(body_model):
         assert np.allclose(rows[:, 1], 0, atol=1e-6)
         seen[drop] = rows[:, 0].mean()
     assert seen[0.0] > 20 and seen[1.0] < 15
+
+
+def test_layout_removes_one_scale_for_the_scene_not_one_per_person(body_model):
+    """layout_mm: every person fitted exactly but the whole scene scaled by 1.2 about the
+    camera centre (what one camera cannot see) scores 0; one person scaled by 1.2 and the
+    other not scores the hips' misplacement (each ~0.6 m at 3-5 m: over 100 mm)."""
+    from mirror_pose_ros.detect.pairing import RoleTracker
+    from mirror_pose_ros.eval.crowd import score_crowd
+    from mirror_pose_ros.synth.crowd import make_crowd
+    from mirror_pose_ros.synth.scene import NoiseConfig
+    crowd = make_crowd(body_model, np.random.default_rng(2), people=2, frames=10,
+                       noise=NoiseConfig(hidden_drop=0.0))
+    tracker = RoleTracker()
+    pairings = [tracker.update(f) for f in crowd.frames]
+
+    def fits(scales):
+        return [{p.real_track: types.SimpleNamespace(
+            keypoints=scales[crowd.truth[t][p.real][0]] * crowd.kp3d[
+                crowd.truth[t][p.real][0], t],
+            extras={}, plane_normal=crowd.scene.plane_normal) for p in answer}
+            for t, answer in enumerate(pairings)]
+    whole = score_crowd(crowd, pairings, fits({0: 1.2, 1: 1.2}))
+    one = score_crowd(crowd, pairings, fits({0: 1.0, 1: 1.2}))
+    assert whole['tracks'] == one['tracks'] == 2
+    assert whole['layout_mm'] < 1e-6 and whole['mpjpe_mm'] > 10.0  # (bodies 20% too big)
+    assert one['layout_mm'] > 100.0

@@ -249,6 +249,43 @@ def test_shape_lock_fixes_the_last_window_beta_and_keeps_the_image(body_model):
     assert f.fixed_betas is None and not f._shape_locked
 
 
+def test_match_scale_rescales_the_stream_and_then_holds_the_stature(body_model):
+    """match_scale(1.1) after 8 frames: the stature x1.1 (within 1%: beta cannot scale a
+    body exactly), the stream plane's offset x1.1, the warm start's root projected where it
+    was (< 1e-3 px) and its keypoints within what beta cannot scale (2.3 px here; 1.2 px at
+    5%); the stature is then held (height) while the stream's windows go on, the fits stay
+    on the data and sit 10% farther; reset forgets the held stature."""
+    import torch
+
+    from mirror_pose_ros.geometry.camera import project
+    s, f = _locking_fitter(body_model, 18)
+    obs = observations_from_scene(s)
+    free = [f.fit_frame(o, f.previous_state) for o in obs[:8]]
+    stature, offset = float(f.stature(f.seq_betas.double())[0]), float(f.seq_plane[3])
+    names = ('betas', 'body_pose', 'global_orient', 'transl')
+    before = body_model(**{k: f.previous_state[k] for k in names})
+    assert f.match_scale(1.1)
+    after = body_model(**{k: f.previous_state[k] for k in names})
+    K = torch.as_tensor(s.K, dtype=torch.float32)
+
+    def shift(a, b):
+        return float((project(a, K) - project(b, K)).abs().max())
+    assert shift(after.joints[:, :1], before.joints[:, :1]) < 1e-3
+    assert shift(after.keypoints, before.keypoints) < 3.0
+    held = float(f.stature(f.seq_betas.double())[0])
+    assert held == pytest.approx(1.1 * stature, rel=0.01)
+    assert f.height == pytest.approx(held, abs=1e-6)
+    assert float(f.seq_plane[3]) == pytest.approx(1.1 * offset, rel=1e-6)
+    results = [f.fit_frame(o, f.previous_state) for o in obs[8:]]
+    assert max(r.reproj_px_real for r in results) < 1.5
+    assert abs(float(f.stature(f.seq_betas.double())[0]) - held) < 2e-3
+    depth = np.mean([r.keypoints[8, 2] for r in results])
+    free_depth = np.mean([r.keypoints[8, 2] for r in free])
+    assert 1.07 < depth / free_depth < 1.13  # (the clip's person walks little)
+    f.reset()
+    assert f.height is None
+
+
 def test_stream_plane_is_the_running_mean_of_the_fitted_planes(body_model, clean_scene):
     """extras['stream_plane'] (what pose_fitting publishes on fit/mirror_plane): the mean of
     the frames' fitted planes (unit normals, offsets), the normal renormalized; exact data

@@ -153,3 +153,23 @@ def test_the_crowd_pipeline_pairs_and_fits_every_person(body_model, crowd):
     assert score['tracks'] == 3 and score['fitted'] >= 0.9 * pairing['pairable']
     assert score['mpjpe_mm'] < 80.0 and score['pa_mpjpe_mm'] < 40.0
     assert score['normal_err_deg'] < 1.0
+
+
+def test_the_tracks_share_the_mirror_offset(body_model, crowd):
+    """Seed 1's 3 people (the live crowd test's clip, with occlusion): each track alone
+    settles on its own stature and so its own scale, and their mirror offsets spread
+    over 10% (the second person's fit 12% too big, standing behind another person
+    through the nodes). Sharing the offset (SceneFitter's default) brings them within
+    3% of each other, and the people's layout (mid hips after one scale for the scene)
+    within 0.7x of its error; the poses stay (PA-MPJPE within 10%)."""
+    scores, spreads = {}, {}
+    for share in (False, True):
+        pairings, fits, _, _ = run_crowd(body_model, crowd, share_scale=share)
+        last = {tid: r for frame in fits for tid, r in frame.items()}  # each one's last
+        offsets = [abs(r.extras['stream_plane'][1]) for r in last.values()]
+        assert len(offsets) == 3
+        spreads[share] = max(offsets) / min(offsets) - 1.0
+        scores[share] = score_crowd(crowd, pairings, fits)
+    assert spreads[False] > 0.10 and spreads[True] < 0.03, spreads
+    assert scores[True]['layout_mm'] < 0.7 * scores[False]['layout_mm'], scores
+    assert scores[True]['pa_mpjpe_mm'] < 1.1 * scores[False]['pa_mpjpe_mm'], scores

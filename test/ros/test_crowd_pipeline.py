@@ -11,14 +11,11 @@ pytestmark = pytest.mark.ros
 
 def test_three_people_each_fitted_under_their_own_body_id(tmp_path):
     # 10 fps: every frame fitted on a loaded machine (rates: mirror-pose demo --people 3).
-    # (Unoccluded: the scene as written, before synth/occlusion.py. With occlusion this
-    # clip's second person is fitted through the nodes in the right pose, 10-30 mm
-    # PA-MPJPE, but 9-22% too big and 0.5-1.3 m too far, so nearer person 2's hip: two
-    # bodies map to person 2. The offline scene fitter on the same detections: 35 mm
-    # MPJPE. docs/benchmarks.md, 2026-12-16 (late).)
-    from mirror_pose_ros.synth.scene import NoiseConfig
+    # With occlusion (synth/occlusion.py). Before the tracks shared the mirror's offset
+    # (fitting/scene.py), this clip's second person was fitted 12% too big, so 0.5-1.3 m
+    # too far and nearer person 2's hip: two bodies mapped to person 2.
     report = run_crowd_demo(tmp_path, people=3, seed=1, frames=40, rate=10.0,
-                            log=lambda m: None, noise=NoiseConfig(hidden_drop=0.0))
+                            log=lambda m: None)
     assert report['frames_in'] == 40
     assert report['frames_out_steady'] >= report['frames_steady'] - 1
     bodies = report['bodies']
