@@ -8,6 +8,8 @@ weights:
   pose_l2: 20.0              # pull of body_pose towards the reference pose
   betas: 40.0                # shape prior ||beta||^2 (or towards the sequence's mean)
   height: 5000000.0          # (stature(beta) - known height)^2, metres, when --height is given
+  scene_height: 20000.0      # the same for a stature from the scene's mirror offset (several
+                             # people: scene.py, offline.scene_statures), ~7 mm
   normal_prior: 20000.0      # ||n x n_prior||^2 towards the vanishing-point normal (reflect)
   mirror_symmetry: 3000.0    # L_s (paper-nonormal, paper)
   mirror_normal: 3000.0      # L_n (paper)

@@ -185,9 +185,17 @@ def fit_folder(input_dir, out_dir, model, opts: FitOptions, progress: bool = Tru
     if cal is None:
         cal = calibrate(kept, size, K=camera.K)
     normal_prior = None if cal.v0 is None else intr.normal_from_vp(cal.v0, camera.K)
-    fitter = MirrorFitter(model, camera, MODES[opts.mode], normal_prior=normal_prior,
-                          height=opts.height)
     order = [fr for fr in kept if fr.name in by_name]
+    slots = slot_pairs(kept) if not opts.independent else {}
+    statures = {}  # pair k -> its stature at the scene's one scale (several people)
+    if slots and opts.height is None and MODES[opts.mode] == 'reflect':
+        statures = scene_statures(model, camera, normal_prior, {0: [
+            Observation(real=by_name[fr.name][0], mirror=by_name[fr.name][1],
+                        image_size=size, frame=fr.name) for fr in order], **{
+            k: [Observation(real=real, mirror=mirror, image_size=size, frame=name)
+                for name, real, mirror in pairs] for k, pairs in slots.items()}})
+    fitter = MirrorFitter(model, camera, MODES[opts.mode], normal_prior=normal_prior,
+                          height=statures.get(0, opts.height), scene_height=0 in statures)
     run = SequenceRun(fitter, [Observation(real=by_name[fr.name][0], mirror=by_name[fr.name][1],
                                            image_size=size, frame=fr.name) for fr in order],
                       independent=opts.independent, backward=False if opts.forward_only
@@ -232,25 +240,29 @@ def fit_folder(input_dir, out_dir, model, opts: FitOptions, progress: bool = Tru
         summary['focal_info'] = cal.focal_info
         summary['scene_lines'] = cal.scene_lines
         _write_run_files(out, summary, camera, size, fitter, cal, normal_prior)
-    slots = slot_pairs(kept) if not opts.independent else {}
     if slots:  # several people: each further pair fitted as its own sequence
+        # (each pair's stature at the scene's one scale, m; {} when not shared)
+        summary['scene_statures_m'] = {str(k): round(h, 4) for k, h in statures.items()}
         summary['bodies'] = {'0': len(per_frame), **{
             str(k): _fit_slot(out, model, camera, normal_prior, opts, k, pairs, size,
-                              writer.root_for)
+                              writer.root_for, statures.get(k, opts.height),
+                              k in statures)
             for k, pairs in sorted(slots.items())}}
         _write_run_files(out, summary, camera, size, fitter, cal, normal_prior)
     return summary
 
 
-def _fit_slot(out, model, camera, normal_prior, opts, slot, pairs, size, root_for):
+def _fit_slot(out, model, camera, normal_prior, opts, slot, pairs, size, root_for,
+              height=None, scene_height=False):
     """Fit one further pair's frames as a sequence (its own beta, the clip's camera and
-    mirror normal) and add it to their smpl/ and keypoints3d/ files as ids 2k and 2k + 1.
-    Returns the frames fitted."""
+    mirror normal; ``height``: its stature, m, or None; ``scene_height``: it is the
+    scene's, :func:`scene_statures`) and add it to their smpl/ and keypoints3d/ files as
+    ids 2k and 2k + 1. Returns the frames fitted."""
     from mirror_pose_ros.io.results import add_frame_results
-    fitter = MirrorFitter(model, camera, MODES[opts.mode], normal_prior=normal_prior,
-                          height=opts.height)
     obs = [Observation(real=real, mirror=mirror, image_size=size, frame=name)
            for name, real, mirror in pairs]
+    fitter = MirrorFitter(model, camera, MODES[opts.mode], normal_prior=normal_prior,
+                          height=height, scene_height=scene_height)
     results = fitter.fit_sequence(obs, backward=False if opts.forward_only else None,
                                   workers=opts.workers)
     done = 0
@@ -262,6 +274,35 @@ def _fit_slot(out, model, camera, normal_prior, opts, slot, pairs, size, root_fo
     LOG.info('pair %d (ids %d, %d): %d of %d frames fitted', slot, 2 * slot, 2 * slot + 1,
              done, len(obs))
     return done
+
+
+def scene_statures(model, camera, normal_prior, pairs, frames=15):
+    """Each pair's stature (m) at the scene's one scale: {pair: [Observation]} -> {pair:
+    stature}. One camera sees the ratio of a pair's stature to the mirror's offset, not
+    their size: a shape pass over each pair's first ``frames`` frames gives both at one
+    scale, and each pair is scaled so that its mirror lies at the pairs' median offset (in
+    log). The people's sizes relative to each other are then the mirror's; the scene's
+    scale is the median of their stature guesses. A pair whose pass fits no frame is left
+    out. The live scene does the same as it goes (:class:`~.fitting.scene.SceneFitter`)."""
+    found = {}
+    for k, obs in pairs.items():
+        probe = MirrorFitter(model, camera, 'reflect', normal_prior=normal_prior)
+        try:
+            probe.estimate_shape(obs[:frames])
+        except ValueError:
+            continue
+        # (the last shape window's beta and offset, fitted together; else the running ones)
+        betas, offset = probe._last_window_betas, probe._last_window_offset
+        if betas is None or offset is None:
+            if probe.seq_plane is None or probe.seq_betas is None:
+                continue
+            betas, offset = probe.seq_betas, float(probe.seq_plane[3])
+        if abs(offset) > 1e-6:
+            found[k] = (float(probe.stature(betas.to(torch.float64))[0]), abs(offset))
+    if len(found) < 2:
+        return {}
+    ref = float(np.exp(np.median(np.log([d for _, d in found.values()]))))
+    return {k: h * ref / d for k, (h, d) in found.items()}
 
 
 class _Steps:

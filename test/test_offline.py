@@ -383,7 +383,9 @@ def test_two_workers_give_the_files_of_one(body_model, tmp_path):
 def test_several_people_each_pair_fitted_under_its_own_ids(body_model, tmp_path):
     """A crowd's detections paired and slotted as `mirror-pose detect` writes them (pair k:
     personIDs 2k and 2k + 1), then `fit`: each pair fitted as its own sequence, the files
-    holding one id per person and per reflection, each id following one person."""
+    holding one id per person and per reflection, each id following one person; the pairs
+    fitted at one scale for the scene (offline.scene_statures): the mid hips within 100 mm
+    after one scale for the clip (49 mm when written; each pair at its own scale: 207)."""
     from mirror_pose_ros.detect.pairing import RoleTracker
     from mirror_pose_ros.detect.run import PairSlots
     from mirror_pose_ros.io.annotations import write_easymocap_frame
@@ -406,6 +408,7 @@ def test_several_people_each_pair_fitted_under_its_own_ids(body_model, tmp_path)
     summary = fit_folder(annots, out, body_model, FitOptions(K=crowd.scene.K),
                          progress=False)
     assert set(summary['bodies']) == {'0', '1', '2'}
+    hips = []  # (fitted, true) mid hips of every pair
     for slot, seen in truth.items():
         person = np.bincount([k for _, k in seen]).argmax()
         assert sum(k == person for _, k in seen) >= 0.95 * len(seen)  # one person a slot
@@ -416,5 +419,9 @@ def test_several_people_each_pair_fitted_under_its_own_ids(body_model, tmp_path)
             pred.append(np.array(entries[2 * slot]['keypoints3d'])[:, :3])
             gt.append(crowd.kp3d[person, t])
         assert metrics.pa_mpjpe(np.stack(pred), np.stack(gt)).mean() < 40.0
+        hips += [(p[8], g[8]) for p, g in zip(pred, gt)]
+    p, g = (np.array(v) for v in zip(*hips))
+    scale = (p * g).sum() / (p * p).sum()
+    assert 1000 * np.linalg.norm(scale * p - g, axis=1).mean() < 100.0
     smpl = json.load(open(out / 'smpl' / '000012.json'))
     assert sorted(e['id'] for e in smpl) == [0, 1, 2, 3, 4, 5]

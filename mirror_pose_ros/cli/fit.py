@@ -128,9 +128,12 @@ def run(args):
           f'{focal_uncertainty(summary.get("focal_info"), width)}'
           f'); wrote {args.out}')
     if summary.get('bodies'):
+        statures = summary.get('scene_statures_m') or {}
         print('several people: ' + ', '.join(
-            f'pair {k} (ids {2 * int(k)}, {2 * int(k) + 1}) {n} frames'
-            for k, n in summary['bodies'].items()))
+            f'pair {k} (ids {2 * int(k)}, {2 * int(k) + 1}) {n} frames' +
+            (f', {statures[k]:.2f} m' if k in statures else '')
+            for k, n in summary['bodies'].items()) +
+            ('; statures at one scale for the scene (one mirror)' if statures else ''))
     for s in summary['skipped'][:10]:
         print(f'  skipped {s["frame"]}: {s["reason"]}')
     return 0 if summary['frames_fitted'] or summary.get('bodies') else 1

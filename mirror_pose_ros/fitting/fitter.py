@@ -46,12 +46,14 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
         method: one of METHODS.
         normal_prior: (3,) mirror normal from vanishing points (camera frame), or None.
         height: the subject's known stature in metres (fixes beta's scale), or None.
+        scene_height: ``height`` is the scene's (another pair's mirror offset, not a
+            measurement): held by the softer weight ``scene_height`` (config weights).
         config: dict from :func:`load_config` (default: config/fitting.yaml).
     """
 
     def __init__(self, model: 'BodyModel', camera: Camera, method: str = 'reflect',
                  normal_prior: Optional[np.ndarray] = None, height: Optional[float] = None,
-                 config: Optional[dict] = None):
+                 config: Optional[dict] = None, scene_height: bool = False):
         if method not in FORMULATIONS:
             raise ValueError(f'unknown method {method!r}; choose from {METHODS}')
         if not isinstance(camera, Camera):
@@ -76,7 +78,9 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
         self.model64 = model.double_precision()
         self.normal_prior = None if normal_prior is None else \
             np.asarray(normal_prior, dtype=np.float64) / np.linalg.norm(normal_prior)
-        self.height = self.given_height = height  # (match_scale may set height: reset)
+        # (match_scale sets a scene's stature and its weight; reset restores these)
+        self.given = (height, self._height_weights(scene_height))
+        self.height = height
         lo, hi = body_pose_limits()
         self.lo = torch.as_tensor(lo, dtype=torch.float32)
         self.hi = torch.as_tensor(hi, dtype=torch.float32)
@@ -95,6 +99,13 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
         self._window_cfg = self._parse_window_config(self.config, self.form)  # parsed once
         self.reset()
 
+    def _height_weights(self, scene):
+        """The weights with the stature's: a known one's (``height``) or, for ``scene``,
+        the scene's (``scene_height``: a stature from another pair's mirror offset, good
+        to ~1 cm, not to the ~0.5 mm a measured one is held to)."""
+        w = self.config['weights']
+        return {**w, 'height': w.get('scene_height', w['height'])} if scene else w
+
     def set_camera(self, camera: Camera) -> None:
         """New intrinsics for the same stream (a refined calibration); the warm start stays."""
         self.camera = camera
@@ -110,7 +121,7 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
         if self._shape_locked:
             self.fixed_betas = None
         self._shape_locked = False
-        self.height = self.given_height
+        self.height, self.w = self.given
         self.seq_betas = None if self.fixed_betas is None else self.fixed_betas.clone()
         self.seq_plane = None
         self.seq_count = 0
@@ -126,6 +137,7 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
         self._last_window = 0
         self._window_job = None
         self._last_window_betas = None
+        self._last_window_offset = None
 
     def stream_state(self) -> dict:
         """Everything a warm-started stream carries from frame to frame (for --resume)."""

@@ -69,8 +69,10 @@ class ShapePolicy:
         beta whose rest joints and keypoints are nearest the old ones scaled by ``ratio``
         about the root, :meth:`_scaled_betas`), its root and the mirror's offset, so every
         image point stays (within what beta can scale: under a pixel for 10%). Then the
-        stature is held there (``height``: the windows and the frames keep it; a beta
-        fixed for the stream is replaced by the rescaled one).
+        stature is held there (``height``, at a known stature's weight: the windows and the
+        frames keep it; a beta fixed for the stream is replaced by the rescaled one). (The
+        softer ``scene_height`` weight let the tracks drift and be rescaled again: crowd
+        bench, 4 people held out, PA-MPJPE 33.5 -> 36.1 mm.)
 
         What one camera cannot see for one person (their scale), a shared mirror fixes
         between people: :meth:`~.scene.SceneFitter` calls this so that every track's mirror
@@ -304,6 +306,7 @@ class ShapePolicy:
         self._shape_windows += 1
         a = 1.0 / self._shape_windows
         self._last_window_betas = lm.x[:nb][None].clone()
+        self._last_window_offset = float(lm.x[nb + 3])  # (the same window's: one scale)
         new = lm.x[:nb][None] if self._shape_windows == 1 else (1 - a) * old + a * lm.x[:nb]
         self.seq_betas = new.float()
         plane = lm.x[nb:nb + 4].clone()

@@ -258,9 +258,9 @@ class Tracking:
         if cold_cost < margin * warm_cost or (
                 cold_cost < warm_cost and
                 self._unexplained_misses(raw, cold) + 2 <= self._unexplained_misses(raw, state)):
-            height = self.height  # (a stature the scene set, match_scale: the cold fit's)
-            self.reset()
-            self.height = height
+            held = self.height, self.w  # (a stature the scene set, match_scale: the cold
+            self.reset()                # fit's too)
+            self.height, self.w = held
             return cold, cold_cost, True, evals, cold_obs, cold_data
         self.seq_betas, self.seq_plane = keep
         return state, cost, False, evals, obs, data
