@@ -16,6 +16,7 @@ import argparse
 import contextlib
 import sys
 import tempfile
+from pathlib import Path
 import time
 
 import numpy as np
@@ -76,11 +77,15 @@ def main(argv=None):
     parser.add_argument('--probe', action='store_true',
                         help='count machine stalls beside each stream (a probe process '
                         'using a tenth of a core)')
+    parser.add_argument('--keep', metavar='DIR', help='keep each run\'s logs and capture '
+                        'in DIR/run<i> (default: removed)')
     args = parser.parse_args(argv)
     reports = []
     for i in range(args.runs):
         probe = StallProbe() if args.probe else contextlib.nullcontext()
-        with tempfile.TemporaryDirectory() as tmp, probe:
+        kept = None if args.keep is None else Path(args.keep) / f'run{i + 1}'
+        with (contextlib.nullcontext(str(kept)) if kept else
+              tempfile.TemporaryDirectory()) as tmp, probe:
             report = run_demo(tmp, seed=args.seed, frames=args.frames, rate=args.rate,
                               log=lambda m: None, refit=False)  # (tools/bench_live.py)
         reports.append(report)

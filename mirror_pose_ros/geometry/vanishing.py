@@ -228,12 +228,17 @@ class IncrementalVanishingPoint:
     Keeps the most recent ``capacity`` segments; re-runs the robust estimate every
     ``every`` frames (or on demand) and reports whether it moved by more than
     ``change_deg`` (direction seen from the image centre), so a node republishes only
-    on material changes.
+    on material changes. Each re-estimate that does not move it doubles the interval, up
+    to ``max_every`` frames; one that does goes back to ``every``. (A re-estimate takes
+    ~20 ms: every 10 frames of a 60 fps stream it took a quarter of a core beside the
+    fitting, on 2 cores.)
     """
 
     def __init__(self, capacity=3000, every=10, change_deg=0.2, threshold_px=6.0,
-                 centre=(960.0, 540.0), focal_guess=1500.0, score_max=800):
+                 centre=(960.0, 540.0), focal_guess=1500.0, score_max=800, max_every=160):
         self.capacity, self.every, self.change_deg = capacity, every, change_deg
+        self.max_every = max(every, max_every)
+        self.interval, self.next_at = every, every  # (the current interval, its next frame)
         self.score_max = score_max  # (estimate_vanishing_point's: a stream's re-estimates)
         self.threshold_px = threshold_px
         self.ray = np.diag([1.0 / focal_guess, 1.0 / focal_guess, 1.0])
@@ -250,9 +255,13 @@ class IncrementalVanishingPoint:
         self.b = np.vstack([self.b, b])[-self.capacity:]
         self.w = np.concatenate([self.w, w])[-self.capacity:]
         self.frames += 1
-        if self.frames % self.every and self.estimate is not None:
+        if self.frames < self.next_at and self.estimate is not None:
             return False
-        return self.update()
+        changed = self.update()
+        self.interval = self.every if changed or self.estimate is None else \
+            min(2 * self.interval, self.max_every)
+        self.next_at = self.frames + self.interval
+        return changed
 
     def update(self):
         """Re-estimate from everything added so far; returns whether the estimate changed."""

@@ -254,6 +254,8 @@ class PoseFitting(Node):
             normal, offset = res.extras.get('stream_plane',
                                             (res.plane_normal, res.plane_offset))
             self.pub['plane'].publish(convert.plane_to_msg(normal, offset, stamp, fid))
+        if not self.pub['markers'].get_subscription_count():
+            return  # (nobody draws them: ~1 ms a frame saved, 6% of a 60 fps frame)
         if self.p['mesh_every'] and (self.session.frames - 1) % self.p['mesh_every'] == 0:
             self.pub['markers'].publish(self.mesh.serialize(2, res.real, markers.REAL,
                                                             stamp, fid))

@@ -90,3 +90,37 @@ def test_batched_segment_errors_equal_the_single_ones():
         fin = np.isfinite(one)
         assert np.allclose(many[h][fin], one[fin], rtol=1e-9, atol=1e-9)
     assert np.isinf(many[6, 0])
+
+
+def test_incremental_estimate_backs_off_while_it_holds():
+    """A static mirror, 400 frames, every=10, max_every=160: after the first estimates,
+    each re-estimate that does not move v0 doubles the interval (10, 20, 40, 80, 160, then
+    160), so 400 frames cost at most 9 re-estimates instead of 40; the estimate stays on
+    v0; a re-estimate that moves it (the next frames from another mirror) goes back to
+    every 10 frames."""
+    from mirror_pose_ros.geometry.vanishing import IncrementalVanishingPoint
+
+    rng = np.random.default_rng(7)
+    inc = IncrementalVanishingPoint(every=10, max_every=160)
+    at, original = [], inc.update
+
+    def counted():
+        at.append(inc.frames)
+        return original()
+    inc.update = counted
+    for _ in range(400):
+        a, b = _segments_through(np.array([3000.0, 600.0]), 20, rng, length=(200, 600))
+        inc.add(a + rng.normal(0, 2.0, a.shape), b, np.ones(20))
+    gaps = np.diff(at)
+    assert len(at) <= 9 and gaps.max() == 160 and np.all(np.diff(gaps[-4:]) >= 0), at
+    v = inc.estimate.v[:2] / inc.estimate.v[2]
+    assert np.linalg.norm(v - [3000.0, 600.0]) < 30.0
+    inc.a, inc.b, inc.w = inc.a[:0], inc.b[:0], inc.w[:0]  # (a new mirror, nothing old)
+    inc.next_at = inc.frames + 1
+    for _ in range(30):
+        a, b = _segments_through(np.array([-2500.0, 700.0]), 20, rng, length=(200, 600))
+        inc.add(a + rng.normal(0, 2.0, a.shape), b, np.ones(20))
+    moved = [f for f in at if f > 400]
+    assert moved[:2] == [401, 411], at  # moved at once: back to every 10 frames
+    v = inc.estimate.v[:2] / inc.estimate.v[2]
+    assert np.linalg.norm(v - [-2500.0, 700.0]) < 30.0

@@ -156,3 +156,17 @@ def test_out_of_range_keypoints_are_refused_naming_the_field(node, scene, what, 
     refused = node.stream.send(kp=(real, o.mirror))
     assert refused and refused[0].startswith('observation dropped: keypoints'), refused
     assert node.stream.fitted(2) == 2
+
+
+def test_markers_are_drawn_only_for_a_subscriber(node):
+    """fit/markers (RViz's skeletons and plane, ~1 ms a frame) is published only while
+    someone subscribes to it; the fits go on either way."""
+    from visualization_msgs.msg import MarkerArray
+    sent = []
+    publish = node.pub['markers'].publish
+    node.pub['markers'].publish = lambda m: (sent.append(m), publish(m))
+    assert node.stream.fitted(3) == 3 and sent == []
+    sub = node.create_subscription(MarkerArray, 'fit/markers', lambda m: None, 10)
+    assert node.stream.fitted(3) == 3 and len(sent) == 3
+    node.destroy_subscription(sub)
+    assert node.stream.fitted(2) == 2 and len(sent) == 3
