@@ -439,6 +439,17 @@ def levenberg_marquardt(problem, x0, iters, lam=1e-3, rel_tol=1e-7, max_lam=1e8)
     return x, cost, evaluations
 
 
+def median(values, axis=-1):
+    """np.median of a small array along ``axis`` by one sort: the same values, in ~5 us
+    instead of np.median's ~45 (a frame's fit takes 8 of them)."""
+    v = np.sort(np.asarray(values, dtype=np.float64), axis=axis)
+    n = v.shape[axis]
+    if n == 0:
+        return np.float64('nan') if v.ndim == 1 else np.full(np.delete(v.shape, axis), np.nan)
+    lo, hi = np.take(v, (n - 1) // 2, axis=axis), np.take(v, n // 2, axis=axis)
+    return 0.5 * (lo + hi)
+
+
 def project(points, K):
     """Pixels (N, 2) of camera-frame points (N, 3) (geometry.camera.project in numpy)."""
     z = np.maximum(points[:, 2], EPS_Z)

@@ -111,6 +111,7 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
         self.camera = camera
         self.K = torch.as_tensor(camera.K, dtype=torch.float32)
         self.K64 = torch.as_tensor(camera.K, dtype=torch.float64)
+        self._predicted = None
 
     # ----------------------------------------------------------------- stream state
 
@@ -122,6 +123,7 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
             self.fixed_betas = None
         self._shape_locked = False
         self.height, self.w = self.given
+        self._predicted = None  # (state, real (25, 2), mirror (25, 2) or None) of a result
         self.seq_betas = None if self.fixed_betas is None else self.fixed_betas.clone()
         self.seq_plane = None
         self.seq_count = 0
@@ -234,6 +236,12 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
         self._before_previous = None if reinit else previous
         self.previous_state = {k: v.detach().clone() for k, v in state.items()}
         result = self._result(state, obs, iterations, (time.perf_counter() - t0) * 1000.0)
+        self._predicted = None
+        if fast.supports(self.form):  # (the next frame's _predict_2d of this state)
+            k = self.camera.K
+            mirror = None if result.plane_normal is None else fast.project(reflect_points(
+                result.keypoints, result.plane_normal, result.plane_offset)[fast.FLIP25], k)
+            self._predicted = (self.previous_state, fast.project(result.keypoints, k), mirror)
         result.extras['reinitialized'] = reinit
         result.extras['jumped'] = jumped
         result.extras['swaps_corrected'] = swaps
@@ -385,7 +393,7 @@ def _median_px(pred, obs):
     vis = obs[:, 2] > 0
     if not vis.any():
         return float('nan')
-    return float(np.median(np.linalg.norm(pred[vis] - obs[vis, :2], axis=1)))
+    return float(fast.median(np.linalg.norm(pred[vis] - obs[vis, :2], axis=1)))
 
 
 def observations_from_scene(scene):

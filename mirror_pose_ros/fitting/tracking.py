@@ -112,7 +112,7 @@ class Tracking:
             # (either labelling: a whole-body relabelling of the view is a swap, for
             # _correct_swaps, not another person)
             both = np.stack([proj[seen], proj[FLIP25][seen]])          # (2, n, 2)
-            off = np.median(np.linalg.norm(kp[seen, :2] - both, axis=-1), axis=1).min()
+            off = fast.median(np.linalg.norm(kp[seen, :2] - both, axis=-1), axis=1).min()
             if off > factor * 1000.0 * person_scale(kp):
                 return True
         return False
@@ -153,7 +153,11 @@ class Tracking:
         return (as_labelled >= 0) & (as_labelled < gate) & (swapped > gate)
 
     def _predict_2d(self, state):
-        """Projected BODY_25 keypoints of a state: real (25, 2), mirror (25, 2) or None."""
+        """Projected BODY_25 keypoints of a state: real (25, 2), mirror (25, 2) or None.
+        (The last fit's state: computed with its result, fit_frame's ``_predicted``.)"""
+        cached = getattr(self, '_predicted', None)
+        if cached is not None and cached[0] is state:
+            return cached[1], cached[2]
         if fast.supports(self.form):
             kp = self._keypoints_np(state)
             real = fast.project(kp, self.camera.K)
@@ -182,7 +186,7 @@ class Tracking:
         """
         spike = len(self._recent_costs) >= 3 and \
             cost > float(self.config.get('spike_factor', 10.0)) * float(
-                np.median(self._recent_costs))
+                fast.median(self._recent_costs))
         far = 0
         base = int(self.config.get('reinit_every', 1))
         interval = getattr(self, '_reinit_interval', base)
