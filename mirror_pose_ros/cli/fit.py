@@ -98,8 +98,10 @@ def run(args):
             'from its last camera_info'
         cut = ' (the file was not closed: read to its last complete chunk)' \
             if cap['truncated'] else ''
+        more = f', {len(cap["slots"])} more tracked pairs' if cap['slots'] else ''
         print(f'capture {args.input}: {len(cap["stamps"])} observations '
-              f'({len(cap["skipped"])} skipped){cut}, {focal} -> {source}', file=sys.stderr)
+              f'({len(cap["skipped"])} skipped){more}{cut}, {focal} -> {source}',
+              file=sys.stderr)
     model = load_body_model(args.model)
     opts = FitOptions(mode=args.mode, independent=args.frames_independent, resume=args.resume,
                       focal=args.focal, fov=args.fov, K=read_K(args.K) if args.K else None,

@@ -10,6 +10,10 @@ The observation topic carries geometry_msgs/PolygonStamped with two BODY_25 bloc
 person, then the reflection in detector labels: msg_docs/observation.md); they are written
 as EasyMocap-layout JSONs with personID 0 and 1, the camera's K and image size in every file
 (so the fit takes the intrinsics as known and derives the normal from vanishing points).
+A stream of several people (msg_docs/observation.md: tracked entries) is written as
+``mirror-pose detect`` writes one: the pair of the lowest track id as 0 and 1, every other
+tracked pair as 2k and 2k + 1, k one slot per track in the order they first appear, so
+``mirror-pose fit`` refits every body, at the scene's one scale.
 """
 
 from pathlib import Path
@@ -75,6 +79,8 @@ def read_capture(path, topic: str = '/observation',
     confidence, in stamp order with duplicate stamps dropped; ``K`` (3, 3) and ``image_size``
     (W, H) from the last camera_info (None when none was recorded); ``skipped`` [(stamp,
     reason)] for messages that are not a pair of BODY_25 blocks or hold NaN/inf;
+    ``others`` (N,) [{track id: (2, 25, 3) real, mirror}]: each frame's further pairs (several
+    people; empty dicts for one);
     ``truncated``: the file was not closed (the recorder killed), and was read up to its
     last complete chunk.
     Raises FileNotFoundError, or ValueError when the file holds no usable observation.
@@ -82,7 +88,7 @@ def read_capture(path, topic: str = '/observation',
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f'{path}: no such capture file')
-    by_stamp, skipped, camera = {}, [], None
+    by_stamp, others, skipped, camera = {}, {}, [], None
     messages, truncated = _decoded_messages(path, [topic, camera_topic])
     for name, msg in messages:
         if name == camera_topic:
@@ -97,15 +103,18 @@ def read_capture(path, topic: str = '/observation',
         elif t in by_stamp:
             skipped.append((t, 'duplicate stamp'))
         else:
-            try:  # several people: the pair of the lowest track id
-                pair = obs_layout.primary(obs_layout.decode(pts))
+            try:  # several people: the pair of the lowest track id, and the others
+                entries = obs_layout.decode(pts)
             except ValueError as exc:
                 skipped.append((t, str(exc)))
                 continue
+            pair = obs_layout.primary(entries)
             if pair is None:
                 skipped.append((t, 'no person/reflection pair'))
                 continue
             by_stamp[t] = np.stack([pair.real, pair.mirror])
+            others[t] = {e.track: np.stack([e.real, e.mirror]) for e in entries
+                         if e.kind == 'pair' and e is not pair}
     if not by_stamp:
         raise ValueError(f'{path}: no usable {topic} message (PolygonStamped, two BODY_25 '
                          'people)' + (' (the file is cut short)' if truncated else ''))
@@ -116,23 +125,30 @@ def read_capture(path, topic: str = '/observation',
         K = np.asarray(camera.k, dtype=np.float64).reshape(3, 3)
         size = (int(camera.width), int(camera.height))
     return {'stamps': stamps, 'real': pairs[:, 0], 'mirror': pairs[:, 1], 'K': K,
-            'image_size': size, 'skipped': skipped, 'truncated': truncated}
+            'image_size': size, 'skipped': skipped, 'truncated': truncated,
+            'others': [others[t] for t in stamps]}
 
 
 def capture_to_annotations(path, out_dir, image_size=None, topic='/observation'):
     """Write a capture's observations as ``out_dir/NNNNNN.json`` (EasyMocap layout, personID
-    0 real, 1 reflection, ``stamp`` in seconds). ``image_size`` (W, H) is needed when the
-    capture has no camera_info. Returns :func:`read_capture`'s dict plus ``folder``."""
+    0 real, 1 reflection, further tracked pairs 2k and 2k + 1; ``stamp`` in seconds).
+    ``image_size`` (W, H) is needed when the capture has no camera_info. Returns
+    :func:`read_capture`'s dict plus ``folder`` and ``slots`` {track id: k}."""
     cap = read_capture(path, topic=topic)
     size = cap['image_size'] or (tuple(image_size) if image_size else None)
     if size is None:
         raise ValueError(f'{path}: no camera_info recorded; pass the image size')
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    slots = {}  # further tracks -> slot k >= 1, in the order they first appear
     for i, (real, mirror) in enumerate(zip(cap['real'], cap['mirror'])):
+        people = [(0, real), (1, mirror)]
+        for track, pair in sorted(cap['others'][i].items()):
+            k = slots.setdefault(track, len(slots) + 1)
+            people += [(2 * k, pair[0]), (2 * k + 1, pair[1])]
         write_easymocap_frame(out / f'{i:06d}.json', f'images/{i:06d}.jpg', size,
-                              [(0, real), (1, mirror)], K=cap['K'],
-                              extra={'stamp': float(cap['stamps'][i])})
+                              people, K=cap['K'], extra={'stamp': float(cap['stamps'][i])})
     cap['folder'] = out
+    cap['slots'] = slots
     cap['image_size'] = size
     return cap

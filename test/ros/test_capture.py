@@ -160,3 +160,63 @@ def test_cli_fit_refits_a_capture(tmp_path, scene):
     bad = subprocess.run(cmd[:4] + [str(tmp_path / 'none.mcap'), '--out', str(out)],
                          capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and 'no such capture file' in bad.stderr
+
+
+def test_a_capture_of_several_people_is_refitted_body_by_body(tmp_path, body_model):
+    """A crowd's stream as the fitting node receives it (tracked entries, 3 people) in a
+    capture: the lowest track's pair is written as personIDs 0 and 1, each other track as
+    2k and 2k + 1 (one slot a track, in order of appearance), and `fit` fits all three."""
+    from geometry_msgs.msg import PolygonStamped
+    from mcap.writer import Writer
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import CameraInfo
+
+    from mirror_pose_ros.detect.pairing import RoleTracker
+    from mirror_pose_ros.io.observations import Entry
+    from mirror_pose_ros.offline import fit_folder, FitOptions
+    from mirror_pose_ros.ros import convert
+    from mirror_pose_ros.ros.msgdefs import message_definition
+    from mirror_pose_ros.synth.crowd import make_crowd
+    from mirror_pose_ros.synth.scene import NoiseConfig
+    from mirror_pose_ros.types import Camera
+    crowd = make_crowd(body_model, np.random.default_rng(2), people=3, frames=24,
+                       noise=NoiseConfig(hidden_drop=0.0))
+    tracker, tracks = RoleTracker(), []
+    path = tmp_path / 'crowd.mcap'
+    with open(path, 'wb') as fh:
+        writer = Writer(fh)
+        writer.start(profile='ros2', library='test')
+        channels = {}
+        for topic, cls in (('/observation', PolygonStamped), ('/camera_info', CameraInfo)):
+            name = f'{cls.__module__.split(".")[0]}/msg/{cls.__name__}'
+            schema = writer.register_schema(name=name, encoding='ros2msg',
+                                            data=message_definition(name).encode())
+            channels[topic] = writer.register_channel(topic=topic, message_encoding='cdr',
+                                                      schema_id=schema)
+        writer.add_message(channels['/camera_info'], log_time=0, publish_time=0,
+                           data=serialize_message(convert.camera_to_msg(
+                               Camera(crowd.scene.K), crowd.scene.image_size,
+                               convert.sec_to_stamp(100.0))))
+        for t, dets in enumerate(crowd.frames):
+            pairs = tracker.update(dets)
+            tracks.append(sorted(p.real_track for p in pairs))
+            entries = [Entry(p.real_track, 'pair', dets[p.real], p.mirror_kp) for p in pairs]
+            ns = int((100.0 + t / 30) * 1e9)
+            writer.add_message(channels['/observation'], log_time=ns, publish_time=ns,
+                               data=serialize_message(convert.entries_to_msg(
+                                   entries, convert.sec_to_stamp(100.0 + t / 30))))
+        writer.finish()
+    cap = capture_to_annotations(path, tmp_path / 'annots')
+    further = sorted({tid for ids in tracks for tid in ids[1:]})
+    assert len(further) == 2 and sorted(cap['slots']) == further
+    assert sorted(cap['slots'].values()) == [1, 2]
+    frames, errors = read_folder(tmp_path / 'annots')
+    assert not errors and len(frames) == len(tracks)
+    for t, fr in enumerate(frames):
+        ids = sorted(p.person_id for p in fr.people)
+        assert ids == [0, 1] + sorted(i for tid in tracks[t][1:] for i in (
+            2 * cap['slots'][tid], 2 * cap['slots'][tid] + 1))
+    summary = fit_folder(tmp_path / 'annots', tmp_path / 'run', body_model,
+                         FitOptions(K=crowd.scene.K), progress=False)
+    assert set(summary['bodies']) == {'0', '1', '2'}
+    assert set(summary['scene_statures_m']) == {'0', '1', '2'}
