@@ -13,31 +13,39 @@ from mirror_pose_ros.io.capture import capture_to_annotations, read_capture
 pytestmark = pytest.mark.ros
 
 
+def _mcap_writer(fh):
+    """A started MCAP writer on ``fh`` (rosbag2-style: ros2msg schemas, cdr) and its
+    /observation and /camera_info channels {topic: id}."""
+    from geometry_msgs.msg import PolygonStamped
+    from mcap.writer import Writer
+    from sensor_msgs.msg import CameraInfo
+
+    from mirror_pose_ros.ros.msgdefs import message_definition
+    writer = Writer(fh)
+    writer.start(profile='ros2', library='test')
+    channels = {}
+    for topic, cls in (('/observation', PolygonStamped), ('/camera_info', CameraInfo)):
+        name = f'{cls.__module__.split(".")[0]}/msg/{cls.__name__}'
+        schema = writer.register_schema(name=name, encoding='ros2msg',
+                                        data=message_definition(name).encode())
+        channels[topic] = writer.register_channel(topic=topic, message_encoding='cdr',
+                                                  schema_id=schema)
+    return writer, channels
+
+
 def _write_capture(path, scene, extra=(), flush_every=None):
     """A rosbag2-style MCAP (ros2msg schemas, cdr) of a scene's observations and its camera,
     serialized by rclpy as the recorder receives them; ``extra``: (stamp s, people list)
     observations written after the scene's (bad or duplicated ones). ``flush_every``: a
     chunk every this many observations and no summary, as a killed recorder leaves it."""
-    from geometry_msgs.msg import PolygonStamped
-    from mcap.writer import Writer
     from rclpy.serialization import serialize_message
-    from sensor_msgs.msg import CameraInfo
 
     from mirror_pose_ros.ros import convert
-    from mirror_pose_ros.ros.msgdefs import message_definition
     from mirror_pose_ros.types import Camera
 
     ends = []  # file size after each flush
     with open(path, 'wb') as fh:
-        writer = Writer(fh)
-        writer.start(profile='ros2', library='test')
-        channels = {}
-        for topic, cls in (('/observation', PolygonStamped), ('/camera_info', CameraInfo)):
-            name = f'{cls.__module__.split(".")[0]}/msg/{cls.__name__}'
-            schema = writer.register_schema(name=name, encoding='ros2msg',
-                                            data=message_definition(name).encode())
-            channels[topic] = writer.register_channel(topic=topic, message_encoding='cdr',
-                                                      schema_id=schema)
+        writer, channels = _mcap_writer(fh)
 
         def put(topic, msg, t):
             ns = int(t * 1e9)
@@ -166,16 +174,12 @@ def test_a_capture_of_several_people_is_refitted_body_by_body(tmp_path, body_mod
     """A crowd's stream as the fitting node receives it (tracked entries, 3 people) in a
     capture: the lowest track's pair is written as personIDs 0 and 1, each other track as
     2k and 2k + 1 (one slot a track, in order of appearance), and `fit` fits all three."""
-    from geometry_msgs.msg import PolygonStamped
-    from mcap.writer import Writer
     from rclpy.serialization import serialize_message
-    from sensor_msgs.msg import CameraInfo
 
     from mirror_pose_ros.detect.pairing import RoleTracker
     from mirror_pose_ros.io.observations import Entry
     from mirror_pose_ros.offline import fit_folder, FitOptions
     from mirror_pose_ros.ros import convert
-    from mirror_pose_ros.ros.msgdefs import message_definition
     from mirror_pose_ros.synth.crowd import make_crowd
     from mirror_pose_ros.synth.scene import NoiseConfig
     from mirror_pose_ros.types import Camera
@@ -184,15 +188,7 @@ def test_a_capture_of_several_people_is_refitted_body_by_body(tmp_path, body_mod
     tracker, tracks = RoleTracker(), []
     path = tmp_path / 'crowd.mcap'
     with open(path, 'wb') as fh:
-        writer = Writer(fh)
-        writer.start(profile='ros2', library='test')
-        channels = {}
-        for topic, cls in (('/observation', PolygonStamped), ('/camera_info', CameraInfo)):
-            name = f'{cls.__module__.split(".")[0]}/msg/{cls.__name__}'
-            schema = writer.register_schema(name=name, encoding='ros2msg',
-                                            data=message_definition(name).encode())
-            channels[topic] = writer.register_channel(topic=topic, message_encoding='cdr',
-                                                      schema_id=schema)
+        writer, channels = _mcap_writer(fh)
         writer.add_message(channels['/camera_info'], log_time=0, publish_time=0,
                            data=serialize_message(convert.camera_to_msg(
                                Camera(crowd.scene.K), crowd.scene.image_size,
