@@ -68,7 +68,7 @@ class ShapePolicy:
         """Scale this stream's scene by ``ratio`` about the camera centre: the body (the
         beta whose rest joints and keypoints are nearest the old ones scaled by ``ratio``
         about the root, :meth:`_scaled_betas`), its root and the mirror's offset, so every
-        image point stays (within what beta can scale: under a pixel for 10%). Then the
+        image point stays (within what beta can scale: 1.2 px at 5%, 2.3 px at 10%). Then the
         stature is held there (``height``, at a known stature's weight: the windows and the
         frames keep it; a beta fixed for the stream is replaced by the rescaled one). (The
         softer ``scene_height`` weight let the tracks drift and be rescaled again: crowd
