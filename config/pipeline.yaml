@@ -53,6 +53,8 @@ pose_fitting:
     shape_delay_s: 0.3       # worker: its beta applies this long (stamps) after the last of them
     calibration_delay_s: 0.2 # a calibration stamped t applies from the frame stamped t + this
     queue_depth: 30           # observations queued while a fit runs (older ones dropped)
+    camera_wait_s: 5.0        # subscribe to observation once camera_info has a publisher,
+                              # or after this long without one
     skip_stale: true          # skip frames stale_frames intervals late (catch up)
     stale_frames: 1.5
     catch_up_s: 1.0           # ... except in the stream's first second: fitted, not skipped

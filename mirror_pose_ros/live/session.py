@@ -283,6 +283,10 @@ class LiveSession:
         return events + [Event('fitted', 'fitted', tag, values, result=res)] + \
             self._fit_others(primary, others, stamp, tag, unpaired, res)
 
+    def camera_known(self) -> bool:
+        """Whether a camera_info has been taken (frames are fitted, not held)."""
+        return self.camera is not None
+
     def _observation(self, people, stamp, frame):
         """(the primary pair's Observation, its track id, the other pairs {track:
         Observation}, unpaired count) of an observation's people or entries."""

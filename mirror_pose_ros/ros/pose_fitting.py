@@ -39,6 +39,8 @@ PARAMS = {
     'calibration_delay_s': (0.2, 'a calibration update stamped t applies from the first '
                             'observation stamped t + this (deterministic replays)',
                             common.non_negative),
+    'camera_wait_s': (5.0, 'observations are subscribed once a camera_info publisher is '
+                      'matched, or after this long without one', common.non_negative),
     'queue_depth': (30, 'observations queued while a fit runs (the middleware drops older '
                     'ones beyond this)', common.positive),
     'skip_stale': (True, 'skip an observation more than stale_frames frame intervals older '
@@ -96,7 +98,8 @@ class PoseFitting(Node):
             'tracked': self.create_publisher(JointState, 'humans/bodies/tracked',
                                              common.KEPT),
         }
-        self.create_subscription(CameraInfo, 'camera_info', self.on_camera, common.LATCHED)
+        self._camera_sub = self.create_subscription(CameraInfo, 'camera_info', self.on_camera,
+                                                    common.LATCHED)
         self.create_subscription(PoseStamped, 'mirror/plane', self.on_plane, common.LATCHED)
         # The observation subscription is made once the node spins and its shape worker
         # has loaded (at most 10 s), not here: a stream starts when its subscribers are
@@ -110,10 +113,17 @@ class PoseFitting(Node):
         self.create_timer(0.1, lambda: self._handle(self.session.tick(self._now())))
 
     def _subscribe_observations(self):
-        """Timer until it subscribes: the observation subscription, once the node spins
-        and its shape worker is ready (or after 10 s without it)."""
-        if self._worker is not None and not self._worker.ready() and \
-                time.monotonic() - self._since < 10.0:
+        """Timer until it subscribes: the observation subscription, once the node spins,
+        its shape worker is ready (or after 10 s without it) and a camera_info publisher is
+        matched (or after ``camera_wait_s`` without one). (A crowd demo's camera_info, sent
+        1.2 s in, reached this node 2.1 s later, when discovery matched the two: the 30
+        observations held for it filled up and 12 frames were dropped.)"""
+        waited = time.monotonic() - self._since
+        if self._worker is not None and not self._worker.ready() and waited < 10.0:
+            return
+        if not self.session.camera_known() and \
+                not self._camera_sub.get_publisher_count() and \
+                waited < self.p['camera_wait_s']:
             return
         self.destroy_timer(self._subscribe)
         self.create_subscription(PolygonStamped, 'observation', self._receive,

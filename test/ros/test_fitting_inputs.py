@@ -170,3 +170,53 @@ def test_markers_are_drawn_only_for_a_subscriber(node):
     assert node.stream.fitted(3) == 3 and len(sent) == 3
     node.destroy_subscription(sub)
     assert node.stream.fitted(2) == 2 and len(sent) == 3
+
+
+def test_observations_are_subscribed_once_a_camera_info_publisher_is_matched():
+    """The observation subscription waits for a matched camera_info publisher (frames that
+    arrive before the camera can only be held, 30 at most, then dropped), or for
+    camera_wait_s without one."""
+    import time
+
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+    from sensor_msgs.msg import CameraInfo
+
+    from mirror_pose_ros.ros import common
+    from mirror_pose_ros.ros.pose_fitting import PoseFitting
+
+    def observing(n):
+        return any(s.topic_name == '/observation' for s in n.subscriptions)
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    nodes = []
+    try:
+        nodes += [PoseFitting(context=context, parameter_overrides=[
+            Parameter('shape', value='windows'), Parameter('camera_wait_s', value=wait)])
+            for wait in (60.0, 0.5)]
+        executor = SingleThreadedExecutor(context=context)
+        for n in nodes:
+            executor.add_node(n)
+
+        def spin(seconds):
+            end = time.monotonic() + seconds
+            while time.monotonic() < end:
+                executor.spin_once(timeout_sec=0.02)
+        spin(1.0)
+        assert not observing(nodes[0]) and observing(nodes[1])  # (0.5 s without one)
+        camera = rclpy.create_node('camera', context=context)
+        nodes.append(camera)
+        camera.create_publisher(CameraInfo, 'camera_info', common.LATCHED)
+        executor.add_node(camera)
+        spin(1.0)
+        assert observing(nodes[0])
+        executor.shutdown()
+    finally:
+        # (destroyed, not left to the context: an observation subscription left on the
+        # graph was counted by the later pipeline tests as the fitting node's, and they
+        # streamed before it was there)
+        for n in nodes:
+            n.destroy_node()
+        rclpy.try_shutdown(context=context)
