@@ -291,14 +291,9 @@ def scene_statures(model, camera, normal_prior, pairs, frames=15):
             probe.estimate_shape(obs[:frames])
         except ValueError:
             continue
-        # (the last shape window's beta and offset, fitted together; else the running ones)
-        betas, offset = probe._last_window_betas, probe._last_window_offset
-        if betas is None or offset is None:
-            if probe.seq_plane is None or probe.seq_betas is None:
-                continue
-            betas, offset = probe.seq_betas, float(probe.seq_plane[3])
-        if abs(offset) > 1e-6:
-            found[k] = (float(probe.stature(betas.to(torch.float64))[0]), abs(offset))
+        scale = probe.shape_pass_scale()
+        if scale is not None and scale[1] > 1e-6:
+            found[k] = scale
     if len(found) < 2:
         return {}
     ref = float(np.exp(np.median(np.log([d for _, d in found.values()]))))

@@ -266,6 +266,17 @@ class ShapePolicy:
             self.previous_state = None
             return None
 
+    def shape_pass_scale(self):
+        """(stature m, |mirror offset| m) of a shape pass at one scale (one camera sees
+        their ratio, not their size): its last window's beta and offset, fitted together;
+        without a window, the running ones; None before any frame."""
+        betas, offset = self._last_window_betas, self._last_window_offset
+        if betas is None or offset is None:
+            if self.seq_plane is None or self.seq_betas is None:
+                return None
+            betas, offset = self.seq_betas, float(self.seq_plane[3])
+        return float(self.stature(betas.to(torch.float64))[0]), abs(offset)
+
     def shape_pass_end(self):
         """The shape pass's beta (1, S): its last window's, completed if still being
         solved; without a window, the running beta. ValueError if no frame was fitted."""

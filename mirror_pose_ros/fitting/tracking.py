@@ -155,9 +155,8 @@ class Tracking:
     def _predict_2d(self, state):
         """Projected BODY_25 keypoints of a state: real (25, 2), mirror (25, 2) or None.
         (The last fit's state: computed with its result, fit_frame's ``_predicted``.)"""
-        cached = getattr(self, '_predicted', None)
-        if cached is not None and cached[0] is state:
-            return cached[1], cached[2]
+        if self._predicted is not None and self._predicted[0] is state:
+            return self._predicted[1], self._predicted[2]
         if fast.supports(self.form):
             kp = self._keypoints_np(state)
             real = fast.project(kp, self.camera.K)

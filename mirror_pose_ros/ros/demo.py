@@ -89,7 +89,7 @@ def run_demo(out_dir=None, annots=None, seed=0, frames=300, rate=30.0, log=print
     (``detector`` key: its frames in/out, dropped, ms)."""
     import rclpy
 
-    from mirror_pose_ros.ros.demo_probe import OutputProbe
+    from mirror_pose_ros.ros.demo_probe import matched_readers, OutputProbe
     from mirror_pose_ros.ros.demo_report import offline_reference, refit_capture
 
     apply_ros_safety()
@@ -141,9 +141,8 @@ def run_demo(out_dir=None, annots=None, seed=0, frames=300, rate=30.0, log=print
             start('keypoint_detector')
             # Ready once the writers have matched their readers (diagnostics say so): a
             # reader on the graph may not be matched yet, and what it misses is lost.
-            spin_until(lambda: int(probe.nodes.get('keypoint_detector', {}).get(
-                'subscribers', 0)) >= 1 and int(probe.nodes.get('keypoint_ingestion', {})
-                                                .get('subscribers', 0)) >= 3, 120)
+            spin_until(lambda: matched_readers(probe.nodes, 'keypoint_detector') >= 1 and
+                       matched_readers(probe.nodes) >= 3, 120)
             first = time.time() + 1.0
             params['video_publisher']['first_stamp'] = first
             start('video_publisher')

@@ -35,6 +35,7 @@ def run_crowd_demo(out_dir=None, people=3, seed=0, frames=300, rate=30.0, log=pr
     from mirror_pose_ros.body.io import load_body_model
     from mirror_pose_ros.ros import common, convert
     from mirror_pose_ros.ros.demo import _edges_from_annotation
+    from mirror_pose_ros.ros.demo_probe import matched_readers, record_status
     from mirror_pose_ros.synth.crowd import make_crowd
     from mirror_pose_ros.synth.write import write_scene
 
@@ -77,15 +78,9 @@ def run_crowd_demo(out_dir=None, people=3, seed=0, frames=300, rate=30.0, log=pr
                         np.array([(p.position.x, p.position.y, p.position.z)
                                   for p in m.poses])), common.KEPT)
     node.create_subscription(JointState, 'humans/bodies/tracked', on_tracked, common.KEPT)
-    matched = {}  # keypoint_ingestion's readers of observation, as its diagnostics say
-
-    def on_diag(msg):
-        for st in msg.status:
-            if st.name == 'keypoint_ingestion':
-                kv = {v.key: v.value for v in st.values}
-                if 'subscribers' in kv:
-                    matched['observation'] = int(kv['subscribers'])
-    node.create_subscription(DiagnosticArray, 'diagnostics', on_diag, 50)
+    statuses = {}  # node name -> its last OK diagnostic values (demo_probe.record_status)
+    node.create_subscription(DiagnosticArray, 'diagnostics',
+                             lambda m: record_status(statuses, m), 50)
 
     def spin_until(done, timeout):
         deadline = time.time() + timeout
@@ -100,7 +95,7 @@ def run_crowd_demo(out_dir=None, people=3, seed=0, frames=300, rate=30.0, log=pr
         # once a second): a reader on the graph may not be matched yet, and what it misses
         # is lost (the fitting node once missed a run's first 9 frames).
         spin_until(lambda: pub.get_subscription_count() >= 1 and
-                   matched.get('observation', 0) >= 3, 60)
+                   matched_readers(statuses) >= 3, 60)
         log(f'demo: streaming {frames} frames of {people} people at {rate:.0f} fps: '
             'keypoints -> ingestion -> calibration -> fitting')
         t0 = time.time() + 0.2

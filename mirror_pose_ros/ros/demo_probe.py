@@ -9,6 +9,21 @@ from mirror_pose_ros.ros.demo_report import _percentile, _rate, _shape_summary, 
     mcap_counts, observation_stamps
 
 
+def record_status(nodes, msg):
+    """Each OK status of a DiagnosticArray ``msg`` into ``nodes`` {node name: its last
+    OK values} (e.g. keypoint_ingestion's ``subscribers``: the readers its writer has
+    matched, which the graph cannot tell)."""
+    from mirror_pose_ros.ros import common
+    for st in msg.status:
+        if st.level == common.OK:
+            nodes.setdefault(st.name, {}).update({v.key: v.value for v in st.values})
+
+
+def matched_readers(nodes, node='keypoint_ingestion'):
+    """The readers ``node``'s writer had matched at its last OK diagnostic (0: none yet)."""
+    return int(nodes.get(node, {}).get('subscribers', 0))
+
+
 class OutputProbe:
     """Subscribes to fit/joints3d, diagnostics, camera_info and fit/mirror_plane on
     ``node``; :meth:`report` gives the figures. ``log``: progress lines."""
@@ -46,13 +61,11 @@ class OutputProbe:
 
     def _on_diag(self, msg):
         from mirror_pose_ros.ros import convert
-        from mirror_pose_ros.ros import common
+        record_status(self.nodes, msg)
         for st in msg.status:
-            kv = {v.key: v.value for v in st.values}
-            if st.level == common.OK:
-                self.nodes.setdefault(st.name, {}).update(kv)
             if st.name != 'pose_fitting':
                 continue
+            kv = {v.key: v.value for v in st.values}
             t = convert.stamp_to_sec(msg.header.stamp)
             if 'latency_ms' in kv:
                 self.latencies.append((t, float(kv['latency_ms'])))
