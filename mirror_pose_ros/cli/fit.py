@@ -98,7 +98,7 @@ def run(args):
             'from its last camera_info'
         cut = ' (the file was not closed: read to its last complete chunk)' \
             if cap['truncated'] else ''
-        more = f', {len(cap["slots"])} more tracked pairs' if cap['slots'] else ''
+        more = f', {len(cap["slots"])} tracked pairs' if len(cap['slots']) > 1 else ''
         print(f'capture {args.input}: {len(cap["stamps"])} observations '
               f'({len(cap["skipped"])} skipped){more}{cut}, {focal} -> {source}',
               file=sys.stderr)

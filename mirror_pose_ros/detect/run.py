@@ -17,35 +17,9 @@ import numpy as np
 
 from mirror_pose_ros.detect.pairing import RoleTracker
 from mirror_pose_ros.detect.source import FrameSource
-from mirror_pose_ros.io.annotations import atomic_write_json, write_easymocap_frame
+from mirror_pose_ros.io.annotations import PairSlots, atomic_write_json, write_easymocap_frame
 
 UNPAIRED_ID = 100
-
-
-class PairSlots:
-    """Pair slots for the annotation ids (slot k: personID 2k the person, 2k + 1 the
-    reflection): a pair keeps its slot while it is tracked; a new pair takes the lowest slot
-    not in use this frame (so one person whose track broke keeps slot 0, and a clip of one
-    pair is written 0 / 1 throughout)."""
-
-    def __init__(self):
-        self.slot_of = {}  # pair (the person's track id) -> slot
-
-    def assign(self, pairs):
-        """[(slot, pairing)] for this frame's pairings (detect.pairing.Pairing)."""
-        here = {p.real_track for p in pairs}
-        taken = {self.slot_of[t] for t in here if t in self.slot_of}
-        out = []
-        for p in pairs:
-            slot = self.slot_of.get(p.real_track)
-            if slot is None:
-                slot = next(k for k in range(len(pairs) + len(taken) + 1) if k not in taken)
-                for track in [t for t, k in self.slot_of.items() if k == slot]:
-                    del self.slot_of[track]  # (a pair gone: its slot passes on)
-                self.slot_of[p.real_track] = slot
-                taken.add(slot)
-            out.append((slot, p))
-        return sorted(out, key=lambda item: item[0])
 
 
 def detect_clip(source, out, detector, progress=True, limit=None, fps=None):

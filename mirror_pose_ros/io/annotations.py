@@ -212,6 +212,39 @@ def read_folder(folder):
     return frames, errors
 
 
+class PairSlots:
+    """Pair slots for the annotation ids (slot k: personID 2k the person, 2k + 1 the
+    reflection): a pair keeps its slot while it is tracked; a new pair takes the lowest slot
+    not in use this frame (so one person whose track broke keeps slot 0, and a clip of one
+    pair is written 0 / 1 throughout). ``mirror-pose detect`` (the detector's tracks) and a
+    capture's refit (the live tracks, :func:`~mirror_pose_ros.io.capture.
+    capture_to_annotations`) number their pairs by this one rule."""
+
+    def __init__(self):
+        self.slot_of = {}  # pair (the person's track id) -> slot
+
+    def assign_tracks(self, tracks):
+        """{track id: slot} for this frame's pairs, given by their person's track ids (new
+        ones take free slots in the order given)."""
+        taken = {self.slot_of[t] for t in tracks if t in self.slot_of}
+        out = {}
+        for track in tracks:
+            slot = self.slot_of.get(track)
+            if slot is None:
+                slot = next(k for k in range(len(tracks) + len(taken) + 1) if k not in taken)
+                for old in [t for t, k in self.slot_of.items() if k == slot]:
+                    del self.slot_of[old]  # (a pair gone: its slot passes on)
+                self.slot_of[track] = slot
+                taken.add(slot)
+            out[track] = slot
+        return out
+
+    def assign(self, pairs):
+        """[(slot, pairing)] for this frame's pairings (detect.pairing.Pairing)."""
+        slot = self.assign_tracks([p.real_track for p in pairs])
+        return sorted(((slot[p.real_track], p) for p in pairs), key=lambda item: item[0])
+
+
 def atomic_write_json(path, obj, indent=1):
     """Write JSON through a temporary file in the same folder, then rename. ``indent``
     None writes one line with the C encoder (per-frame files: 10x faster to write)."""

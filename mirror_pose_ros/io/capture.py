@@ -11,9 +11,9 @@ person, then the reflection in detector labels: msg_docs/observation.md); they a
 as EasyMocap-layout JSONs with personID 0 and 1, the camera's K and image size in every file
 (so the fit takes the intrinsics as known and derives the normal from vanishing points).
 A stream of several people (msg_docs/observation.md: tracked entries) is written as
-``mirror-pose detect`` writes one: the pair of the lowest track id as 0 and 1, every other
-tracked pair as 2k and 2k + 1, k one slot per track in the order they first appear, so
-``mirror-pose fit`` refits every body, at the scene's one scale.
+``mirror-pose detect`` writes one: each tracked pair as 2k and 2k + 1, a track in its slot
+k while it is in the stream (the first as 0 and 1), so ``mirror-pose fit`` refits every
+body, at the scene's one scale.
 """
 
 from pathlib import Path
@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from mirror_pose_ros.io import observations as obs_layout
-from mirror_pose_ros.io.annotations import write_easymocap_frame
+from mirror_pose_ros.io.annotations import PairSlots, write_easymocap_frame
 
 BODY25 = 25
 
@@ -80,7 +80,7 @@ def read_capture(path, topic: str = '/observation',
     (W, H) from the last camera_info (None when none was recorded); ``skipped`` [(stamp,
     reason)] for messages that are not a pair of BODY_25 blocks or hold NaN/inf;
     ``others`` (N,) [{track id: (2, 25, 3) real, mirror}]: each frame's further pairs (several
-    people; empty dicts for one);
+    people; empty dicts for one); ``tracks`` (N,) the track id of each frame's first pair;
     ``truncated``: the file was not closed (the recorder killed), and was read up to its
     last complete chunk.
     Raises FileNotFoundError, or ValueError when the file holds no usable observation.
@@ -88,7 +88,7 @@ def read_capture(path, topic: str = '/observation',
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f'{path}: no such capture file')
-    by_stamp, others, skipped, camera = {}, {}, [], None
+    by_stamp, others, first, skipped, camera = {}, {}, {}, [], None
     messages, truncated = _decoded_messages(path, [topic, camera_topic])
     for name, msg in messages:
         if name == camera_topic:
@@ -113,6 +113,7 @@ def read_capture(path, topic: str = '/observation',
                 skipped.append((t, 'no person/reflection pair'))
                 continue
             by_stamp[t] = np.stack([pair.real, pair.mirror])
+            first[t] = pair.track
             others[t] = {e.track: np.stack([e.real, e.mirror]) for e in entries
                          if e.kind == 'pair' and e is not pair}
     if not by_stamp:
@@ -126,26 +127,34 @@ def read_capture(path, topic: str = '/observation',
         size = (int(camera.width), int(camera.height))
     return {'stamps': stamps, 'real': pairs[:, 0], 'mirror': pairs[:, 1], 'K': K,
             'image_size': size, 'skipped': skipped, 'truncated': truncated,
-            'others': [others[t] for t in stamps]}
+            'others': [others[t] for t in stamps],
+            'tracks': np.array([first[t] for t in stamps], dtype=np.int64)}
 
 
 def capture_to_annotations(path, out_dir, image_size=None, topic='/observation'):
-    """Write a capture's observations as ``out_dir/NNNNNN.json`` (EasyMocap layout, personID
-    0 real, 1 reflection, further tracked pairs 2k and 2k + 1; ``stamp`` in seconds).
+    """Write a capture's observations as ``out_dir/NNNNNN.json`` (EasyMocap layout; each
+    tracked pair in a slot k, personID 2k the person and 2k + 1 the reflection, numbered as
+    ``mirror-pose detect`` numbers its pairs (:class:`~mirror_pose_ros.io.annotations.
+    PairSlots`): a track keeps its slot while it is in the stream, a new one takes the lowest
+    free slot, so a one-pair stream is 0 / 1 throughout; ``stamp`` in seconds).
     ``image_size`` (W, H) is needed when the capture has no camera_info. Returns
-    :func:`read_capture`'s dict plus ``folder`` and ``slots`` {track id: k}."""
+    :func:`read_capture`'s dict plus ``folder`` and ``slots`` {track id: its (last) slot}."""
     cap = read_capture(path, topic=topic)
     size = cap['image_size'] or (tuple(image_size) if image_size else None)
     if size is None:
         raise ValueError(f'{path}: no camera_info recorded; pass the image size')
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    slots = {}  # further tracks -> slot k >= 1, in the order they first appear
+    # (Before: slot 0 was each frame's lowest track, so when that track left, the next
+    # lowest moved into slot 0 and its person was split between two slots.)
+    slots, numbering = {}, PairSlots()
     for i, (real, mirror) in enumerate(zip(cap['real'], cap['mirror'])):
-        people = [(0, real), (1, mirror)]
-        for track, pair in sorted(cap['others'][i].items()):
-            k = slots.setdefault(track, len(slots) + 1)
-            people += [(2 * k, pair[0]), (2 * k + 1, pair[1])]
+        pairs = {int(cap['tracks'][i]): (real, mirror), **cap['others'][i]}
+        people = []
+        for track, k in sorted(numbering.assign_tracks(sorted(pairs)).items(),
+                               key=lambda item: item[1]):
+            slots[track] = k
+            people += [(2 * k, pairs[track][0]), (2 * k + 1, pairs[track][1])]
         write_easymocap_frame(out / f'{i:06d}.json', f'images/{i:06d}.jpg', size,
                               people, K=cap['K'], extra={'stamp': float(cap['stamps'][i])})
     cap['folder'] = out

@@ -33,6 +33,27 @@ def _mcap_writer(fh):
     return writer, channels
 
 
+def _write_entries(path, K, image_size, frames):
+    """A capture of a crowd's stream: the camera, then one /observation of tracked entries
+    (:class:`~mirror_pose_ros.io.observations.Entry`) per frame of ``frames``, at 30 fps."""
+    from rclpy.serialization import serialize_message
+
+    from mirror_pose_ros.ros import convert
+    from mirror_pose_ros.types import Camera
+    with open(path, 'wb') as fh:
+        writer, channels = _mcap_writer(fh)
+        writer.add_message(channels['/camera_info'], log_time=0, publish_time=0,
+                           data=serialize_message(convert.camera_to_msg(
+                               Camera(K), image_size, convert.sec_to_stamp(100.0))))
+        for t, entries in enumerate(frames):
+            ns = int((100.0 + t / 30) * 1e9)
+            writer.add_message(channels['/observation'], log_time=ns, publish_time=ns,
+                               data=serialize_message(convert.entries_to_msg(
+                                   entries, convert.sec_to_stamp(100.0 + t / 30))))
+        writer.finish()
+    return path
+
+
 def _write_capture(path, scene, extra=(), flush_every=None):
     """A rosbag2-style MCAP (ros2msg schemas, cdr) of a scene's observations and its camera,
     serialized by rclpy as the recorder receives them; ``extra``: (stamp s, people list)
@@ -172,47 +193,67 @@ def test_cli_fit_refits_a_capture(tmp_path, scene):
 
 def test_a_capture_of_several_people_is_refitted_body_by_body(tmp_path, body_model):
     """A crowd's stream as the fitting node receives it (tracked entries, 3 people) in a
-    capture: the lowest track's pair is written as personIDs 0 and 1, each other track as
-    2k and 2k + 1 (one slot a track, in order of appearance), and `fit` fits all three."""
-    from rclpy.serialization import serialize_message
-
+    capture: each track's pair is written as personIDs 2k and 2k + 1 of one slot k (the
+    first track's 0 and 1), and `fit` fits all three."""
     from mirror_pose_ros.detect.pairing import RoleTracker
     from mirror_pose_ros.io.observations import Entry
     from mirror_pose_ros.offline import fit_folder, FitOptions
-    from mirror_pose_ros.ros import convert
     from mirror_pose_ros.synth.crowd import make_crowd
     from mirror_pose_ros.synth.scene import NoiseConfig
-    from mirror_pose_ros.types import Camera
     crowd = make_crowd(body_model, np.random.default_rng(2), people=3, frames=24,
                        noise=NoiseConfig(hidden_drop=0.0))
-    tracker, tracks = RoleTracker(), []
-    path = tmp_path / 'crowd.mcap'
-    with open(path, 'wb') as fh:
-        writer, channels = _mcap_writer(fh)
-        writer.add_message(channels['/camera_info'], log_time=0, publish_time=0,
-                           data=serialize_message(convert.camera_to_msg(
-                               Camera(crowd.scene.K), crowd.scene.image_size,
-                               convert.sec_to_stamp(100.0))))
-        for t, dets in enumerate(crowd.frames):
-            pairs = tracker.update(dets)
-            tracks.append(sorted(p.real_track for p in pairs))
-            entries = [Entry(p.real_track, 'pair', dets[p.real], p.mirror_kp) for p in pairs]
-            ns = int((100.0 + t / 30) * 1e9)
-            writer.add_message(channels['/observation'], log_time=ns, publish_time=ns,
-                               data=serialize_message(convert.entries_to_msg(
-                                   entries, convert.sec_to_stamp(100.0 + t / 30))))
-        writer.finish()
+    tracker, tracks, frames = RoleTracker(), [], []
+    for dets in crowd.frames:
+        pairs = tracker.update(dets)
+        tracks.append(sorted(p.real_track for p in pairs))
+        frames.append([Entry(p.real_track, 'pair', dets[p.real], p.mirror_kp) for p in pairs])
+    path = _write_entries(tmp_path / 'crowd.mcap', crowd.scene.K, crowd.scene.image_size,
+                          frames)
     cap = capture_to_annotations(path, tmp_path / 'annots')
-    further = sorted({tid for ids in tracks for tid in ids[1:]})
-    assert len(further) == 2 and sorted(cap['slots']) == further
-    assert sorted(cap['slots'].values()) == [1, 2]
+    assert len({tid for ids in tracks for tid in ids}) == 3
+    assert sorted(cap['slots'].values()) == [0, 1, 2]
+    assert cap['slots'][tracks[0][0]] == 0
     frames, errors = read_folder(tmp_path / 'annots')
     assert not errors and len(frames) == len(tracks)
     for t, fr in enumerate(frames):
         ids = sorted(p.person_id for p in fr.people)
-        assert ids == [0, 1] + sorted(i for tid in tracks[t][1:] for i in (
+        assert ids == sorted(i for tid in tracks[t] for i in (
             2 * cap['slots'][tid], 2 * cap['slots'][tid] + 1))
     summary = fit_folder(tmp_path / 'annots', tmp_path / 'run', body_model,
                          FitOptions(K=crowd.scene.K), progress=False)
     assert set(summary['bodies']) == {'0', '1', '2'}
     assert set(summary['scene_statures_m']) == {'0', '1', '2'}
+
+
+def test_a_track_keeps_its_slot_when_the_first_one_leaves(tmp_path):
+    """Hand-built tracks: 5 is in frames 0-9, 7 in 0-19, 9 comes at frame 12. 7 stays in
+    slot 1 (ids 2, 3) throughout; 9 takes the freed slot 0. (Before, slot 0 was each frame's
+    lowest track: from frame 10 on 7 moved to ids 0, 1, one person in two slots.)"""
+    from mirror_pose_ros.io.observations import Entry
+    rng = np.random.default_rng(0)
+
+    def body(x):  # 25 points round x, confidence 0.9
+        kp = np.column_stack([x + rng.uniform(0, 50, 25), rng.uniform(100, 400, 25),
+                              np.full(25, 0.9)])
+        return kp, kp + [300.0, 0.0, 0.0]
+    present = {5: range(0, 10), 7: range(0, 20), 9: range(12, 20)}
+    x_of = {5: 100.0, 7: 500.0, 9: 900.0}
+    written, frames = {}, []
+    for t in range(20):
+        frames.append([])
+        for track in (tr for tr, when in present.items() if t in when):
+            real, mirror = body(x_of[track])
+            written[t, track] = real
+            frames[-1].append(Entry(track, 'pair', real, mirror))
+    K = np.array([[1500.0, 0, 960], [0, 1500.0, 540], [0, 0, 1]])
+    path = _write_entries(tmp_path / 'c.mcap', K, (1920, 1080), frames)
+    cap = capture_to_annotations(path, tmp_path / 'annots')
+    assert cap['slots'] == {5: 0, 7: 1, 9: 0}
+    frames, errors = read_folder(tmp_path / 'annots')
+    assert not errors and len(frames) == 20
+    for t, fr in enumerate(frames):
+        by_id = {p.person_id: p.keypoints for p in fr.people}
+        expect = {2: 7} | ({0: 5} if t < 10 else {0: 9} if t >= 12 else {})
+        assert sorted(by_id) == sorted(i for pid in expect for i in (pid, pid + 1)), t
+        for pid, track in expect.items():
+            np.testing.assert_allclose(by_id[pid], written[t, track], atol=1e-3)
