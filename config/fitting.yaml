@@ -76,10 +76,14 @@ stages:
     - {name: triangulated-3d, params: [global_orient, transl, body_pose], iters: 15, data3d: true}
   # (without the pose stage, one shape stage of 12: cold starts 20% faster, per-frame
   # accuracy the same, but sequences 2-8% worse on seeds 0-3: kept, docs/benchmarks.md)
+  # (rel_tol: the stage stops once a step lowers the cost by less than that fraction:
+  # cold starts 12% faster, per-frame fits the same. The shape stage at 1e-3 too: 21%
+  # faster, but sequences 1.5-8.6% worse in MPJPE: their stature follows the first cold
+  # start's beta. docs/benchmarks.md)
   reflect:
-    - {name: root-plane, params: [global_orient, transl, plane], iters: 6}
-    - {name: pose, params: [global_orient, transl, body_pose, plane], iters: 10}
-    - {name: shape, params: [global_orient, transl, body_pose, plane, betas], iters: 10}
+    - {name: root-plane, params: [global_orient, transl, plane], iters: 6, rel_tol: 1.0e-3}
+    - {name: pose, params: [global_orient, transl, body_pose, plane], iters: 10, rel_tol: 1.0e-3}
+    - {name: shape, params: [global_orient, transl, body_pose, plane, betas], iters: 10, rel_tol: 1.0e-4}
   paper:
     - {name: root, params: [global_orient, transl, mirror_orient, mirror_transl], iters: 8}
     - {name: pose, params: [global_orient, transl, mirror_orient, mirror_transl, body_pose], iters: 12}
