@@ -132,6 +132,7 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
         self._recent_costs = collections.deque(maxlen=30)
         self._last_reinit_check = -10 ** 9
         self._reinit_interval = int(self.config.get('reinit_every', 1))
+        self._cold_pending = False  # a spike found no cold start: try one next frame
         self._checks_done = 0  # of restart_checks, this stream
         window = self._window_config()
         self._shape_buf = collections.deque(maxlen=window['span'] if window else 1)
@@ -153,6 +154,7 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
                 'recent_costs': list(self._recent_costs),
                 'last_reinit_check': self._last_reinit_check,
                 'reinit_interval': self._reinit_interval,
+                'cold_pending': self._cold_pending,
                 'checks_done': self._checks_done,
                 'shape_buf': [(copy.copy(d), copy_(st)) for d, st in self._shape_buf],
                 'shape_windows': self._shape_windows, 'last_window': self._last_window,
@@ -172,6 +174,7 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
         self._reinit_interval = int(saved.get('reinit_interval',
                                               self.config.get('reinit_every', 1)))
         self._checks_done = int(saved.get('checks_done', len(self.restart_checks)))
+        self._cold_pending = bool(saved.get('cold_pending', False))
         self._shape_buf.extend(saved.get('shape_buf', []))
         self._shape_windows = int(saved.get('shape_windows', 0))
         self._last_window = int(saved.get('last_window', 0))
@@ -226,6 +229,7 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
                                                                             state, cost)
                 iterations += extra
         if previous is None:
+            self._cold_pending = False  # (this frame started cold)
             self.cold_ms = 0.5 * self.cold_ms + 0.5 * 1000.0 * (time.perf_counter() - t0)
         self._recent_costs.append(cost)
         self._update_sequence(state)

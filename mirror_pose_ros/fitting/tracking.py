@@ -183,7 +183,7 @@ class Tracking:
         while one view did not see it -- judged with the temporal terms, so a refit must
         also be plausible next to the previous frame.
         """
-        spike = len(self._recent_costs) >= 3 and \
+        spike = self._cold_pending or len(self._recent_costs) >= 3 and \
             cost > float(self.config.get('spike_factor', 10.0)) * float(
                 fast.median(self._recent_costs))
         far = 0
@@ -194,10 +194,21 @@ class Tracking:
             far = self._far_from_triangulation(obs, state)
         if not spike and far < 3:
             return state, cost, False, 0
-        if spike:
-            cold, iters, cold_cost = self._solve(obs, self._data(obs), None)
-        else:
-            cold, iters, cold_cost = self._refit_from_triangulation(obs, state, previous)
+        try:
+            if spike:
+                cold, iters, cold_cost = self._solve(obs, self._data(obs), None)
+            else:
+                cold, iters, cold_cost = self._refit_from_triangulation(obs, state, previous)
+        except ValueError:
+            # No cold start on this frame (too few keypoints seen in both views to
+            # triangulate): the warm fit stands, and a cold start is tried again on the
+            # next frame, as after a spike. Raised, it cost the frame and the track's warm
+            # start (crowd seed 22, 3 people: a spike with 10 keypoints in both views, then
+            # a cold start 261 mm PA-MPJPE off that the checks kept). Kept without the
+            # retry, a lost track stayed lost (seed 18, 4 people: 100 -> 300 mm).
+            self._cold_pending = True
+            return state, cost, False, 0
+        self._cold_pending = False
         if spike:
             better = cold_cost < cost
         else:

@@ -426,6 +426,8 @@ def test_a_detector_swap_at_the_cold_start_is_not_carried_on(body_model, monkeyp
     def run():
         cfg = load_config()
         cfg['restart_checks'] = []        # the warm start alone
+        for stage in cfg['stages']['reflect']:  # the cold start run to its iterations, as
+            stage.pop('rel_tol', None)          # when the case was found (its arm's basin)
         fitter = MirrorFitter(body_model, Camera(crowd.scene.K), 'reflect',
                               normal_prior=crowd.scene.plane_normal, config=cfg)
         res = [fitter.fit_frame(o, fitter.previous_state) for o in obs]
@@ -558,3 +560,36 @@ def _crowd_stream(crowd, person, frames, mirror_of=None):
                                frame=f'{t:06d}'))
     return obs
 
+
+
+def test_a_cost_spike_without_a_cold_start_keeps_the_warm_fit(body_model, clean_scene):
+    """A warm frame whose cost spikes is refitted cold; where no cold start can be made (no
+    keypoint seen in both views to triangulate), the warm fit stands and the stream goes
+    on warm. (Before, the cold start's ValueError cost the frame and the warm start:
+    crowd seed 22's track came back from a cold start 261 mm off.)"""
+    from mirror_pose_ros.body.keypoints import FLIP
+    s = clean_scene
+    fitter = MirrorFitter(body_model, Camera(s.K), 'reflect', normal_prior=s.plane_normal)
+    obs = observations_from_scene(s)
+    for o in obs[:3]:
+        fitter.fit_frame(o, fitter.previous_state)
+    seen = np.arange(25) < 13                       # the real view: joints 0-12 only
+    real, mirror = s.kp2d[3].copy(), s.mirror_kp2d[3].copy()
+    real[~seen, 2] = 0.0
+    real[seen, 0] += 60.0                           # 60 px off: the cost spikes
+    mirror[seen[np.array(FLIP['body25'])], 2] = 0.0  # the reflection: the other joints
+    both = (real[:, 2] > 0) & (mirror[np.array(FLIP['body25']), 2] > 0)
+    assert not both.any() and (mirror[:, 2] > 0).sum() == 12
+    odd = Observation(real=real, mirror=mirror, image_size=s.image_size)
+    with pytest.raises(ValueError, match='both views'):
+        MirrorFitter(body_model, Camera(s.K), 'reflect',
+                     normal_prior=s.plane_normal).fit_frame(odd)   # cold: no triangulation
+    costs = list(fitter._recent_costs)
+    res = fitter.fit_frame(odd, fitter.previous_state)
+    assert res.extras['cost'] > 10 * np.median(costs)  # a spike: the cold start was tried
+    assert not res.extras['reinitialized'] and fitter.previous_state is not None
+    after = fitter.fit_frame(obs[3], fitter.previous_state)
+    # The body held on the odd frame (50 mm here: half its joints 60 px off) and the next
+    # frame fits (30 mm; a lost track is 100+)
+    assert metrics.pa_mpjpe(res.keypoints[None], s.kp3d[3:4])[0] < 80.0
+    assert metrics.pa_mpjpe(after.keypoints[None], s.kp3d[3:4])[0] < 40.0
