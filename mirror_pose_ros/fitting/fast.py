@@ -397,7 +397,10 @@ def levenberg_marquardt(problem, x0, iters, lam=1e-3, rel_tol=1e-7, max_lam=1e8)
     problem.final_r = r
     if not math.isfinite(cost):
         return x, cost, evaluations
-    for _ in range(iters):
+    for it in range(iters):
+        # The last step's Jacobian would never be used: its residuals alone (the same
+        # result, ~half an evaluation less: a warm frame's 3 evaluations -> 2.5)
+        last = it == iters - 1
         diag = np.diagonal(a) + 1e-6
         accepted = False
         while lam < max_lam:
@@ -415,14 +418,17 @@ def levenberg_marquardt(problem, x0, iters, lam=1e-3, rel_tol=1e-7, max_lam=1e8)
             # normal equations in one go; after a rejection, the residuals first (the
             # forward is kept for the normal equations if it is accepted).
             trial = x + step
-            if last_accepted:
+            if last_accepted and not last:
                 r_new, a_new, g_new = problem.normal_equations(trial)
             else:
-                r_new = problem.evaluate(trial)
+                r_new = a_new = g_new = problem.evaluate(trial)
             evaluations += 1
             c_new = float(r_new @ r_new)
             if math.isfinite(c_new) and c_new < cost:
-                if not last_accepted:
+                if last:
+                    problem.final_r = r_new
+                    return trial, c_new, evaluations
+                if a_new is r_new:
                     r_new, a_new, g_new = problem.normal_equations(trial)
                 accepted = last_accepted = True
                 break
