@@ -183,8 +183,10 @@ class Associator:
         self.tracks: Dict[int, dict] = {}
         self.next_id = 0
 
-    def __call__(self, people: Sequence[np.ndarray]) -> List[int]:
-        """A track id per person of this frame ((25, 3) each)."""
+    def __call__(self, people: Sequence[np.ndarray], veto=None) -> List[int]:
+        """A track id per person of this frame ((25, 3) each). ``veto(i, track id, ids)``:
+        True when detection i may not take that track (``ids``: the matches made so far,
+        nearest first), for partly seen detections only."""
         costs = []
         if len(people) and self.tracks:
             tids = list(self.tracks)
@@ -206,11 +208,20 @@ class Associator:
             costs = [(float(dist[i, k]), i, tid, float(steps[k] - 1))
                      for i in range(len(people)) for k, tid in enumerate(tids)]
         ids, used = [None] * len(people), set()
+        partial = [int((np.asarray(p)[:, 2] > 0).sum()) < self.partial for p in people]
+        vetoed = {}  # detection -> the nearest track vetoed for it
         for cost, i, tid, gone in sorted(costs):
             if cost > self.max_distance * (1 + gone) or ids[i] is not None or tid in used:
                 continue
+            if veto is not None and partial[i] and veto(i, tid, ids):
+                vetoed.setdefault(i, tid)
+                continue
             ids[i] = tid
             used.add(tid)
+        for i, tid in vetoed.items():  # a veto picks another track, never a new id
+            if ids[i] is None and tid not in used:
+                ids[i] = tid
+                used.add(tid)
         for i, kp in enumerate(people):
             kp = np.asarray(kp, dtype=np.float64)
             if ids[i] is None:
@@ -302,7 +313,8 @@ class RoleTracker:
         in none (a person whose reflection is out of view, a reflection whose person is,
         someone just come in)."""
         people = [np.asarray(p, dtype=np.float64) for p in people]
-        ids = list(track_ids) if track_ids is not None else self.associator(people)
+        ids = list(track_ids) if track_ids is not None else self.associator(
+            people, self._mirror_veto(people) if self.v0 is not None else None)
         self.last_ids = ids  # this frame's track id of each person
         self.frames += 1
         here = set(ids)
@@ -370,6 +382,35 @@ class RoleTracker:
             out.append(self._pairing(key, people, by_id, geometric.get(key)))
         self.unpaired = [i for i in range(len(people)) if ids[i] not in used]
         return out
+
+    def _mirror_veto(self, people):
+        """The associator's veto: a partly seen detection may not take a track whose
+        established pair's other track is already matched this frame to a detection the
+        fragment does not pair with (off the known v0's epipolar lines by more than
+        ``rejected`` x max_score, in the pair's roles and labelling). Identity through the
+        mirror: the well seen half of a pair keeps the other half's id. (Held-out crowd seed
+        69, 4 people within 130 px: two people seen by 4-8 joints each took each other's
+        ids 4 times in 5 frames while their reflections, seen by 21-24, kept theirs.)"""
+        partner = {}
+        for key, pair in self.pairs.items():
+            if abs(pair['votes']) >= self.min_votes:
+                for t, u in (key, key[::-1]):
+                    if t not in partner or abs(pair['votes']) > partner[t][1]['votes']:
+                        partner[t] = (u, pair, key)
+
+        def veto(i, tid, ids):
+            if tid not in partner:
+                return False
+            u, pair, key = partner[tid]
+            if u not in ids:
+                return False
+            j = ids.index(u)
+            real_t = key[0] if pair['votes'] > 0 else key[1]
+            real, mirror = (people[i], people[j]) if tid == real_t else (people[j], people[i])
+            score, _ = pair_score(real, mirror, IDENTITY if pair['relabel'] else FLIP25,
+                                  self.v0)
+            return bool(np.isfinite(score) and score > self.rejected * self.max_score)
+        return veto
 
     def _reject_off_v0(self, people, by_id, geometric):
         """A pair far off the known v0's epipolar lines this frame (``rejected`` x

@@ -259,3 +259,26 @@ def test_a_pairs_own_v0_survives_an_outlier(body_model):
     plain, _ = pair_score(real, mirror, FLIP25, None)
     robust, _ = pair_score(real, mirror, FLIP25, None, robust=True)
     assert plain > 2 * at_true and robust < 1.5 * at_true
+
+
+def test_a_fragment_keeps_its_id_through_its_well_seen_reflection(body_model, monkeypatch):
+    """Crowd seed 69, 4 people within 130 px: persons 0 and 2 are seen by 4-8 joints, their
+    reflections by 21-24. On frame 5 person 2 is missed and person 0's fragment lies nearer
+    person 2's remembered joints than its own; it took person 2's id, and the two swapped
+    4 times in 5 frames. A fragment may not take a track whose well seen partner is matched
+    to a reflection the fragment does not pair with (off v0): no switch. Without the veto
+    the switches come back."""
+    from mirror_pose_ros.detect.pairing import RoleTracker
+    from mirror_pose_ros.synth.crowd import make_crowd, score_pairing
+    crowd = make_crowd(body_model, np.random.default_rng(69), people=4, frames=60)
+    frames = 12
+
+    def run():
+        tracker = RoleTracker()
+        answers = [[(q.real, q.mirror, q.real_track) for q in tracker.update(f)]
+                   for f in crowd.frames[:frames]]
+        return score_pairing(crowd, answers + [[]] * (crowd.scene.frames - frames))
+    score = run()
+    assert score['id_switches'] == 0 and score['wrong'] == 0
+    monkeypatch.setattr(RoleTracker, '_mirror_veto', lambda self, people: None)
+    assert run()['id_switches'] >= 3
