@@ -186,7 +186,7 @@ class Associator:
     def __call__(self, people: Sequence[np.ndarray], veto=None) -> List[int]:
         """A track id per person of this frame ((25, 3) each). ``veto(i, track id, ids)``:
         True when detection i may not take that track (``ids``: the matches made so far,
-        nearest first), for partly seen detections only."""
+        nearest first)."""
         costs = []
         if len(people) and self.tracks:
             tids = list(self.tracks)
@@ -208,12 +208,11 @@ class Associator:
             costs = [(float(dist[i, k]), i, tid, float(steps[k] - 1))
                      for i in range(len(people)) for k, tid in enumerate(tids)]
         ids, used = [None] * len(people), set()
-        partial = [int((np.asarray(p)[:, 2] > 0).sum()) < self.partial for p in people]
         vetoed = {}  # detection -> the nearest track vetoed for it
         for cost, i, tid, gone in sorted(costs):
             if cost > self.max_distance * (1 + gone) or ids[i] is not None or tid in used:
                 continue
-            if veto is not None and partial[i] and veto(i, tid, ids):
+            if veto is not None and veto(i, tid, ids):
                 vetoed.setdefault(i, tid)
                 continue
             ids[i] = tid
@@ -384,13 +383,13 @@ class RoleTracker:
         return out
 
     def _mirror_veto(self, people):
-        """The associator's veto: a partly seen detection may not take a track whose
-        established pair's other track is already matched this frame to a detection the
-        fragment does not pair with (off the known v0's epipolar lines by more than
-        ``rejected`` x max_score, in the pair's roles and labelling). Identity through the
-        mirror: the well seen half of a pair keeps the other half's id. (Held-out crowd seed
-        69, 4 people within 130 px: two people seen by 4-8 joints each took each other's
-        ids 4 times in 5 frames while their reflections, seen by 21-24, kept theirs.)"""
+        """The associator's veto: a detection may not take a track whose established
+        pair's other track is already matched this frame (nearer, so first) to a detection
+        it does not pair with (off the known v0's epipolar lines by more than ``rejected`` x
+        max_score, in the pair's roles and labelling). Identity through the mirror: the well
+        seen half of a pair keeps the other half's id. (Held-out crowd seed 69, 4 people
+        within 130 px: two people seen by 4-8 joints each took each other's ids 4 times in 5
+        frames while their reflections, seen by 21-24, kept theirs.)"""
         partner = {}
         for key, pair in self.pairs.items():
             if abs(pair['votes']) >= self.min_votes:
