@@ -20,6 +20,7 @@ import torch
 
 from mirror_pose_ros.fitting import checkpoint as checkpoints
 from mirror_pose_ros.fitting.fitter import MirrorFitter
+from mirror_pose_ros.fitting.scene import median_offset
 from mirror_pose_ros.fitting.sequence import SequenceRun
 from mirror_pose_ros.geometry import intrinsics as intr
 from mirror_pose_ros.geometry.calibration import calibrate, pairs_from_frames, slot_pairs
@@ -296,7 +297,7 @@ def scene_statures(model, camera, normal_prior, pairs, frames=15):
             found[k] = scale
     if len(found) < 2:
         return {}
-    ref = float(np.exp(np.median(np.log([d for _, d in found.values()]))))
+    ref = median_offset(d for _, d in found.values())
     return {k: h * ref / d for k, (h, d) in found.items()}
 
 

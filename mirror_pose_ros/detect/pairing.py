@@ -394,7 +394,7 @@ class RoleTracker:
         for key, pair in self.pairs.items():
             if abs(pair['votes']) >= self.min_votes:
                 for t, u in (key, key[::-1]):
-                    if t not in partner or abs(pair['votes']) > partner[t][1]['votes']:
+                    if t not in partner or abs(pair['votes']) > abs(partner[t][1]['votes']):
                         partner[t] = (u, pair, key)
 
         def veto(i, tid, ids):

@@ -244,12 +244,9 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
         self._before_previous = None if reinit else previous
         self.previous_state = {k: v.detach().clone() for k, v in state.items()}
         result = self._result(state, obs, iterations, (time.perf_counter() - t0) * 1000.0)
-        self._predicted = None
-        if fast.supports(self.form):  # (the next frame's _predict_2d of this state)
-            k = self.camera.K
-            mirror = None if result.plane_normal is None else fast.project(reflect_points(
-                result.keypoints, result.plane_normal, result.plane_offset)[fast.FLIP25], k)
-            self._predicted = (self.previous_state, fast.project(result.keypoints, k), mirror)
+        # (the next frame's _predict_2d of this state: the result's own projections)
+        self._predicted = (self.previous_state, *self._result_px) if fast.supports(
+            self.form) else None
         result.extras['reinitialized'] = reinit
         result.extras['jumped'] = jumped
         result.extras['swaps_corrected'] = swaps
@@ -371,7 +368,9 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
         real = BodyParams(s['betas'].astype(f32), s['global_orient'].astype(f32),
                           s['body_pose'].astype(f32), s['transl'].astype(f32))
         k = self.camera.K
-        res_real = _median_px(fast.project(kp, k), obs.real)
+        real_px = fast.project(kp, k)
+        self._result_px = (real_px, None)  # (25, 2) pixels of the views, kept: _predicted
+        res_real = _median_px(real_px, obs.real)
         if not self.form.has_plane:
             return FitResult(real=real, mirror=None, plane_normal=None, plane_offset=None,
                              joints=joints, keypoints=kp, mirror_joints=None,
@@ -388,10 +387,11 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
         joints_m = reflect_points(joints, n, d)[FLIP24]
         mirror = BodyParams(s['betas'].astype(f32), m_orient.astype(f32), m_pose.astype(f32),
                             m_transl.astype(f32))
+        self._result_px = (real_px, fast.project(kp_m, k))
         return FitResult(real=real, mirror=mirror, plane_normal=n, plane_offset=d,
                          joints=joints, keypoints=kp, mirror_joints=joints_m,
                          mirror_keypoints=kp_m, reproj_px_real=res_real,
-                         reproj_px_mirror=_median_px(fast.project(kp_m, k), obs.mirror),
+                         reproj_px_mirror=_median_px(self._result_px[1], obs.mirror),
                          iterations=iterations, time_ms=time_ms, method=self.method)
 
 

@@ -71,6 +71,13 @@ class Track:
         return self.frames / max(var, np.deg2rad(0.1) ** 2)
 
 
+def median_offset(offsets) -> float:
+    """The scene's one mirror offset from the pairs' (metres, each at its own stature's
+    scale): their median in log, so that a pair's scale error counts the same either way.
+    Live (:meth:`SceneFitter._share_scale`) and offline (``offline.scene_statures``)."""
+    return float(np.exp(np.median(np.log(list(offsets)))))
+
+
 class SceneFitter:
     """Fit every pair of a frame with a shared mirror plane.
 
@@ -196,7 +203,7 @@ class SceneFitter:
                 offsets[tid] = d
         if len(offsets) < 2:
             return
-        ref = float(np.exp(np.median(np.log(list(offsets.values())))))
+        ref = median_offset(offsets.values())
         for tid, d in offsets.items():
             ratio = ref / d
             if abs(math.log(ratio)) > math.log(1.5):
