@@ -107,12 +107,13 @@ def frame_v0(people, candidates=6, max_score=25.0):
     return frame_v0_support(people, candidates, max_score)[0]
 
 
-def frame_v0_support(people, candidates=6, max_score=25.0):
+def frame_v0_support(people, candidates=6, max_score=25.0, out_candidates=None):
     """v0 of one frame with several people, by consensus: each of the ``candidates`` pairs
     whose correspondence lines meet best proposes its own v0, and the proposal under which
     most pairs (a matching: no one in two) meet well wins (support: the sum of
     ``max_score`` - score over them), refined on their inlying correspondences. Returns (v0 (3,) or
-    None with no candidate, the supporting pairs [(i, j)]).
+    None with no candidate, the supporting pairs [(i, j)]); ``out_candidates`` (a list)
+    gets the proposing pairs, (score, i, j, their own v0), best first.
 
     A person and their own reflection meet exactly at v0 (up to noise); a person and
     someone else's reflection only roughly somewhere (measured on a hand-built frame:
@@ -134,6 +135,8 @@ def frame_v0_support(people, candidates=6, max_score=25.0):
     if not free:
         return None, []
     free.sort(key=lambda c: c[0])
+    if out_candidates is not None:
+        out_candidates.extend(free[:candidates])
     best, best_support, best_pairs = free[0][3], -1.0, []
     for _, _, _, v in free[:candidates]:
         scored = sorted((pair_score(people[i], people[j], FLIP25, v)[0], i, j)
@@ -284,10 +287,12 @@ class RoleTracker:
 
     def __init__(self, max_score=25.0, decay=0.97, min_votes=0.5, v0_after=15,
                  v0_every=30, v0_frames=40, relabel_votes=3.5,
-                 contradicted=0.5, rejected=3.0):
+                 contradicted=0.5, rejected=3.0, early_frames=10, early_agree=3):
         self.max_score, self.decay, self.min_votes = max_score, decay, min_votes
         self.relabel_votes, self.contradicted = relabel_votes, contradicted
         self.rejected = rejected
+        self.early_frames, self.early_agree = early_frames, early_agree
+        self._early: List[list] = []  # per recent frame: its best candidate pairs' lines
         self.v0_after, self.v0_every, self.v0_frames = v0_after, v0_every, v0_frames
         self.associator = Associator()
         # (track a, track b) with a < b -> {'votes': > 0 when a is the person, 'relabel':
@@ -329,18 +334,7 @@ class RoleTracker:
             return []
         by_id = dict(zip(ids, range(len(people))))
         geometric = {}
-        v0 = self.v0
-        if v0 is None and len(people) >= 3:
-            # Before the correspondences' v0: this frame's consensus, or the last frame's
-            # where two pairs or more agreed (the mirror is static; one frame's detections
-            # may be too noisy for any pair's own v0: crowd seed 8, frame 1).
-            v0, support = frame_v0_support(people)
-            if len(support) >= 2:
-                self._frame_v0 = v0
-            elif self._frame_v0 is not None:
-                v0 = self._frame_v0
-        elif v0 is None:
-            v0 = self._frame_v0
+        v0, trusted = self._this_frames_v0(people)
         for r in assign_roles(people, v0, self.max_score):
             a, b = ids[r.real], ids[r.mirror]
             key = (min(a, b), max(a, b))
@@ -367,7 +361,7 @@ class RoleTracker:
                 if key not in geometric and key[0] in by_id and key[1] in by_id and \
                         (key[0] in paired_now or key[1] in paired_now):
                     pair['votes'] *= self.contradicted
-        self._reject_off_v0(people, by_id, geometric)
+        self._reject_off_v0(people, by_id, geometric, trusted)
         # Established pairs whose two tracks are both here, most evidence first, greedily
         # (a track in one pair only).
         live = sorted(((abs(p['votes']), k) for k, p in self.pairs.items()
@@ -381,6 +375,62 @@ class RoleTracker:
             out.append(self._pairing(key, people, by_id, geometric.get(key)))
         self.unpaired = [i for i in range(len(people)) if ids[i] not in used]
         return out
+
+    def _this_frames_v0(self, people):
+        """The v0 this frame's roles are decided with, and the same when several pairs
+        agree on it (else None): the correspondences' v0 once known. Before it: this
+        frame's consensus, the one recent frames agree on (:meth:`_early_v0`), or the last
+        frame's where two pairs or more agreed (the mirror is static; one frame's
+        detections may be too noisy for any pair's own v0: crowd seed 8, frame 1)."""
+        if self.v0 is not None:
+            return self.v0, self.v0
+        if len(people) < 3:
+            return self._frame_v0, None
+        free = []
+        v0, support = frame_v0_support(people, out_candidates=free)
+        early = self._early_v0(people, free)
+        if len(support) >= 2:
+            self._frame_v0 = v0
+            return v0, v0
+        if early is not None:
+            self._frame_v0 = early
+            return early, early
+        return (v0 if self._frame_v0 is None else self._frame_v0), None
+
+    def _early_v0(self, people, free, keep=3):
+        """Before v0 is known, with one pair in view: the v0 that pairs of recent frames
+        agree on. A person and their own reflection meet at the same v0 frame after frame;
+        a person and someone else's reflection, or two people, each frame somewhere else.
+        Each of this frame's ``keep`` best candidate pairs proposes its own v0; one that
+        puts a candidate pair of at least ``early_agree`` of the last ``early_frames``
+        frames within half of max_score (px per 1000 px) is returned, the one with the most
+        support (sum of max_score - the frame's best score). (Crowd seed 29, 4 people with
+        occlusion: one pair in view, under 13 keypoints; a person with someone else's
+        reflection met best in frame 0 and held the pairing for 19 frames, while the right
+        pair's own v0 stayed within 2% of where it was.) Returns (3,) or None."""
+        entries = []
+        for score, i, j, v in free[:keep]:
+            if score > self.max_score:
+                continue
+            a, bb = people[i], people[j][FLIP25]
+            ok = (a[:, 2] > 0) & (bb[:, 2] > 0)
+            h = max(float(np.ptp(a[a[:, 2] > 0, 1])), float(np.ptp(bb[bb[:, 2] > 0, 1])), 1.0)
+            entries.append((a[ok, :2], bb[ok, :2], 1000.0 / h, v))
+        self._early = (self._early + [entries])[-self.early_frames:]
+        best, best_support = None, 0.0
+        proposals = [e[3] for e in entries] + ([] if self._frame_v0 is None else
+                                              [self._frame_v0])
+        for v in proposals:
+            agree, support = 0, 0.0
+            for frame in self._early:
+                scores = [float(np.median(epipolar_distance(a, b, v))) * sc
+                          for a, b, sc, _ in frame]
+                if scores and min(scores) <= 0.5 * self.max_score:
+                    agree += 1
+                    support += self.max_score - min(scores)
+            if agree >= self.early_agree and support > best_support:
+                best, best_support = v, support
+        return best
 
     def _mirror_veto(self, people):
         """The associator's veto: a detection may not take a track whose established
@@ -411,13 +461,14 @@ class RoleTracker:
             return bool(np.isfinite(score) and score > self.rejected * self.max_score)
         return veto
 
-    def _reject_off_v0(self, people, by_id, geometric):
-        """A pair far off the known v0's epipolar lines this frame (``rejected`` x
-        max_score, in its labelling and roles) is not a person and their reflection: it
+    def _reject_off_v0(self, people, by_id, geometric, v0):
+        """A pair far off the epipolar lines of ``v0`` (the known one, or one several
+        pairs agree on) this frame (``rejected`` x max_score, in its labelling and
+        roles) is not a person and their reflection: it
         loses half its votes. Two people, or a person and someone else's reflection, paired
         before v0 was known were otherwise kept by their votes while the geometry accepted
         no pair of theirs (crowd seed 29, 4 people with occlusion: 16 frames)."""
-        if self.v0 is None:
+        if v0 is None:
             return
         for key, pair in self.pairs.items():
             if key in geometric or key[0] not in by_id or key[1] not in by_id or \
@@ -426,7 +477,7 @@ class RoleTracker:
             real_t, mirror_t = key if pair['votes'] > 0 else key[::-1]
             labelling = IDENTITY if pair['relabel'] else FLIP25
             score, _ = pair_score(people[by_id[real_t]], people[by_id[mirror_t]], labelling,
-                                  self.v0)
+                                  v0)
             if np.isfinite(score) and score > self.rejected * self.max_score:
                 pair['votes'] *= self.contradicted
 

@@ -282,3 +282,32 @@ def test_a_fragment_keeps_its_id_through_its_well_seen_reflection(body_model, mo
     assert score['id_switches'] == 0 and score['wrong'] == 0
     monkeypatch.setattr(RoleTracker, '_mirror_veto', lambda self, people: None)
     assert run()['id_switches'] >= 3
+
+
+def test_one_pair_among_several_people_sets_v0_before_it_is_known(body_model, monkeypatch):
+    """Crowd seed 29, 4 people with occlusion: for its first 19 frames the mirror shows one
+    reflection (person 0's, 9-13 keypoints) beside four people. Frame 0's best-meeting pair
+    was that reflection with person 2, and its votes held it for 19 frames (with two people
+    paired as person and reflection beside it) until the correspondences gave v0. The
+    right pair's own v0 stays put frame after frame, the wrong pairs' do not: from frame 3
+    on, the v0 that 3 of the last frames agree on pairs person 0 with their reflection and
+    nobody else. Without it, every one of frames 3-11 has a wrong pair."""
+    from mirror_pose_ros.detect.pairing import RoleTracker
+    from mirror_pose_ros.synth.crowd import make_crowd
+    crowd = make_crowd(body_model, np.random.default_rng(29), people=4, frames=60)
+
+    def run():
+        tracker = RoleTracker()
+        wrong, right0 = [], []
+        for t, f in enumerate(crowd.frames[:12]):
+            pairs = [(crowd.truth[t][q.real], crowd.truth[t][q.mirror])
+                     for q in tracker.update(f)]
+            wrong.append(sum(1 for (kr, vr), (km, vm) in pairs
+                             if not (kr == km and (vr, vm) == (0, 1))))
+            right0.append(((0, 0), (0, 1)) in pairs)
+        return wrong, right0
+    wrong, right0 = run()
+    assert sum(wrong[3:]) == 0 and all(right0[3:])
+    monkeypatch.setattr(RoleTracker, '_early_v0', lambda self, people, free: None)
+    wrong, right0 = run()
+    assert all(w >= 1 for w in wrong[3:]) and not any(right0[3:])
