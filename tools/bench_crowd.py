@@ -10,9 +10,11 @@ before; default noise),
 ID-less shuffled detections paired frame by frame (RoleTracker) and fitted by a
 SceneFitter (one body per track, one mirror normal). The 1-person rows are the same
 scenes with only their first person; with --alone, rows "N alone" fit each person of the
-N-person crowds on their own (their detections only): the per-person reference.
+N-person crowds on their own (their detections only, as hidden by the crowd); with --solo,
+rows "N solo" fit each as if alone in the room (the same noise draws, hidden by no one
+else): the per-person reference without the crowd.
 
-    python tools/bench_crowd.py --people 1 2 3 4 --frames 60 --alone
+    python tools/bench_crowd.py --people 1 2 3 4 --frames 60 --alone --solo
     python tools/bench_crowd.py --people 2 3 4 --pairing-only --seeds 24 25 ... 35
 
 ``--rays 8`` also splits PA-MPJPE by person-frames whose reflection stands almost straight
@@ -21,7 +23,7 @@ person-frames whose reflection was seen by fewer than 15 keypoints (hidden behin
 or out of the image) and the others. Seeds 0-11 by
 default: per-person figures of 4 seeds move by 10-25% with one track's
 cold start (docs/benchmarks.md). The last lines give each crowd row against the 1-person
-row and against the same people alone.
+row and against the same people alone (and solo).
 """
 
 import argparse
@@ -39,6 +41,9 @@ def main(argv=None):
     p.add_argument('--frames', type=int, default=60)
     p.add_argument('--alone', action='store_true', help='also fit each person of a crowd on '
                    'their own (rows "N alone"): the per-person reference on the same noise')
+    p.add_argument('--solo', action='store_true', help='also fit each person of a crowd '
+                   'as if alone in the room (rows "N solo": the same noise draws, no one else '
+                   'hiding their keypoints): the per-person reference without the crowd')
     p.add_argument('--rays', type=float, default=None, metavar='DEG',
                    help='also split each row\'s PA-MPJPE by person-frames whose rays to the '
                    'person and to the reflection are under DEG degrees apart (near-degenerate '
@@ -59,7 +64,7 @@ def main(argv=None):
 
     from mirror_pose_ros.body.io import load_body_model
     from mirror_pose_ros.eval.crowd import alone, mirror_seen, ray_angles, run_crowd, \
-        score_crowd
+        score_crowd, solo
     from mirror_pose_ros.synth.crowd import make_crowd, score_pairing
     from mirror_pose_ros.synth.scene import NoiseConfig
 
@@ -86,20 +91,22 @@ def main(argv=None):
             print(json.dumps({k: round(v, 3) if isinstance(v, float) else v
                               for k, v in row.items() if k not in ('rays', 'mirror_seen')}),
                   flush=True)
-            if people > 1 and args.alone:  # the same people, each fitted on their own
+            refs = [('alone', alone)] * (people > 1 and args.alone) + \
+                [('solo', solo)] * (people > 1 and args.solo)
+            for label, make in refs:  # the same people, each fitted on their own
                 for k in range(people):
-                    solo = alone(crowd, k)
-                    pairings, fits, ms, _ = run_crowd(model, solo)
+                    one = make(crowd, k)
+                    pairings, fits, ms, _ = run_crowd(model, one)
                     answers = [[(q.real, q.mirror, q.real_track) for q in a] for a in pairings]
-                    rows.append({'people': f'{people} alone', 'seed': seed, 'person': k,
-                                 **score_pairing(solo, answers),
-                                 **score_crowd(solo, pairings, fits),
+                    rows.append({'people': f'{people} {label}', 'seed': seed, 'person': k,
+                                 **score_pairing(one, answers),
+                                 **score_crowd(one, pairings, fits),
                                  'ms_p50': float(np.median(ms[1:])),
                                  'ms_p99': float(np.percentile(ms[1:], 99))})
     print(f'{"people":>8}{"paired":>9}{"switch/1k":>10}{"MPJPE":>8}{"PA":>7}{"N":>7}'
           f'{"layout":>8}{"normal":>8}{"ms p50":>8}{"ms p99":>8}')
-    labels = [p for p in args.people] + ([f'{p} alone' for p in args.people if p > 1]
-                                         if args.alone else [])
+    labels = [p for p in args.people] + [f'{p} {label}' for label, on in (
+        ('alone', args.alone), ('solo', args.solo)) if on for p in args.people if p > 1]
     means = {}
     for people in labels:
         sel = [r for r in rows if r['people'] == people]
@@ -118,7 +125,7 @@ def main(argv=None):
               f'{np.median([r["ms_p50"] for r in sel]):>8.1f}'
               f'{max(r["ms_p99"] for r in sel):>8.1f}')
     for people in [p for p in args.people if p > 1]:
-        for ref in (1, f'{people} alone'):
+        for ref in (1, f'{people} alone', f'{people} solo'):
             if ref in means:
                 change = '  '.join(f'{name} {100 * (a / b - 1):+.1f}%' for name, a, b in
                                    zip(('MPJPE', 'PA', 'N'), means[people], means[ref]))

@@ -153,3 +153,20 @@ def alone(crowd, person):
         frames.append([dets[i] for i in keep])
         truth.append([tr[i] for i in keep])
     return dataclasses.replace(crowd, frames=frames, truth=truth)
+
+
+def solo(crowd, person):
+    """``person`` alone before the mirror: their person's and reflection's detections with
+    the same noise draws as in the crowd, hidden by themselves only (no one else in the
+    room; synth/crowd.py ``solo``). The per-person reference without the crowd: against it,
+    a crowd row shows what the other people cost (their bodies hiding keypoints, pairing
+    among them, the shared fit)."""
+    import dataclasses
+    real, mirror = crowd.solo[person]
+    frames, truth = [], []
+    for t in range(len(real)):
+        items = [(d[t], (person, view)) for view, d in enumerate((real, mirror))
+                 if (d[t][:, 2] > 0).sum() >= 4]
+        frames.append([d for d, _ in items])
+        truth.append([tr for _, tr in items])
+    return dataclasses.replace(crowd, frames=frames, truth=truth)

@@ -16,7 +16,7 @@ person and 1 the reflection; ``frames[t]`` the matching (25, 3) keypoints.
 """
 
 from dataclasses import dataclass
-from typing import List, Tuple
+from typing import List, Optional, Tuple
 
 import cv2
 import numpy as np
@@ -39,6 +39,9 @@ class Crowd:
     mirror_kp3d: np.ndarray           # (P, T, 25, 3) their reflections, detector labels
     frames: List[List[np.ndarray]]    # per frame: the visible detections (25, 3)
     truth: List[List[Tuple[int, int]]]  # per frame: (person, view) of each detection
+    # per person: (their person's, their reflection's) detections (T, 25, 3) as they would
+    # be with no one else in the room: the same noise draws, hidden only by themselves
+    solo: Optional[List[Tuple[np.ndarray, np.ndarray]]] = None
 
 
 def make_crowd(model, rng, people=3, frames=60, fps=30.0, noise=None, crossing=True):
@@ -89,13 +92,22 @@ def make_crowd(model, rng, people=3, frames=60, fps=30.0, noise=None, crossing=T
             (body[..., 2] < 0.2)
         d[outside] = 0.0
         dets.append(d)
+    clean_dets = [d.copy() for d in dets]
+    draws = [None] * len(dets)
     if noise.hidden_drop > 0:  # bodies in front hide keypoints (synth/occlusion.py)
         hide = occlusion.hidden(np.concatenate([kp3d, mkp3d]),
                                 np.arange(2 * people) < people, scene.K)
-        for d, h in zip(dets, hide):
-            missed = h & (rng.random(h.shape) < noise.hidden_drop)
-            d[missed] = 0.0
-            d[h & ~missed, 2] *= 0.5
+        for b, (d, h) in enumerate(zip(dets, hide)):
+            draws[b] = rng.random(h.shape)
+            _hide(d, h, draws[b], noise.hidden_drop)
+    solo = []
+    for k in range(people):
+        own = [clean_dets[k].copy(), clean_dets[people + k].copy()]
+        if noise.hidden_drop > 0:  # (only their own person can hide their reflection)
+            hide = occlusion.hidden(np.stack([kp3d[k], mkp3d[k]]), [True, False], scene.K)
+            for d, h, r in zip(own, hide, (draws[k], draws[people + k])):
+                _hide(d, h, r, noise.hidden_drop)
+        solo.append(tuple(own))
     frames_out, truth = [], []
     for t in range(frames):
         items = [((k % people, k // people), dets[k][t]) for k in range(2 * people)
@@ -103,7 +115,15 @@ def make_crowd(model, rng, people=3, frames=60, fps=30.0, noise=None, crossing=T
         order = rng.permutation(len(items))
         frames_out.append([items[i][1] for i in order])
         truth.append([items[i][0] for i in order])
-    return Crowd(scene, kp3d, mkp3d, frames_out, truth)
+    return Crowd(scene, kp3d, mkp3d, frames_out, truth, solo)
+
+
+def _hide(d, h, draws, drop):
+    """Detections d (T, 25, 3) where h (T, 25) says hidden: missed where draws < drop,
+    else seen at half the confidence (in place)."""
+    missed = h & (draws < drop)
+    d[missed] = 0.0
+    d[h & ~missed, 2] *= 0.5
 
 
 def score_pairing(crowd, pairings):

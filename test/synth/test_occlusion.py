@@ -60,3 +60,32 @@ def test_crowd_detections_miss_what_is_hidden(body_model):
     assert seen[1.0][1] > 100
     assert seen[1.0][0] == 0                      # all of them missed
     assert seen[0.0][0] > 0.7 * seen[0.0][1]      # without occlusion, most are detected
+
+
+def test_a_person_alone_in_the_room_sees_what_the_crowd_hid(body_model):
+    """A crowd's ``solo`` detections: each person and reflection as if no one else were in
+    the room. The same noise draws, so without occlusion they are the crowd's detections
+    to the bit; with it, a body is hidden only by its own person (every other body's cover
+    comes off), and only where the crowd hid it."""
+    from mirror_pose_ros.synth.crowd import make_crowd
+    from mirror_pose_ros.synth.scene import NoiseConfig
+    for drop in (0.0, 1.0):
+        crowd = make_crowd(body_model, np.random.default_rng(13), people=4, frames=20,
+                           noise=NoiseConfig(hidden_drop=drop))
+        bodies = np.concatenate([crowd.kp3d, crowd.mirror_kp3d])
+        hide_all = occlusion.hidden(bodies, np.arange(8) < 4, crowd.scene.K)
+        freed = 0
+        for t, (dets, truth) in enumerate(zip(crowd.frames, crowd.truth)):
+            for kp, (k, view) in zip(dets, truth):
+                alone = crowd.solo[k][view][t]
+                if drop == 0.0:
+                    assert np.array_equal(alone, kp)
+                    continue
+                own = occlusion.hidden(np.stack([crowd.kp3d[k], crowd.mirror_kp3d[k]]),
+                                       [True, False], crowd.scene.K)[view, t]
+                assert not (alone[own, 2] > 0).any()          # hidden by themselves
+                assert np.array_equal(alone[~hide_all[k + 4 * view, t]],
+                                      kp[~hide_all[k + 4 * view, t]])
+                freed += ((alone[:, 2] > 0) & (kp[:, 2] == 0)).sum()
+        if drop == 1.0:
+            assert freed > 200  # (361 here: people cover others' reflections)
