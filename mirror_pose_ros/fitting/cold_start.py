@@ -126,10 +126,16 @@ class ColdStart:
             hyps.append(self._new_state(orient, t + rot @ self.rest_root - self.rest_root))
         if not hyps:
             raise ValueError('too few triangulated torso or leg keypoints')
+        # Legs alone (no torso seen in both views) give the facing weakly: also the legs'
+        # alignment turned round, the two told apart by the whole objective (both views)
+        turned = None if (valid & TORSO_MASK).sum() >= 3 else \
+            self._turned_round(rot, t, ref, full, valid & LEGS_MASK)
+        if turned is not None:
+            hyps.append(turned)
         plane = self.seq_plane.clone()[None] if self.seq_plane is not None else \
             torch.tensor([[*normal, d]], dtype=torch.float32)
-        if len(hyps) > 1 and self.config.get('hypothesis_select', 'closed-form') == \
-                'closed-form':
+        if len(hyps) > 1 and turned is None and \
+                self.config.get('hypothesis_select', 'closed-form') == 'closed-form':
             costs = [self._closed_form_cost(h, plane, data, full, valid, form) for h in hyps]
             hyps = [hyps[int(np.argmin(costs))]]  # (the first of equal costs)
         state = {k: torch.cat([h[k] for h in hyps]) for k in hyps[0]}  # (H, ...) rows
@@ -137,11 +143,42 @@ class ColdStart:
         for stage in self.config['stages']['reflect_init']:
             self._run_stage(state, data, stage, None, per_row=True, form=form)
         best = 0
-        if len(hyps) > 1:  # (one hypothesis left: nothing to compare)
+        if turned is not None:
+            best = self._turned_or_not(state, data, form)
+        elif len(hyps) > 1:  # (one hypothesis left: nothing to compare)
             with torch.no_grad():
                 cost = self._objective(state, data, {'data3d': True}, None, form=form)[0]
             best = int(torch.argmin(cost))  # the first of equal costs, as before
         return {k: v[best:best + 1].detach().clone() for k, v in state.items()}
+
+    def _turned_round(self, rot, t, ref, full, part):
+        """The root hypothesis rot, t (the rest body ``ref`` aligned on the triangulated
+        ``full[part]``) turned half round about the body's up axis through their centroid.
+        (Crowd seed 9, 3 people, person 2, frame 0: their back to the camera, the
+        reflection seen by the legs and one arm only; the legs' alignment faced 133 deg
+        off, PA-MPJPE 110 mm, and the track stayed there. Turned round: 7 deg, 28 mm.)"""
+        neck, hip = kpfmt.BODY25.index('neck'), kpfmt.BODY25.index('mid_hip')
+        up = rot @ (ref[neck] - ref[hip])
+        up /= max(np.linalg.norm(up), 1e-9)
+        centre = full[part].mean(0)
+        half = cv2.Rodrigues(up * np.pi)[0]
+        r2, t2 = half @ rot, half @ (t - centre) + centre
+        return self._new_state(cv2.Rodrigues(r2)[0].reshape(3),
+                               t2 + r2 @ self.rest_root - self.rest_root)
+
+    def _turned_or_not(self, state, data, form, margin=0.5):
+        """Of the legs' alignment (row 0) and the same turned round (row 1), after the IK
+        stage: both fitted to both views (the formulation's cold stages, each row on its
+        own), and the turned one kept only when it costs under ``margin`` x the other:
+        where the views cannot tell the two apart, the legs' own alignment stands. (On
+        the IK stage's state alone, the turned one was picked at twice the cost, and once
+        at 2% less, 129 mm off against 49: crowd seeds 5 and 18, 4 people.) Runs the
+        stages on ``state`` in place; returns the row kept."""
+        for stage in self.config['stages'][form.family]:
+            self._run_stage(state, data, stage, None, per_row=True, form=form)
+        with torch.no_grad():
+            cost = self._objective(state, data, {}, None, form=form)[0]
+        return 1 if float(cost[1]) < margin * float(cost[0]) else 0
 
     def _closed_form_cost(self, hyp, plane, data, full, valid, form):
         """The triangulated-3d cost of a root hypothesis with its limbs pointed at the

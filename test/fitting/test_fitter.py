@@ -593,3 +593,41 @@ def test_a_cost_spike_without_a_cold_start_keeps_the_warm_fit(body_model, clean_
     # frame fits (30 mm; a lost track is 100+)
     assert metrics.pa_mpjpe(res.keypoints[None], s.kp3d[3:4])[0] < 80.0
     assert metrics.pa_mpjpe(after.keypoints[None], s.kp3d[3:4])[0] < 40.0
+
+
+def _facing(kp):
+    """The torso's normal (3,) of BODY_25 keypoints (25, 3)."""
+    n = np.cross(kp[5] - kp[8], kp[2] - kp[8])
+    return n / np.linalg.norm(n)
+
+
+def test_a_cold_start_from_the_legs_alone_tries_them_turned_round(body_model, monkeypatch):
+    """Crowd seed 9 (3 people, occlusion), person 2, frame 0: their back to the camera,
+    every keypoint of the person seen but the reflection's upper body hidden by someone
+    (its legs and one arm seen). With no torso in both views, the root comes from the legs
+    alone, whose stride faced it 133 deg off (PA-MPJPE 110 mm). The legs' alignment
+    turned round is tried too, and the real view's upper body picks it: within 30 deg."""
+    from mirror_pose_ros.eval.crowd import alone
+    from mirror_pose_ros.fitting.cold_start import ColdStart
+    from mirror_pose_ros.synth.crowd import make_crowd
+    crowd = alone(make_crowd(body_model, np.random.default_rng(9), people=3, frames=60), 2)
+    views = dict(zip(crowd.truth[0], crowd.frames[0]))
+    real, mirror = views[(2, 0)], views[(2, 1)]
+    from mirror_pose_ros.fitting.fast import FLIP25
+    from mirror_pose_ros.fitting.init import TORSO
+    assert (real[TORSO, 2] > 0).all() and (mirror[FLIP25][TORSO, 2] > 0).sum() < 3
+    obs = Observation(real=real, mirror=mirror, image_size=crowd.scene.image_size,
+                      stamp=0.0, frame='0')
+    truth = crowd.kp3d[2, 0]
+
+    def cold():
+        f = MirrorFitter(body_model, Camera(crowd.scene.K), 'reflect',
+                         normal_prior=crowd.scene.plane_normal)
+        res = f.fit_frame(obs)
+        angle = np.degrees(np.arccos(np.clip(_facing(res.keypoints) @ _facing(truth), -1, 1)))
+        return angle, float(metrics.pa_mpjpe(res.keypoints[None], truth[None])[0])
+    angle, pa = cold()
+    assert angle < 30 and pa < 50
+    monkeypatch.setattr(ColdStart, '_turned_round', lambda self, *a: None)
+    angle, pa = cold()
+    assert angle > 90 and pa > 80
