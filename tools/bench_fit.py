@@ -12,6 +12,14 @@ On synthetic clips (one per seed, `--frames` long, fast motions by default) it m
     python tools/bench_fit.py                       # this tree
     python tools/bench_fit.py --against HEAD~1      # and another commit, alternating
 
+`--pixels` fits detector output instead: each clip is rendered (the body model and its
+reflection over a tiled floor), written to .mp4 and run through `mirror-pose detect`'s
+BlazePose backend once, by this tree; both trees then fit the same annotations (the true
+focal given), and are scored against the clip's true 3D keypoints on the frames they
+fitted. The warm and cold timings are then on the detected keypoints too.
+
+    python tools/bench_fit.py --pixels --against 85cf1d1 --frames 300 --seeds 0 1 2
+
 `--against REV` checks REV out in a temporary git worktree and runs this same script on it
 (PYTHONPATH set to it) before and after this tree's run, so both see the same load; the
 table gives both and the ratio. This machine is shared and noisy: compare ratios from one
@@ -47,29 +55,40 @@ def measure(args):
     torch.set_num_threads(1)
     model = load_body_model()
     out = {'fps_loop': [], 'fps_whole': [], 'mpjpe': [], 'pa': [], 'n': [], 'warm_ms': [],
-           'cold_ms': []}
+           'cold_ms': [], 'fitted': []}
     for k, seed in enumerate(args.seeds):
-        motion = MOTIONS[k % len(MOTIONS)]
-        scene = make_scene(model, np.random.default_rng(seed), frames=args.frames,
-                           motion=motion)
         with tempfile.TemporaryDirectory() as tmp:
-            annots = write_scene(scene, f'{tmp}/clip')
-            opts = FitOptions()
+            if args.clips:  # detector output (--pixels): the annotations and the truth
+                clip = os.path.join(args.clips, f'clip{seed}')
+                truth = np.load(os.path.join(clip, 'truth.npz'))
+                K, kp3d, normal = truth['K'], truth['kp3d'], truth['plane_normal']
+                annots = os.path.join(clip, 'annots')
+                opts = FitOptions(K=K)
+            else:
+                scene = make_scene(model, np.random.default_rng(seed), frames=args.frames,
+                                   motion=MOTIONS[k % len(MOTIONS)])
+                K, kp3d, normal = scene.K, scene.kp3d, scene.plane_normal
+                annots = write_scene(scene, f'{tmp}/clip')
+                opts = FitOptions()
             if args.workers > 1:
                 opts.workers = args.workers
             t0 = time.perf_counter()
             summary = fit_folder(annots, f'{tmp}/run', model, opts, progress=False)
             total = time.perf_counter() - t0
-            kp = np.stack([np.array(json.load(open(f'{tmp}/run/keypoints3d/{t:06d}.json'))[0]
-                                    ['keypoints3d'])[:, :3] for t in range(args.frames)])
+            kp = np.full((len(kp3d), 25, 3), np.nan)
+            for t in range(len(kp3d)):
+                path = f'{tmp}/run/keypoints3d/{t:06d}.json'
+                if os.path.exists(path):
+                    kp[t] = np.array(json.load(open(path))[0]['keypoints3d'])[:, :3]
+        ok = np.isfinite(kp).all((1, 2))
+        out['fitted'].append(float(ok.mean()))
         out['fps_loop'].append(summary['fps'])
-        out['fps_whole'].append(args.frames / total)
-        out['mpjpe'].append(float(metrics.mpjpe(kp, scene.kp3d).mean()))
-        out['pa'].append(float(metrics.pa_mpjpe(kp, scene.kp3d).mean()))
-        out['n'].append(float(metrics.n_mpjpe(kp, scene.kp3d).mean()))
-        obs = observations_from_scene(scene)
-        fitter = MirrorFitter(model, Camera(scene.K), 'reflect',
-                              normal_prior=scene.plane_normal)
+        out['fps_whole'].append(len(kp3d) / total)
+        out['mpjpe'].append(float(metrics.mpjpe(kp[ok], kp3d[ok]).mean()))
+        out['pa'].append(float(metrics.pa_mpjpe(kp[ok], kp3d[ok]).mean()))
+        out['n'].append(float(metrics.n_mpjpe(kp[ok], kp3d[ok]).mean()))
+        obs = observations_of(annots) if args.clips else observations_from_scene(scene)
+        fitter = MirrorFitter(model, Camera(K), 'reflect', normal_prior=normal)
         fitter.fit_frame(obs[0])  # (warm-up: caches, first calls)
         fitter.reset()
         for i, o in enumerate(obs):
@@ -89,7 +108,8 @@ def measure(args):
             except ValueError:
                 continue
             out['cold_ms'].append(1000 * (time.perf_counter() - t))
-    return {'fps_loop': float(np.mean(out['fps_loop'])),
+    return {'fitted': float(np.mean(out['fitted'])),
+            'fps_loop': float(np.mean(out['fps_loop'])),
             'fps_whole': float(np.mean(out['fps_whole'])),
             'mpjpe_mm': float(np.mean(out['mpjpe'])), 'pa_mpjpe_mm': float(np.mean(out['pa'])),
             'n_mpjpe_mm': float(np.mean(out['n'])),
@@ -99,8 +119,55 @@ def measure(args):
             'cold_p90_ms': float(np.percentile(out['cold_ms'], 90))}
 
 
-ROWS = [('fit loop, frames/s', 'fps_loop', '{:.1f}'), ('whole fit, frames/s', 'fps_whole',
-                                                        '{:.1f}'),
+def observations_of(annots):
+    """A detected clip's Observations (person 0 the real one, 1 the reflection), frames
+    without both left out."""
+    from mirror_pose_ros.io.annotations import read_folder
+    from mirror_pose_ros.types import Observation
+    frames, _ = read_folder(annots)
+    obs = []
+    for t, fr in enumerate(frames):
+        people = {p.person_id: p.keypoints for p in fr.people}
+        if 0 in people and 1 in people:
+            obs.append(Observation(real=people[0], mirror=people[1], image_size=fr.image_size,
+                                   stamp=t / 30.0, frame=fr.name))
+    return obs
+
+
+def render_and_detect(args, folder):
+    """--pixels: each seed's clip rendered, detected and paired into folder/clipSEED/annots
+    (this tree's detector), with truth.npz (K, kp3d, plane_normal) beside it. Returns the
+    seeds whose clips were paired in most frames (a reflection hidden behind its person,
+    as the scenes sometimes have, is not detected: that clip is left out, and said)."""
+    from mirror_pose_ros.body.io import load_body_model
+    from mirror_pose_ros.detect import make_detector
+    from mirror_pose_ros.detect.run import detect_clip
+    from mirror_pose_ros.synth.render import render_scene, write_video
+    from mirror_pose_ros.synth.scene import make_scene
+    model = load_body_model()
+    detector = make_detector('blazepose')
+    kept = []
+    for k, seed in enumerate(args.seeds):
+        scene = make_scene(model, np.random.default_rng(seed), frames=args.frames,
+                           motion=MOTIONS[k % len(MOTIONS)])
+        clip = os.path.join(folder, f'clip{seed}')
+        os.makedirs(clip)
+        video = os.path.join(clip, 'clip.mp4')
+        write_video(video, (img for _, img in render_scene(model, scene)), 30,
+                    scene.image_size)
+        det = detect_clip(video, clip, detector, progress=False)
+        np.savez(os.path.join(clip, 'truth.npz'), K=scene.K, kp3d=scene.kp3d,
+                 plane_normal=scene.plane_normal)
+        ok = det['frames_paired'] >= 0.5 * det['frames']
+        print(f'clip {seed}: {scene.motion}, {det["frames_paired"]}/{det["frames"]} frames '
+              f'paired{"" if ok else ": left out"}', file=sys.stderr)
+        if ok:
+            kept.append(seed)
+    return kept
+
+
+ROWS = [('frames fitted', 'fitted', '{:.3f}'), ('fit loop, frames/s', 'fps_loop', '{:.1f}'),
+        ('whole fit, frames/s', 'fps_whole', '{:.1f}'),
         ('warm frame p50, ms', 'warm_p50_ms', '{:.2f}'), ('warm frame p99, ms', 'warm_p99_ms',
                                                            '{:.2f}'),
         ('cold start p50, ms', 'cold_p50_ms', '{:.1f}'), ('cold start p90, ms', 'cold_p90_ms',
@@ -113,7 +180,7 @@ def _run_tree(tree, args, json_path):
     """This script's --measure-only on the tree ``tree`` (its package first on the path)."""
     cmd = [sys.executable, os.path.abspath(__file__), '--measure-only', '--json', json_path,
            '--frames', str(args.frames), '--workers', str(args.workers), '--seeds',
-           *map(str, args.seeds)]
+           *map(str, args.seeds)] + (['--clips', args.clips] if args.clips else [])
     env = dict(os.environ, PYTHONPATH=tree)
     subprocess.run(cmd, check=True, cwd=tree, env=env)
     with open(json_path) as fh:
@@ -129,8 +196,24 @@ def main(argv=None):
     parser.add_argument('--against', metavar='REV', default=None,
                         help='also run commit REV (a git worktree), before and after this tree')
     parser.add_argument('--json', default=None, help='write the figures here')
+    parser.add_argument('--pixels', action='store_true', help='fit detector output: the '
+                        'clips rendered and run through the BlazePose backend first')
     parser.add_argument('--measure-only', action='store_true', help=argparse.SUPPRESS)
+    parser.add_argument('--clips', help=argparse.SUPPRESS)  # (--pixels' detected clips)
     args = parser.parse_args(argv)
+    if args.pixels and not args.clips:
+        with tempfile.TemporaryDirectory() as clips:
+            args.seeds = render_and_detect(args, clips)
+            if not args.seeds:
+                print('no clip was paired: nothing to fit', file=sys.stderr)
+                return 1
+            args.clips = clips
+            return main_with(args)
+    return main_with(args)
+
+
+def main_with(args):
+    """main() once the clips are there."""
     if args.measure_only or args.against is None:
         figures = measure(args)
         if args.json:
