@@ -126,15 +126,13 @@ class ColdStart:
             hyps.append(self._new_state(orient, t + rot @ self.rest_root - self.rest_root))
         if not hyps:
             raise ValueError('too few triangulated torso or leg keypoints')
-        # Legs alone (no torso seen in both views) give the facing weakly: also the legs'
-        # alignment turned round, the two told apart by the whole objective (both views)
-        turned = None if (valid & TORSO_MASK).sum() >= 3 else \
-            self._turned_round(rot, t, ref, full, valid & LEGS_MASK)
-        if turned is not None:
-            hyps.append(turned)
+        # Where the triangulated points leave the root's facing open, alternatives too, told
+        # apart from the data's own alignment by the whole objective (both views)
+        others = self._weak_root_alternatives(rot, t, ref, full, valid)
+        hyps += others
         plane = self.seq_plane.clone()[None] if self.seq_plane is not None else \
             torch.tensor([[*normal, d]], dtype=torch.float32)
-        if len(hyps) > 1 and turned is None and \
+        if len(hyps) > 1 and not others and \
                 self.config.get('hypothesis_select', 'closed-form') == 'closed-form':
             costs = [self._closed_form_cost(h, plane, data, full, valid, form) for h in hyps]
             hyps = [hyps[int(np.argmin(costs))]]  # (the first of equal costs)
@@ -143,13 +141,38 @@ class ColdStart:
         for stage in self.config['stages']['reflect_init']:
             self._run_stage(state, data, stage, None, per_row=True, form=form)
         best = 0
-        if turned is not None:
-            best = self._turned_or_not(state, data, form)
+        if others:
+            best = self._kept_or_alternative(state, data, form)
         elif len(hyps) > 1:  # (one hypothesis left: nothing to compare)
             with torch.no_grad():
                 cost = self._objective(state, data, {'data3d': True}, None, form=form)[0]
             best = int(torch.argmin(cost))  # the first of equal costs, as before
         return {k: v[best:best + 1].detach().clone() for k, v in state.items()}
+
+    def _weak_root_alternatives(self, rot, t, ref, full, valid):
+        """Other root hypotheses where the triangulated keypoints ``full[valid]`` fix the
+        root's facing weakly (rot, t: the last alignment made, the rest body ``ref`` on
+        them):
+        * no torso seen in both views: the legs' alignment turned half round
+          (:meth:`_turned_round`);
+        * no hip and no legs (a reflection seen by its head and shoulders): the neck and
+          shoulders are a line, the rotation about it free; the four upright facings,
+          their visible keypoints' centroid on the triangulated one. (Crowd seed 8, 4
+          people, person 0, frames 21-26: the torso's alignment ended with the real view
+          off by 80-140 px and PA-MPJPE 300-370 mm; from the facings, 3-6 px and 40-90.)
+        Returns a list of states (B = 1), empty where the data's alignment stands alone."""
+        if (valid & TORSO_MASK).sum() < 3:
+            return [self._turned_round(rot, t, ref, full, valid & LEGS_MASK)]
+        hips = [kpfmt.BODY25.index(n) for n in ('mid_hip', 'right_hip', 'left_hip')]
+        if valid[hips].any() or (valid & LEGS_MASK).sum() >= 3:
+            return []
+        c_full, c_ref = full[valid].mean(0), ref[valid].mean(0)
+        out = []
+        for r_up in finit.upright_root_hypotheses():
+            t_up = c_full - r_up @ c_ref
+            out.append(self._new_state(cv2.Rodrigues(r_up)[0].reshape(3),
+                                       t_up + r_up @ self.rest_root - self.rest_root))
+        return out
 
     def _turned_round(self, rot, t, ref, full, part):
         """The root hypothesis rot, t (the rest body ``ref`` aligned on the triangulated
@@ -166,19 +189,20 @@ class ColdStart:
         return self._new_state(cv2.Rodrigues(r2)[0].reshape(3),
                                t2 + r2 @ self.rest_root - self.rest_root)
 
-    def _turned_or_not(self, state, data, form, margin=0.5):
-        """Of the legs' alignment (row 0) and the same turned round (row 1), after the IK
-        stage: both fitted to both views (the formulation's cold stages, each row on its
-        own), and the turned one kept only when it costs under ``margin`` x the other:
-        where the views cannot tell the two apart, the legs' own alignment stands. (On
-        the IK stage's state alone, the turned one was picked at twice the cost, and once
-        at 2% less, 129 mm off against 49: crowd seeds 5 and 18, 4 people.) Runs the
-        stages on ``state`` in place; returns the row kept."""
+    def _kept_or_alternative(self, state, data, form, margin=0.5):
+        """Of the data's alignment (row 0) and the alternatives (rows 1...), after the IK
+        stage: all fitted to both views (the formulation's cold stages, each row on its
+        own), and the best alternative kept only when it costs under ``margin`` x row 0:
+        where the views cannot tell them apart, the data's own alignment stands. (Picked
+        on the IK stage's state alone, the legs turned round won at twice the cost, and
+        once at 2% less, 129 mm off against 49: crowd seeds 5 and 18, 4 people.) Runs
+        the stages on ``state`` in place; returns the row kept."""
         for stage in self.config['stages'][form.family]:
             self._run_stage(state, data, stage, None, per_row=True, form=form)
         with torch.no_grad():
             cost = self._objective(state, data, {}, None, form=form)[0]
-        return 1 if float(cost[1]) < margin * float(cost[0]) else 0
+        alt = 1 + int(torch.argmin(cost[1:]))
+        return alt if float(cost[alt]) < margin * float(cost[0]) else 0
 
     def _closed_form_cost(self, hyp, plane, data, full, valid, form):
         """The triangulated-3d cost of a root hypothesis with its limbs pointed at the

@@ -628,6 +628,36 @@ def test_a_cold_start_from_the_legs_alone_tries_them_turned_round(body_model, mo
         return angle, float(metrics.pa_mpjpe(res.keypoints[None], truth[None])[0])
     angle, pa = cold()
     assert angle < 30 and pa < 50
-    monkeypatch.setattr(ColdStart, '_turned_round', lambda self, *a: None)
+    monkeypatch.setattr(ColdStart, '_weak_root_alternatives', lambda self, *a: [])
     angle, pa = cold()
     assert angle > 90 and pa > 80
+
+
+def test_a_reflection_seen_by_its_head_and_shoulders_tries_the_upright_facings(
+        body_model, monkeypatch):
+    """Crowd seed 8 (4 people, occlusion), person 0, frame 21: the reflection is seen by its
+    head, neck and shoulders and one knee, so the torso's alignment rests on the neck and
+    shoulders, a line: the rotation about it is free. In the crowd it ended with the real
+    view's median reprojection error over 80 px (PA-MPJPE ~320 mm); on its own, at 3 px
+    and 106 mm or at 87 px and 340 mm, by the last digits of the arithmetic. The four
+    upright facings are tried too: one of them explains both views at under half the
+    cost, and is kept (3 px, 92 mm, the same in every run)."""
+    from mirror_pose_ros.eval.crowd import alone
+    from mirror_pose_ros.fitting.cold_start import ColdStart
+    from mirror_pose_ros.synth.crowd import make_crowd
+    crowd = alone(make_crowd(body_model, np.random.default_rng(8), people=4, frames=60), 0)
+    views = dict(zip(crowd.truth[21], crowd.frames[21]))
+    obs = Observation(real=views[(0, 0)], mirror=views[(0, 1)],
+                      image_size=crowd.scene.image_size, stamp=0.0, frame='21')
+    kept, choose = [], ColdStart._kept_or_alternative
+
+    def spy(self, state, data, form, margin=0.5):
+        kept.append(choose(self, state, data, form, margin))
+        return kept[-1]
+    monkeypatch.setattr(ColdStart, '_kept_or_alternative', spy)
+    f = MirrorFitter(body_model, Camera(crowd.scene.K), 'reflect',
+                     normal_prior=crowd.scene.plane_normal)
+    res = f.fit_frame(obs)
+    assert len(kept) == 1 and kept[0] >= 1          # an upright facing, not the line's
+    assert res.reproj_px_real < 10
+    assert metrics.pa_mpjpe(res.keypoints[None], crowd.kp3d[0, 21][None])[0] < 120
