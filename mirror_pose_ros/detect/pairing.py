@@ -32,7 +32,8 @@ from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from mirror_pose_ros.geometry.roles import FLIP25, IDENTITY, assign_roles, pair_score
+from mirror_pose_ros.geometry.roles import FLIP25, IDENTITY, assign_roles, pair_score, \
+    pair_scores_at
 from mirror_pose_ros.geometry.vanishing import epipolar_distance, refine
 
 
@@ -139,8 +140,8 @@ def frame_v0_support(people, candidates=6, max_score=25.0, out_candidates=None):
         out_candidates.extend(free[:candidates])
     best, best_support, best_pairs = free[0][3], -1.0, []
     for _, _, _, v in free[:candidates]:
-        scored = sorted((pair_score(people[i], people[j], FLIP25, v)[0], i, j)
-                        for i in range(n) for j in range(i + 1, n))
+        at_v = pair_scores_at(people, FLIP25, v)
+        scored = sorted((at_v[i, j], i, j) for i in range(n) for j in range(i + 1, n))
         used, pairs, support = set(), [], 0.0
         for score, i, j in scored:
             if score > max_score:

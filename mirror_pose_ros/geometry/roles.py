@@ -17,8 +17,8 @@ from typing import Optional
 import numpy as np
 
 from mirror_pose_ros.body import keypoints as kpfmt
-from mirror_pose_ros.geometry.vanishing import correspondence_lines, epipolar_distance, \
-    vanishing_point
+from mirror_pose_ros.geometry.vanishing import correspondence_lines, cross_rows, \
+    epipolar_distance, vanishing_point
 
 FLIP25 = np.array(kpfmt.FLIP['body25'])
 IDENTITY = np.arange(25)
@@ -98,6 +98,36 @@ def pair_score(a, b, labelling, v0=None, min_points=4, mask=None, robust=False):
     dist = epipolar_distance(a[ok, :2], bb[ok, :2], v0)
     scale = 1000.0 / max(_person_height(a), _person_height(b))
     return float(np.median(dist) * scale), v0
+
+
+def pair_scores_at(people, labelling, v0, min_points=4):
+    """:func:`pair_score` of every two people at one v0, in one go: (n, n), entry (i, j)
+    for i < j the score of people[i] against people[j] (inf below the diagonal and where
+    fewer than ``min_points`` correspondences are seen). people: list of (25, 3)."""
+    n = len(people)
+    out = np.full((n, n), np.inf)
+    if n < 2:
+        return out
+    kp = np.stack([np.asarray(p, dtype=np.float64) for p in people])       # (n, 25, 3)
+    flipped = kp[:, labelling]
+    real = np.concatenate([kp[..., :2], np.ones(kp.shape[:2] + (1,))], -1)
+    lines = cross_rows(real, v0)                                            # (n, 25, 3)
+    norm = np.maximum(np.linalg.norm(lines[..., :2], axis=-1), 1e-12)       # (n, 25)
+    other = np.concatenate([flipped[..., :2], np.ones(kp.shape[:2] + (1,))], -1)
+    dist = np.abs(np.einsum('ikc,jkc->ijk', lines, other)) / norm[:, None]  # (n, n, 25)
+    ok = (kp[:, None, :, 2] > 0) & (flipped[None, :, :, 2] > 0)
+    iu, ju = np.triu_indices(n, 1)
+    d, m = dist[iu, ju], ok[iu, ju]                                         # (pairs, 25)
+    count = m.sum(1)
+    srt = np.sort(np.where(m, d, np.inf), axis=1)  # (the seen ones first)
+    rows = np.arange(len(iu))
+    lo, hi = np.maximum(count - 1, 0) // 2, count // 2
+    med = 0.5 * (srt[rows, lo] + srt[rows, np.minimum(hi, srt.shape[1] - 1)])
+    height = np.array([_person_height(p) for p in kp])
+    scale = 1000.0 / np.maximum(height[iu], height[ju])
+    vals = np.where(count >= min_points, med * scale, np.inf)
+    out[iu, ju] = vals
+    return out
 
 
 def which_is_reflection(a, b, labelling, v0=None, far=20000.0):

@@ -31,13 +31,23 @@ def _h(p):
     return np.concatenate([p, np.ones(p.shape[:-1] + (1,))], axis=-1)
 
 
+def cross_rows(a, b):
+    """Cross products along the last axis, (..., 3) x (..., 3) -> (..., 3), broadcast
+    (np.cross spends ~50 us a call on its axis handling; pairing calls it hundreds of
+    times a frame)."""
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    return np.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
+                     a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+                     a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], axis=-1)
+
+
 def segment_errors(a, b, v):
     """Endpoint distance (px) of each segment to the line through v and its midpoint.
 
     a, b: (N, 2) endpoints; v: (3,) homogeneous. -> (N,)
     """
     mid = 0.5 * (a + b)
-    line = np.cross(_h(mid), np.broadcast_to(v, (len(a), 3)))  # (N, 3)
+    line = cross_rows(_h(mid), v)  # (N, 3)
     norm = np.linalg.norm(line[:, :2], axis=1)
     dist = np.abs((_h(a) * line).sum(1)) / np.maximum(norm, 1e-12)
     return np.where(norm > 1e-12, dist, np.inf)
@@ -73,7 +83,7 @@ def homogeneous(xy):
 
 def correspondence_lines(real_xy, mirror_xy):
     """Image lines through each real keypoint and its reflection. (N, 2) x2 -> (N, 3) unit."""
-    lines = np.cross(homogeneous(real_xy), homogeneous(mirror_xy))
+    lines = cross_rows(homogeneous(real_xy), homogeneous(mirror_xy))
     return lines / np.linalg.norm(lines[:, :2], axis=1, keepdims=True).clip(1e-12)
 
 
@@ -102,7 +112,7 @@ def epipolar_distance(real_xy, mirror_xy, v0):
     normal (the mirror's epipolar geometry); a mislabelled pair (a detector's left/right
     swap, an outlier) usually does not. real_xy, mirror_xy: (N, 2); v0: (3,) -> (N,).
     """
-    lines = np.cross(homogeneous(real_xy), np.broadcast_to(v0, (len(real_xy), 3)))
+    lines = cross_rows(homogeneous(real_xy), v0)
     norm = np.linalg.norm(lines[:, :2], axis=1)
     return np.abs((homogeneous(mirror_xy) * lines).sum(1)) / np.maximum(norm, 1e-12)
 
@@ -160,7 +170,7 @@ def estimate_vanishing_point(a, b, weights=None, threshold_px=6.0, iterations=50
                          f'{int(usable.sum())}')
     idx = np.nonzero(usable)[0]
     au, bu, wu = a[idx], b[idx], w[idx]
-    lines = np.cross(_h(au), _h(bu))
+    lines = cross_rows(_h(au), _h(bu))
     rng = np.random.default_rng(seed)
     n = len(idx)
     pairs = [(i, j) for i in range(n) for j in range(i + 1, n)] if n * (n - 1) / 2 <= \
@@ -168,7 +178,7 @@ def estimate_vanishing_point(a, b, weights=None, threshold_px=6.0, iterations=50
     if not pairs:
         raise ValueError('all segments lie on one line: no vanishing point')
     pi, pj = np.array(pairs).T
-    hyp = np.cross(lines[pi], lines[pj])                                  # (H, 3)
+    hyp = cross_rows(lines[pi], lines[pj])                                # (H, 3)
     nv = np.linalg.norm(hyp, axis=1)
     ok = nv >= 1e-12
     if not ok.any():

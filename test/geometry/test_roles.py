@@ -2,8 +2,8 @@ import numpy as np
 import pytest
 
 from mirror_pose_ros.body import keypoints as kpfmt
-from mirror_pose_ros.geometry.roles import assign_roles, assign_roles_sequence, \
-    mirror_in_detector_labels
+from mirror_pose_ros.geometry.roles import FLIP25, assign_roles, assign_roles_sequence, \
+    mirror_in_detector_labels, pair_score, pair_scores_at
 from mirror_pose_ros.geometry.vanishing import estimate_vanishing_point, mirror_correspondences
 from mirror_pose_ros.synth.scene import make_scenes
 
@@ -110,3 +110,22 @@ def test_relabelled_reflection_is_detected(scenes):
     assert len(roles) == 1 and roles[0].mirror_relabelled
     fixed = mirror_in_detector_labels(roles[0], [s.kp2d[7], relabelled])
     assert np.allclose(fixed, s.mirror_kp2d[7])
+
+
+def test_every_pairs_score_at_once_is_each_pairs_score(scenes):
+    """pair_scores_at (all pairs of a frame at one v0, vectorized) gives pair_score's
+    number for each pair, inf for too few correspondences; the true pair scores lowest."""
+    s, other = scenes[2], scenes[3]
+    a, b, w = mirror_correspondences(s.kp2d, s.mirror_kp2d, kpfmt.FLIP['body25'])
+    v0 = estimate_vanishing_point(a, b, w).v
+    hidden = s.kp2d[4].copy()
+    hidden[4:, 2] = 0  # 4 joints left: too few against a reflection seen by some of them
+    people = [other.kp2d[4], s.mirror_kp2d[4], s.kp2d[4], hidden]
+    at = pair_scores_at(people, FLIP25, v0)
+    for i in range(4):
+        for j in range(4):
+            want = pair_score(people[i], people[j], FLIP25, v0)[0] if i < j else np.inf
+            assert (np.isinf(want) and np.isinf(at[i, j])) or \
+                abs(at[i, j] - want) < 1e-9 * max(want, 1.0), (i, j, at[i, j], want)
+    assert np.isinf(at[1, 3])  # (the 4 joints left are not all seen in the reflection)
+    assert at[1, 2] < 0.1 * min(at[0, 1], at[0, 2])
