@@ -74,7 +74,7 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
         # stream defers it while frames are late, and skips it where a cold start does not
         # fit its frame budget); a deferred check runs on the next frame allowed
         self.restart_gate = None
-        self.cold_ms = 50.0  # how long this fitter's cold starts take (running mean)
+        self.cold_ms = 50.0  # how long its cold starts and checks take (running mean)
         self.w = self.config['weights']
         fast.limit_blas_threads(int(self.config.get('blas_threads', 1)))
         self.K = torch.as_tensor(camera.K, dtype=torch.float32)
@@ -229,9 +229,13 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
             if not reinit and self.form.has_plane and self._check_due() and \
                     (self.restart_gate is None or self.restart_gate(self)):
                 self._checks_done += 1
+                t_check = time.perf_counter()
                 state, cost, reinit, extra, obs, data = self._maybe_restart(raw, obs, data,
                                                                             state, cost)
                 iterations += extra
+                # (a check is a cold start and its comparison: it takes longer)
+                self.cold_ms = 0.5 * self.cold_ms + 0.5 * 1000.0 * (time.perf_counter() -
+                                                                    t_check)
         if previous is None:
             self._cold_pending = False  # (this frame started cold)
             self.cold_ms = 0.5 * self.cold_ms + 0.5 * 1000.0 * (time.perf_counter() - t0)

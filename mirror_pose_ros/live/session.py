@@ -12,6 +12,7 @@ Times are seconds: ``stamp`` (the image's), ``received`` and ``now`` (the node's
 header's stamp, say); it comes back on the events that answer it.
 """
 
+import time
 from dataclasses import dataclass, field
 from typing import Any, List, Optional
 
@@ -105,6 +106,8 @@ class LiveSession:
         self.schedule = CalibrationSchedule(p.calibration_delay_s)
         self.fitter = self.camera = self.size = self.normal = None
         self._checks_left = 0  # early-track checks this frame may still run (_restart_gate)
+        self._frame_clock = None  # (stamp, now, clock()) of the frame being fitted
+        self.clock = time.perf_counter  # (the seconds a frame's fit has taken so far)
         self.frames = self.dropped = 0
         self.waiting = []         # (people, stamp, received, tag, frame) before a camera
         self.flush_at = None      # when the held ones are fitted without a plane
@@ -260,6 +263,7 @@ class LiveSession:
         # the cold start and the frames held for the camera make the first ones late, and
         # the queue is caught up on a warm start's few milliseconds a frame)
         self._checks_left = int(self.timing.on_time(stamp, now))
+        self._frame_clock = (stamp, now, self.clock())
         fitter = self.fitter if primary == self.primary else None
         res = None
         if fitter is None:  # the primary track is briefly gone: the others only
@@ -360,13 +364,21 @@ class LiveSession:
         second of a crowd held 6 checks and 3 cold starts), and only where the stream's
         frame budget holds a cold start: the frames behind it must stay within
         stale_frames of their time, (1 + stale_frames) x the frame interval with a 20%
-        margin. At 30 fps that is 67 ms; at 60 fps 33 ms, less than a cold start here
-        (40-50 ms), which made 2-16 frames stale a run: no checks there."""
+        margin, counted from how late the frame is by now (its own lag and the bodies
+        fitted before this one). At 30 fps that is 67 ms on time; at 60 fps 33 ms, less
+        than a cold start here (40-50 ms), which made 2-16 frames stale a run: no checks
+        there. (A crowd's check of 60 ms on a frame already half an interval late made
+        the next frame stale.)"""
         t = self.timing
-        if self._checks_left <= 0 or (t.period is not None and t.skip_stale and
-                                      fitter.cold_ms > 0.8 * (1.0 + t.stale_frames) *
-                                      1000.0 * t.period):
+        if self._checks_left <= 0:
             return False
+        if t.period is not None and t.period > 0 and t.skip_stale:
+            late = 0.0
+            if self._frame_clock is not None:
+                stamp, now, began = self._frame_clock
+                late = max(t.late_frames(stamp, now + self.clock() - began) or 0.0, 0.0)
+            if late + fitter.cold_ms / (1000.0 * t.period) > 0.8 * (1.0 + t.stale_frames):
+                return False
         self._checks_left -= 1
         return True
 

@@ -196,3 +196,30 @@ def test_early_track_checks_run_on_time_and_where_a_cold_start_fits(body_model, 
     assert len(ran) == checks, ran
     if late_until:
         assert ran[0] == late_until  # (the seq_count when it ran: the frame's index)
+
+
+@pytest.mark.parametrize('late, checks', [
+    (0.0, 2),    # on time: 0 + 60 ms / 33.3 ms = 1.8 intervals, within 0.8 x 2.5 = 2.0
+    (0.4, 0)])   # 0.4 intervals late (still "on time"): 2.2, the next frame would be stale
+def test_an_early_track_check_counts_how_late_its_frame_already_is(body_model, scene, late,
+                                                                    checks):
+    """A cold start of 60 ms fits 30 fps's budget (67 ms) from a frame that is on time, not
+    from one already 0.4 frame intervals late (the 3-person demo lost a frame so)."""
+    s = LiveSession(body_model, SessionParams(shape='per_frame'))
+    s.on_camera(Camera(scene.K), scene.image_size, 0.0, 0.0)
+    s.on_plane(scene.plane_normal, 0.0, 0.0)
+    s.clock = lambda: 0.0  # (the fit's own time left out: only the stamps' lateness)
+    ran = []
+    check = s.fitter._maybe_restart
+
+    def counted(*args):
+        ran.append(s.fitter.seq_count)
+        return check(*args)
+    s.fitter._maybe_restart = counted
+    obs = observations_from_scene(scene)
+    for i in range(12):
+        o = obs[i]
+        t = 100.0 + i * P
+        s.on_observation([o.real, o.mirror], t, t + 0.005, t + 0.005 + late * P, tag=i)
+        s.fitter.cold_ms = 60.0  # (what a crowd's check took, not measured in the test)
+    assert len(ran) == checks, ran
