@@ -59,16 +59,7 @@ def _segment_errors_many(a, b, vs):
     The endpoint-line distance is linear in v over a v-linear norm: |C v| / |(M1 v, M2 v)|
     with per-segment rows C, M1, M2, so all hypotheses cost one matrix product each.
     """
-    mid = 0.5 * (a + b)
-    c = np.stack([a[:, 1] - mid[:, 1], mid[:, 0] - a[:, 0],
-                  a[:, 0] * mid[:, 1] - a[:, 1] * mid[:, 0]], axis=1)   # (N, 3)
-    zeros, ones = np.zeros(len(a)), np.ones(len(a))
-    m1 = np.stack([zeros, -ones, mid[:, 1]], axis=1)
-    m2 = np.stack([ones, zeros, -mid[:, 0]], axis=1)
-    num = np.abs(vs @ c.T)
-    norm = np.hypot(vs @ m1.T, vs @ m2.T)
-    with np.errstate(divide='ignore', invalid='ignore'):
-        return np.where(norm > 1e-12, num / np.maximum(norm, 1e-12), np.inf)
+    return _errors_at(_segment_rows(a, b), vs)
 
 
 def _weighted_vp(a, b, w):
@@ -117,30 +108,54 @@ def epipolar_distance(real_xy, mirror_xy, v0):
     return np.abs((homogeneous(mirror_xy) * lines).sum(1)) / np.maximum(norm, 1e-12)
 
 
+def _segment_rows(a, b):
+    """The rows (c, m1, m2), each (N, 3), of :func:`_segment_errors_many`'s formula."""
+    mid = 0.5 * (a + b)
+    c = np.stack([a[:, 1] - mid[:, 1], mid[:, 0] - a[:, 0],
+                  a[:, 0] * mid[:, 1] - a[:, 1] * mid[:, 0]], axis=1)
+    zeros, ones = np.zeros(len(a)), np.ones(len(a))
+    return c, np.stack([zeros, -ones, mid[:, 1]], axis=1), \
+        np.stack([ones, zeros, -mid[:, 0]], axis=1)
+
+
+def _errors_at(rows, vs):
+    """(H, N) endpoint distances of the segments whose :func:`_segment_rows` are ``rows``
+    from the vanishing points vs (H, 3)."""
+    c, m1, m2 = rows
+    num, norm = np.abs(vs @ c.T), np.hypot(vs @ m1.T, vs @ m2.T)
+    with np.errstate(divide='ignore', invalid='ignore'):
+        return np.where(norm > 1e-12, num / np.maximum(norm, 1e-12), np.inf)
+
+
 def refine(a, b, w, v, iters=10):
-    """Gauss-Newton refinement of the geometric error over v on the unit sphere."""
-    def cost(vv):
-        e = segment_errors(a, b, vv)
-        return float((w * e * e).sum())
-    best = cost(v)
+    """Gauss-Newton refinement of the geometric error over v on the unit sphere (the
+    errors of v and of its two tangent steps in one matrix product a step)."""
+    rows, sw = _segment_rows(a, b), np.sqrt(w)
+    best = float((w * _errors_at(rows, v[None])[0] ** 2).sum())
+    h = 1e-7
     for _ in range(iters):
         # Tangent-plane parametrisation; numeric Jacobian of the 2-d update.
-        u1 = np.cross(v, [1.0, 0, 0] if abs(v[0]) < 0.9 else [0, 1.0, 0])
+        u1 = _cross(v, np.array([1.0, 0, 0] if abs(v[0]) < 0.9 else [0, 1.0, 0]))
         u1 /= np.linalg.norm(u1)
-        u2 = np.cross(v, u1)
-        r0 = np.sqrt(w) * segment_errors(a, b, v)
-        h = 1e-7
-        jac = np.stack([(np.sqrt(w) * segment_errors(a, b, (v + h * u) / np.linalg.norm(
-            v + h * u)) - r0) / h for u in (u1, u2)], axis=1)
+        u2 = _cross(v, u1)
+        probe = np.stack([v, v + h * u1, v + h * u2])
+        probe[1:] /= np.linalg.norm(probe[1:], axis=1, keepdims=True)
+        r = sw[None] * _errors_at(rows, probe)                          # (3, N)
+        r0, jac = r[0], ((r[1:] - r[0]) / h).T                          # (N,), (N, 2)
         step, *_ = np.linalg.lstsq(jac.T @ jac + 1e-9 * np.eye(2), -jac.T @ r0, rcond=None)
         cand = v + step[0] * u1 + step[1] * u2
         cand /= np.linalg.norm(cand)
-        c = cost(cand)
+        c = float((w * _errors_at(rows, cand[None])[0] ** 2).sum())
         if c < best - 1e-12 * max(best, 1.0):
             v, best = cand, c
         else:
             break
     return v
+
+
+def _cross(a, b):
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
+                     a[0] * b[1] - a[1] * b[0]])
 
 
 def estimate_vanishing_point(a, b, weights=None, threshold_px=6.0, iterations=500, seed=0,
