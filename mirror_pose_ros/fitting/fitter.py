@@ -74,7 +74,7 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
         # stream defers it while frames are late, and skips it where a cold start does not
         # fit its frame budget); a deferred check runs on the next frame allowed
         self.restart_gate = None
-        self.cold_ms = 50.0  # how long its cold starts and checks take (running mean)
+        self.cold_ms = 50.0  # how long its cold starts and checks take (_note_cold_ms)
         self.w = self.config['weights']
         fast.limit_blas_threads(int(self.config.get('blas_threads', 1)))
         self.K = torch.as_tensor(camera.K, dtype=torch.float32)
@@ -234,11 +234,10 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
                                                                             state, cost)
                 iterations += extra
                 # (a check is a cold start and its comparison: it takes longer)
-                self.cold_ms = 0.5 * self.cold_ms + 0.5 * 1000.0 * (time.perf_counter() -
-                                                                    t_check)
+                self._note_cold_ms(1000.0 * (time.perf_counter() - t_check))
         if previous is None:
             self._cold_pending = False  # (this frame started cold)
-            self.cold_ms = 0.5 * self.cold_ms + 0.5 * 1000.0 * (time.perf_counter() - t0)
+            self._note_cold_ms(1000.0 * (time.perf_counter() - t0))
         self._recent_costs.append(cost)
         self._update_sequence(state)
         window = False
@@ -261,6 +260,14 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
             n = self.seq_plane[:3].double()
             result.extras['stream_plane'] = ((n / n.norm()).numpy(), float(self.seq_plane[3]))
         return result
+
+    def _note_cold_ms(self, ms):
+        """Fold a cold start's (or check's) duration into ``cold_ms``: up to a longer one at
+        once, halfway down to a shorter one. A live stream's gate budgets a check by it,
+        and a mean underestimated the long ones: a crowd's checks took 45-120 ms (those
+        with alternative facings the longest), and one of 90 ms let through on a 45 ms mean
+        made the next two frames stale."""
+        self.cold_ms = max(float(ms), 0.5 * (self.cold_ms + float(ms)))
 
     def warm_up(self, warm_frames: int = 3) -> float:
         """Fit a synthetic observation (the rest body 3 m away before a mirror 1.5 m

@@ -50,6 +50,7 @@ class SessionParams:
     skip_stale: bool = True
     stale_frames: float = 1.5
     catch_up_s: float = 1.0           # stale frames are fitted this long from the start
+    catch_up_max_s: float = 3.0       # and after it until a frame is on time, this long
     max_ahead_s: float = 5.0
     rewind_after: int = 5
     shape: str = 'worker'             # one of SHAPE_POLICIES
@@ -114,6 +115,7 @@ class LiveSession:
         self.worker, self.shape = worker, None
         self.primary = self.primary_seen = None  # the track the stream's fitter follows
         self.stream_start = None  # stamp of the stream's first observation (or last reset)
+        self.caught_up = False    # a frame on time since catch_up_s (the start's backlog gone)
         self.scene = None         # the other tracks' fitters (several people)
         self.startup = []         # events of the constructor (for the caller's log)
         # First calls (imports, caches, BLAS buffers) paid now, before any stream: one fit of
@@ -247,6 +249,7 @@ class LiveSession:
             return [self._warn(tag, verdict.reason)]
         if verdict.reset or self.stream_start is None:
             self.stream_start = stamp  # (the catch-up grace counts from here)
+            self.caught_up = False
         if verdict.reset:
             self.fitter.reset()  # track lost, or a new timeline: cold start
             if self.shape is not None:
@@ -257,11 +260,19 @@ class LiveSession:
             events += self._apply(kind, value, now)
         if self.shape is not None:
             events += self._shape_event(tag, self.shape.observe(self.fitter, obs))
-        if verdict.stale and stamp - self.stream_start >= self.p.catch_up_s:
+        since = stamp - self.stream_start
+        if since >= self.p.catch_up_s and not self.caught_up and \
+                self.timing.on_time(stamp, now):
+            self.caught_up = True
+        if verdict.stale and since >= self.p.catch_up_s and (
+                self.caught_up or since >= max(self.p.catch_up_max_s, self.p.catch_up_s)):
             return events + [self._warn(tag, verdict.reason, throttle=True)]
         # (within catch_up_s of the stream's start a late frame is fitted, not skipped:
         # the cold start and the frames held for the camera make the first ones late, and
-        # the queue is caught up on a warm start's few milliseconds a frame)
+        # the queue is caught up on a warm start's few milliseconds a frame. Where that
+        # backlog outlasts catch_up_s, late frames are fitted until one is on time, for
+        # catch_up_max_s at most: a 3-person demo's first cold starts once took 400 ms and
+        # the frames at 1.0-1.1 s, still behind them, were skipped 4 in a row.)
         self._checks_left = int(self.timing.on_time(stamp, now))
         self._frame_clock = (stamp, now, self.clock())
         fitter = self.fitter if primary == self.primary else None

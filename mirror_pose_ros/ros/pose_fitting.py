@@ -49,6 +49,9 @@ PARAMS = {
     'catch_up_s': (1.0, 'for this long from the stream\'s start (or a reset) stale '
                    'observations are fitted, not skipped: the first frames are late after '
                    'the cold start, and a warm start catches up', common.non_negative),
+    'catch_up_max_s': (3.0, 'after catch_up_s stale observations are still fitted until '
+                       'one is on time (the start\'s backlog gone), this long from the start '
+                       'at most', common.non_negative),
     'stale_frames': (1.5, 'how late (frame intervals) an observation is stale',
                      common.positive),
     'max_ahead_s': (5.0, 'observations stamped more than this ahead of the node\'s clock '
@@ -69,8 +72,8 @@ class PoseFitting(Node):
         self.p = common.declare(self, PARAMS, live=LIVE, on_change=self._on_change)
         torch.set_num_threads(1)
         keys = ('method', 'height', 'reset_gap_s', 'calibration_delay_s', 'skip_stale',
-                'catch_up_s', 'stale_frames', 'max_ahead_s', 'rewind_after', 'shape',
-                'shape_frames', 'shape_delay_s')
+                'catch_up_s', 'catch_up_max_s', 'stale_frames', 'max_ahead_s', 'rewind_after',
+                'shape', 'shape_frames', 'shape_delay_s')
         params = SessionParams(**{k: self.p[k] for k in keys})
         worker = error = None
         if params.shape == 'worker' and params.method == 'reflect':

@@ -166,6 +166,34 @@ def test_late_frames_are_fitted_in_the_first_second_and_skipped_after(body_model
     assert all(verdicts[i] == ['fitted'] for i in range(45) if i not in (12, 40))
 
 
+def test_a_backlog_that_outlasts_the_first_second_is_fitted_until_it_is_gone(body_model,
+                                                                           scene):
+    """The start's backlog drains by 10 ms a frame from 0.45 s: frames are stale (over 1.5
+    intervals, 50 ms, late) until frame 40 (1.33 s), past catch_up_s, and fitted, not
+    skipped; frame 44 is on time, the grace is over, and a frame 0.2 s late (frame 55) is
+    skipped. With catch_up_max_s at catch_up_s (the grace on the clock alone) frames 30-39
+    are skipped."""
+    def run(catch_up_max_s):
+        s = LiveSession(body_model, SessionParams(shape='per_frame',
+                                                  catch_up_max_s=catch_up_max_s))
+        s.on_camera(Camera(scene.K), scene.image_size, 0.0, 0.0)
+        s.on_plane(scene.plane_normal, 0.0, 0.0)
+        obs = observations_from_scene(scene)
+        out = {}
+        for i in range(60):
+            o = obs[i % scene.frames]
+            t = 100.0 + i * P
+            late = 0.2 if i == 55 else max(0.45 - 0.01 * i, 0.0)
+            out[i] = kinds(s.on_observation([o.real, o.mirror], t, t + 0.005,
+                                            t + 0.005 + late, tag=i))
+        return out
+    kept = run(3.0)
+    assert all(kept[i] == ['fitted'] for i in range(60) if i != 55), kept
+    assert kept[55] == ['warn']
+    clock = run(1.0)
+    assert [i for i in range(60) if clock[i] == ['warn']] == list(range(30, 40)) + [55]
+
+
 @pytest.mark.parametrize('period, late_until, checks', [
     (1 / 30, 0, 2),     # on time, a cold start fits the frame budget: checks at 3 and 10
     (1 / 30, 8, 2),     # frames 0-7 late: the check due at 3 waits for frame 8
