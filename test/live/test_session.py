@@ -33,6 +33,14 @@ def kinds(events):
     return [e.kind for e in events if e.kind != 'info']
 
 
+def ready_session(body_model, scene, **params):
+    """A per-frame-shape session with the scene's camera and plane from stamp 0."""
+    s = LiveSession(body_model, SessionParams(shape='per_frame', **params))
+    s.on_camera(Camera(scene.K), scene.image_size, 0.0, 0.0)
+    s.on_plane(scene.plane_normal, 0.0, 0.0)
+    return s
+
+
 def test_observations_before_the_camera_are_held_then_fitted(body_model, scene):
     s = LiveSession(body_model, SessionParams(shape='per_frame'))
     held = stream(s, scene, 3)
@@ -150,9 +158,7 @@ def test_late_frames_are_fitted_in_the_first_second_and_skipped_after(body_model
     """skip_stale: a frame 0.2 s late (6 frame intervals) is skipped once the stream has run
     for catch_up_s (1 s), but fitted before that (the cold start makes the first frames
     late; skipping them lost frames of every stream's first second)."""
-    s = LiveSession(body_model, SessionParams(shape='per_frame'))
-    s.on_camera(Camera(scene.K), scene.image_size, 0.0, 0.0)
-    s.on_plane(scene.plane_normal, 0.0, 0.0)
+    s = ready_session(body_model, scene)
     obs = observations_from_scene(scene)
     verdicts = {}
     for i in range(45):
@@ -174,10 +180,7 @@ def test_a_backlog_that_outlasts_the_first_second_is_fitted_until_it_is_gone(bod
     skipped. With catch_up_max_s at catch_up_s (the grace on the clock alone) frames 30-39
     are skipped."""
     def run(catch_up_max_s):
-        s = LiveSession(body_model, SessionParams(shape='per_frame',
-                                                  catch_up_max_s=catch_up_max_s))
-        s.on_camera(Camera(scene.K), scene.image_size, 0.0, 0.0)
-        s.on_plane(scene.plane_normal, 0.0, 0.0)
+        s = ready_session(body_model, scene, catch_up_max_s=catch_up_max_s)
         obs = observations_from_scene(scene)
         out = {}
         for i in range(60):
@@ -201,9 +204,7 @@ def test_a_backlog_that_outlasts_the_first_second_is_fitted_until_it_is_gone(bod
 def test_early_track_checks_run_on_time_and_where_a_cold_start_fits(body_model, scene,
                                                                     period, late_until,
                                                                     checks):
-    s = LiveSession(body_model, SessionParams(shape='per_frame'))
-    s.on_camera(Camera(scene.K), scene.image_size, 0.0, 0.0)
-    s.on_plane(scene.plane_normal, 0.0, 0.0)
+    s = ready_session(body_model, scene)
     s.fitter.cold_ms = 50.0  # (what a cold start takes here, not measured in the test)
     ran = []
     check = s.fitter._maybe_restart
@@ -233,9 +234,7 @@ def test_an_early_track_check_counts_how_late_its_frame_already_is(body_model, s
                                                                     checks):
     """A cold start of 60 ms fits 30 fps's budget (67 ms) from a frame that is on time, not
     from one already 0.4 frame intervals late (the 3-person demo lost a frame so)."""
-    s = LiveSession(body_model, SessionParams(shape='per_frame'))
-    s.on_camera(Camera(scene.K), scene.image_size, 0.0, 0.0)
-    s.on_plane(scene.plane_normal, 0.0, 0.0)
+    s = ready_session(body_model, scene)
     s.clock = lambda: 0.0  # (the fit's own time left out: only the stamps' lateness)
     ran = []
     check = s.fitter._maybe_restart
