@@ -140,12 +140,16 @@ def main(argv=None):
 
 def pairing_only(args, model, noise):
     """--pairing-only: the RoleTracker over each crowd's frames, no fitting. Prints per
-    people count the pairing accuracy, wrong pairings and switches per 1,000."""
+    people count the pairing accuracy, wrong pairings and switches per 1,000, and the
+    accuracy on the person-frames whose two views share 4 or more joints (what the
+    mirror's geometry can pair: score_pairing)."""
     from mirror_pose_ros.detect.pairing import RoleTracker
     from mirror_pose_ros.synth.crowd import make_crowd, score_pairing
-    print(f'{"people":>8}{"paired":>9}{"wrong":>7}{"switch/1k":>10}{"ms/frame":>10}')
+    print(f'{"people":>8}{"paired":>9}{"wrong":>7}{"switch/1k":>10}{"ms/frame":>10}'
+          f'{"paired, 4+ common":>19}')
     for people in args.people:
-        total = {'pairable': 0, 'right': 0, 'wrong': 0, 'id_switches': 0}
+        total = {'pairable': 0, 'right': 0, 'wrong': 0, 'id_switches': 0,
+                 'pairable_common': 0, 'right_common': 0}
         seconds = frames = 0
         for seed in args.seeds:
             crowd = make_crowd(model, np.random.default_rng(seed), people=people,
@@ -161,7 +165,9 @@ def pairing_only(args, model, noise):
                 total[k] += score[k]
         print(f'{people:>8}{100 * total["right"] / max(total["pairable"], 1):>8.2f}%'
               f'{total["wrong"]:>7}{1000 * total["id_switches"] / max(total["right"], 1):>10.2f}'
-              f'{1000 * seconds / max(frames, 1):>10.1f}', flush=True)
+              f'{1000 * seconds / max(frames, 1):>10.1f}'
+              f'{100 * total["right_common"] / max(total["pairable_common"], 1):>18.2f}%',
+              flush=True)
     return 0
 
 

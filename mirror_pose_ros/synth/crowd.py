@@ -126,30 +126,39 @@ def _hide(d, h, draws, drop):
     d[h & ~missed, 2] *= 0.5
 
 
-def score_pairing(crowd, pairings):
+def score_pairing(crowd, pairings, common=4):
     """Pairing accuracy and identity switches of a tracker's answers.
 
     pairings[t]: list of (real index, mirror index, real track id) into ``crowd.frames[t]``.
     Returns {pairable: person-frames whose person and reflection were both visible,
     right, wrong (paired with someone else, or the roles reversed), accuracy
     (right / pairable), id_switches (a person's real track id changing between frames in
-    which they were paired)}.
+    which they were paired), pairable_common / right_common: of the pairable, those whose
+    two views share at least ``common`` joints (after the left/right flip), and of them
+    the ones paired right: the mirror's geometry can tell a pair only by its common joints
+    (a reflection seen by 4-7 keypoints behind its person often shares 0-3)}.
     """
-    pairable = right = wrong = switches = 0
+    pairable = right = wrong = switches = pairable_common = right_common = 0
     last_track = {}
     for t, frame_truth in enumerate(crowd.truth):
         seen = {}
-        for k, view in frame_truth:
-            seen.setdefault(k, set()).add(view)
-        pairable += sum(1 for views in seen.values() if views == {0, 1})
+        for i, (k, view) in enumerate(frame_truth):
+            seen.setdefault(k, {})[view] = crowd.frames[t][i][:, 2] > 0
+        both = {k for k, views in seen.items() if set(views) == {0, 1}}
+        shared = {k for k in both
+                  if int((seen[k][0] & seen[k][1][FLIP25]).sum()) >= common}
+        pairable += len(both)
+        pairable_common += len(shared)
         for real, mirror, track in pairings[t]:
             (kr, vr), (km, vm) = frame_truth[real], frame_truth[mirror]
             if kr == km and vr == 0 and vm == 1:
                 right += 1
+                right_common += int(kr in shared)
                 if kr in last_track and last_track[kr] != track:
                     switches += 1
                 last_track[kr] = track
             else:
                 wrong += 1
     return {'pairable': pairable, 'right': right, 'wrong': wrong,
+            'pairable_common': pairable_common, 'right_common': right_common,
             'accuracy': right / pairable if pairable else None, 'id_switches': switches}

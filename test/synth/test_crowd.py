@@ -34,3 +34,29 @@ def test_three_people_paired_without_ids(body_model):
     assert score['pairable'] >= 150
     assert score['accuracy'] >= 0.98 and score['wrong'] <= 0.01 * score['pairable']
     assert score['id_switches'] <= 1
+
+
+def test_a_reflection_sharing_under_4_joints_with_its_person_is_not_geometry_pairable(
+        body_model):
+    """score_pairing's pairable_common: a person-frame counts there only where the person
+    and the reflection share 4+ joints (after the flip). Reflection of person 0 in frame 0
+    cut down to the 3 joints the person shows first: pairable, not pairable_common; and a
+    right answer for it counts in right, not in right_common."""
+    import dataclasses
+    crowd = make_crowd(body_model, np.random.default_rng(2), people=2, frames=2,
+                       noise=None)
+    frames = [[kp.copy() for kp in f] for f in crowd.frames]
+    index = {tv: i for i, tv in enumerate(crowd.truth[0])}
+    real, mirror = frames[0][index[(0, 0)]], frames[0][index[(0, 1)]]
+    keep = np.nonzero((real[:, 2] > 0) & (mirror[FLIP25, 2] > 0))[0][:3]
+    hidden = np.ones(25, bool)
+    hidden[FLIP25[keep]] = False
+    mirror[hidden, 2] = 0.0
+    cut = dataclasses.replace(crowd, frames=frames)
+    answer = [(index[(0, 0)], index[(0, 1)], 7)]
+    score = score_pairing(cut, [answer, []])
+    full = score_pairing(crowd, [answer, []])
+    assert score['pairable'] == full['pairable'] == full['pairable_common'] == 4
+    assert score['pairable_common'] == 3
+    assert score['right'] == full['right'] == full['right_common'] == 1
+    assert score['right_common'] == 0
