@@ -157,6 +157,7 @@ def test_backward_pass_keeps_the_pass_of_lower_windowed_cost(body_model, half):
     obs = observations_from_scene(s)
     fitter = MirrorFitter(body_model, Camera(s.K), 'reflect', normal_prior=s.plane_normal)
     fitter.config['sequence_backward_window'] = half
+    fitter.restart_checks = ()  # (as with a reverse pass, SequenceRun: the passes alike)
     forward = fitter.fit_sequence(obs, shape_first=0, backward=False)
     reverse = fitter.fit_sequence(obs[::-1], shape_first=0, backward=False)[::-1]
     both = fitter.fit_sequence(obs, shape_first=0, backward=True)
@@ -409,6 +410,32 @@ def test_a_stream_started_in_a_wrong_basin_restarts_early(body_model, monkeypatc
     assert max(pa['veto'][3:]) < 35                            # out by frame 3
 
 
+def test_a_stream_started_in_a_wrong_basin_is_checked_from_frame_1(body_model):
+    """Crowd bench seed 3 (occluded), its first person: frame 0 sees the left elbow in the
+    real view only and the left wrist in the reflection only, and the cold start puts the
+    arm 300-600 mm off with 2-3 px residuals in both views (PA-MPJPE 65 mm here, 122 on the
+    bench's estimated normal). Checked from frame 3 on (restart_checks [3, 10]) the stream
+    stays there through frame 3; with the config's check at frame 1 it restarts from that
+    frame's cold start, is checked again, and is out by frame 2."""
+    from mirror_pose_ros.eval import metrics
+    from mirror_pose_ros.synth.crowd import make_crowd
+    crowd = make_crowd(body_model, np.random.default_rng(3), people=3, frames=60)
+    obs = _crowd_stream(crowd, 0, 4)
+    default = tuple(load_config()['restart_checks'])
+    pa = {}
+    for checks in ((3, 10), default):
+        cfg = load_config()
+        cfg['restart_checks'] = list(checks)
+        fitter = MirrorFitter(body_model, Camera(crowd.scene.K), 'reflect',
+                              normal_prior=crowd.scene.plane_normal, config=cfg)
+        res = [fitter.fit_frame(o, fitter.previous_state) for o in obs]
+        pa[checks] = [float(metrics.pa_mpjpe(r.keypoints[None], crowd.kp3d[0, t][None])[0])
+                      for t, r in enumerate(res)]
+    late, early = pa[(3, 10)], pa[default]
+    assert default[0] == 1 and min(late) > 60, late  # the basin kept through frame 3
+    assert early[0] == late[0] and early[2] < 35 and early[3] < 20, early
+
+
 def test_a_detector_swap_at_the_cold_start_is_not_carried_on(body_model, monkeypatch):
     """Crowd bench seed 3, its second person: frame 0's reflection has its arms swapped by
     the detector while the real view misses the left arm, so the cold start lands 131 mm
@@ -486,6 +513,7 @@ def test_a_warm_start_across_a_changed_pairing_starts_cold(body_model):
     for factor in (0.0, 0.3):
         cfg = load_config()
         cfg['jump_factor'] = factor
+        cfg['restart_checks'] = []  # (the check at frame 1 gets it out too: the jump alone)
         fitter = MirrorFitter(body_model, Camera(crowd.scene.K), 'reflect',
                               normal_prior=crowd.scene.plane_normal, config=cfg)
         fitter.fit_frame(wrong)
@@ -536,8 +564,10 @@ def test_an_early_check_prefers_the_fit_that_explains_what_a_view_missed(body_mo
     obs = _crowd_stream(crowd, 1, 6)
 
     def run():
+        cfg = load_config()
+        cfg['restart_checks'] = [3, 10]  # (the check at 3 as when the case was found)
         fitter = MirrorFitter(body_model, Camera(crowd.scene.K), 'reflect',
-                              normal_prior=crowd.scene.plane_normal, config=load_config())
+                              normal_prior=crowd.scene.plane_normal, config=cfg)
         res = [fitter.fit_frame(o, fitter.previous_state) for o in obs]
         return [float(metrics.pa_mpjpe(r.keypoints[None], crowd.kp3d[1, t][None])[0])
                 for t, r in enumerate(res)], [r.extras['reinitialized'] for r in res]

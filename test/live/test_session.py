@@ -205,6 +205,7 @@ def test_early_track_checks_run_on_time_and_where_a_cold_start_fits(body_model, 
                                                                     period, late_until,
                                                                     checks):
     s = ready_session(body_model, scene)
+    s.fitter.restart_checks = (3, 10)  # (the gate under test, not the config's schedule)
     s.fitter.cold_ms = 50.0  # (what a cold start takes here, not measured in the test)
     ran = []
     check = s.fitter._maybe_restart
@@ -235,6 +236,7 @@ def test_an_early_track_check_counts_how_late_its_frame_already_is(body_model, s
     """A cold start of 60 ms fits 30 fps's budget (67 ms) from a frame that is on time, not
     from one already 0.4 frame intervals late (the 3-person demo lost a frame so)."""
     s = ready_session(body_model, scene)
+    s.fitter.restart_checks = (3, 10)  # (the gate under test, not the config's schedule)
     s.clock = lambda: 0.0  # (the fit's own time left out: only the stamps' lateness)
     ran = []
     check = s.fitter._maybe_restart
