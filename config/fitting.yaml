@@ -42,13 +42,16 @@ jump_factor: 0.3          # a view this far from the warm start (median, x its s
 # reflect streams: after this many frames, a cold start on the frame is scored against the
 # warm fit (on the frame alone); costing less than restart_margin x the warm fit, the
 # stream restarts from it, its beta and plane forgotten (tracking.py _maybe_restart).
-# (From frame 1 too: a cold start that sees a limb by one view a joint, the elbow in one
-# and the wrist in the other, can land 300-600 mm off with 3 px residuals in both, and
-# warm frames kept it there until frame 3. Crowd bench PA-MPJPE, 2 / 3 / 4 people, seeds
-# 0-11: 19.5 / 21.0 / 23.0 -> 19.3 / 20.6 / 22.9 mm; held out 12-23: 28.0 / 37.4 / 32.0
-# -> 25.8 / 34.0 / 30.1; ms a frame +15-20%. A live stream runs a check only where its
-# frame budget holds it.)
-restart_checks: [1, 3, 10]
+restart_checks: [3, 10]
+# The tracks of a scene (fitting/scene.py: crowds, live and in the crowd bench) from frame 1
+# too: a cold start that sees a limb by one view a joint, the elbow in one and the wrist in
+# the other, can land 300-600 mm off with 3 px residuals in both, and warm frames kept it
+# there until frame 3. Crowd bench PA-MPJPE, 2 / 3 / 4 people, seeds 0-11: 19.5 / 21.0 /
+# 23.0 -> 19.3 / 20.6 / 22.9 mm; held out 12-23: 28.0 / 37.4 / 32.0 -> 25.8 / 34.0 / 30.1;
+# ms a frame +15-20%. Not for a one-person stream: test_pipeline's live clip (seed 3,
+# calibration still settling at frame 1) restarted there and its MPJPE went 17.6 -> 31.0
+# mm (MRPE 168 -> 353: the restart forgets beta and plane).
+scene_restart_checks: [1, 3, 10]
 restart_margin: 0.5
 # reflect sequences: one beta and plane fitted jointly to `frames` frames spread over the
 # last `span` (their poses fixed), every `every` frames and first once `first` frames are

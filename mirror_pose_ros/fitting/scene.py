@@ -134,7 +134,11 @@ class SceneFitter:
         for tid in sorted(pairs):
             track = self.tracks.get(tid)
             if track is None:
-                track = self.tracks[tid] = Track(self.make_fitter(), stamp)
+                fitter = self.make_fitter()
+                checks = fitter.config.get('scene_restart_checks')
+                if checks is not None:  # (a scene's tracks are checked from frame 1: config)
+                    fitter.restart_checks = tuple(int(n) for n in checks)
+                track = self.tracks[tid] = Track(fitter, stamp)
             elif stamp - track.last_seen > self.reset_gap_s:
                 track.fitter.previous_state = None  # back after a while: cold, same beta
             track.last_seen = stamp

@@ -415,13 +415,14 @@ def test_a_stream_started_in_a_wrong_basin_is_checked_from_frame_1(body_model):
     real view only and the left wrist in the reflection only, and the cold start puts the
     arm 300-600 mm off with 2-3 px residuals in both views (PA-MPJPE 65 mm here, 122 on the
     bench's estimated normal). Checked from frame 3 on (restart_checks [3, 10]) the stream
-    stays there through frame 3; with the config's check at frame 1 it restarts from that
-    frame's cold start, is checked again, and is out by frame 2."""
+    stays there through frame 3; with a scene's checks (config scene_restart_checks, a
+    crowd's tracks) from frame 1 it restarts from that frame's cold start, is checked
+    again, and is out by frame 2."""
     from mirror_pose_ros.eval import metrics
     from mirror_pose_ros.synth.crowd import make_crowd
     crowd = make_crowd(body_model, np.random.default_rng(3), people=3, frames=60)
     obs = _crowd_stream(crowd, 0, 4)
-    default = tuple(load_config()['restart_checks'])
+    default = tuple(load_config()['scene_restart_checks'])
     pa = {}
     for checks in ((3, 10), default):
         cfg = load_config()

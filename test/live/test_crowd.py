@@ -136,6 +136,8 @@ def test_a_track_that_leaves_and_comes_back_keeps_its_beta(body_model, crowd):
     assert fitter.previous_state is not None
     res = scene.fit({4: obs(10)}, 10 / 30 + 1.0)  # back after 1 s (> reset_gap_s)
     assert len(made) == 1 and scene.tracks[4].fitter is fitter  # the same track, same fitter
+    assert fitter.restart_checks == (1, 3, 10)  # (a scene's tracks: scene_restart_checks)
+    assert MirrorFitter(body_model, Camera(s.K), 'reflect').restart_checks == (3, 10)
     assert res[4].iterations > 0 and fitter.seq_betas is not None
     assert float((fitter.seq_betas - betas).abs().max()) < 0.5  # its beta, not a new one
     scene.fit({5: obs(11)}, 10 / 30 + 5.0)  # 4 unseen for 4 s (> forget_s): forgotten
