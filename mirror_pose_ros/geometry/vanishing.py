@@ -135,9 +135,9 @@ def refine(a, b, w, v, iters=10):
     h = 1e-7
     for _ in range(iters):
         # Tangent-plane parametrisation; numeric Jacobian of the 2-d update.
-        u1 = _cross(v, np.array([1.0, 0, 0] if abs(v[0]) < 0.9 else [0, 1.0, 0]))
+        u1 = cross_rows(v, [1.0, 0, 0] if abs(v[0]) < 0.9 else [0, 1.0, 0])
         u1 /= np.linalg.norm(u1)
-        u2 = _cross(v, u1)
+        u2 = cross_rows(v, u1)
         probe = np.stack([v, v + h * u1, v + h * u2])
         probe[1:] /= np.linalg.norm(probe[1:], axis=1, keepdims=True)
         r = sw[None] * _errors_at(rows, probe)                          # (3, N)
@@ -151,11 +151,6 @@ def refine(a, b, w, v, iters=10):
         else:
             break
     return v
-
-
-def _cross(a, b):
-    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
-                     a[0] * b[1] - a[1] * b[0]])
 
 
 def estimate_vanishing_point(a, b, weights=None, threshold_px=6.0, iterations=500, seed=0,
