@@ -260,9 +260,8 @@ class LiveSession:
             events += self._apply(kind, value, now)
         if self.shape is not None:
             events += self._shape_event(tag, self.shape.observe(self.fitter, obs))
-        since = stamp - self.stream_start
-        if since >= self.p.catch_up_s and not self.caught_up and \
-                self.timing.on_time(stamp, now):
+        since, on_time = stamp - self.stream_start, self.timing.on_time(stamp, now)
+        if since >= self.p.catch_up_s and on_time:
             self.caught_up = True
         if verdict.stale and since >= self.p.catch_up_s and (
                 self.caught_up or since >= max(self.p.catch_up_max_s, self.p.catch_up_s)):
@@ -273,7 +272,7 @@ class LiveSession:
         # backlog outlasts catch_up_s, late frames are fitted until one is on time, for
         # catch_up_max_s at most: a 3-person demo's first cold starts once took 400 ms and
         # the frames at 1.0-1.1 s, still behind them, were skipped 4 in a row.)
-        self._checks_left = int(self.timing.on_time(stamp, now))
+        self._checks_left = int(on_time)
         self._frame_clock = (stamp, now, self.clock())
         fitter = self.fitter if primary == self.primary else None
         res = None
