@@ -153,3 +153,41 @@ class CalibrationSchedule:
     def clear(self):
         """Forget every pending update."""
         self.pending = []
+
+
+class SourceSchedule:
+    """A fixed-rate source's frame times, camera-like: frame i is stamped t0 + i / rate.
+
+    A timer that drives the source ticks on a phase of its own: if the first tick (which
+    sets t0) came late, every later tick comes a little before its frame is due, and
+    without a lock each frame would wait one whole tick (a constant extra period of
+    latency). ``due(now)`` locks onto the ticks: when the next frame is due less than
+    ``lock`` periods after ``now``, t0 moves back so that it is due now. t0 only ever moves
+    back, by at most ``lock`` periods a tick, and frames already handed out keep their
+    stamps, so stamps stay increasing.
+    """
+
+    def __init__(self, rate, lock=0.5):
+        self.rate, self.lock = float(rate), float(lock)
+        self.t0 = None
+        self.index = 0   # the next frame to hand out
+        self.shift = 0.0  # how far t0 moved back in all (s)
+
+    def start(self, now):
+        """Frame 0 is due at ``now``."""
+        self.t0 = float(now)
+
+    def due(self, now):
+        """The index after the last frame due at ``now`` (frames ``self.index`` up to it
+        are due; the caller hands them out and sets ``self.index``)."""
+        if self.t0 is None:
+            self.start(now)
+        early = self.t0 + self.index / self.rate - now
+        if 0.0 < early < self.lock / self.rate:
+            self.t0 -= early
+            self.shift += early
+        return max(self.index, int(math.floor((now - self.t0) * self.rate + 1e-9)) + 1)
+
+    def stamp(self, index):
+        """Frame ``index``'s time (s)."""
+        return self.t0 + index / self.rate

@@ -91,8 +91,13 @@ class OutputProbe:
         # holds the cold start, ~0.2-0.3 s, during which the fitting queue drops frames).
         # (and from 0.5 s: issue 16's 60 fps bar counts from there)
         if received:
+            # (half a frame of tolerance: a source locked onto its timer's ticks may stamp
+            # frame 1 on a little less than a period after frame 0; live/timing.py)
+            spacing = np.diff(sorted(received))
+            slack = 0.5 * float(np.median(spacing)) if len(spacing) else 0.0
+
             def window(after_s):
-                start = min(received) + after_s - 1e-6
+                start = min(received) + after_s - slack
                 return ([arrival[t] for t in received if t >= start],
                         [v for t, v in lat if t >= start])
             steady, late = window(1.0)

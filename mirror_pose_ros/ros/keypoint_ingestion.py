@@ -10,7 +10,7 @@ from mirror_pose_ros.detect.pairing import RoleTracker
 from mirror_pose_ros.geometry.calibration import pairs_from_frames
 from mirror_pose_ros.io.annotations import read_folder
 from mirror_pose_ros.io.observations import Entry
-from mirror_pose_ros.live.timing import StreamTiming
+from mirror_pose_ros.live.timing import SourceSchedule, StreamTiming
 from mirror_pose_ros.ros import common, convert
 
 
@@ -59,7 +59,7 @@ class KeypointIngestion(Node):
             for e in pair_errors:
                 self.get_logger().warning(f'frame {e["frame"]}: {e["reason"]}')
             self.index = 0
-            self.t0 = None
+            self.schedule = SourceSchedule(self.p['rate'])
             self.timer = self.create_timer(1.0 / self.p['rate'], self.publish_next)
             self.get_logger().info(f'publishing {len(self.pairs)} frames from '
                                    f'{self.p["folder"]} at {self.p["rate"]} fps')
@@ -81,17 +81,18 @@ class KeypointIngestion(Node):
         instead of letting every later stamp drift behind the clock.
         """
         now = self.get_clock().now().nanoseconds * 1e-9
-        if self.t0 is None:
+        if self.schedule.t0 is None:
             if self.pub.get_subscription_count() < self.p['wait_for_subscribers']:
                 return
-            self.t0 = now
-        # (a timer tick may come a little early: 2 ms of tolerance, or the frame due at
-        # this tick would wait a whole period for the next one)
-        due = min(len(self.pairs), int((now - self.t0 + 0.002) * self.p['rate']) + 1)
+            self.schedule.start(now)
+        # (locked onto the timer's ticks: a tick a little before its frame is due hands
+        # the frame out now, instead of a whole period later)
+        due = min(len(self.pairs), self.schedule.due(now))
         while self.index < due:
             name, real, mirror = self.pairs[self.index]
-            stamp = convert.sec_to_stamp(self.t0 + self.index / self.p['rate'])
+            stamp = convert.sec_to_stamp(self.schedule.stamp(self.index))
             self.index += 1
+            self.schedule.index = self.index
             self.pub.publish(convert.people_to_polygon(
                 [self._clean(real), self._clean(mirror)], stamp, self.p['frame_id']))
             self.published += 1

@@ -2,8 +2,9 @@
 calibration updates."""
 
 import numpy as np
+import pytest
 
-from mirror_pose_ros.live.timing import CalibrationSchedule, StreamTiming
+from mirror_pose_ros.live.timing import CalibrationSchedule, SourceSchedule, StreamTiming
 
 P = 1 / 30
 
@@ -106,3 +107,57 @@ def test_calibration_updates_with_one_stamp_and_array_values():
     assert [k for k, _ in due] == ['camera', 'plane']
     assert np.array_equal(due[0][1], 2 * np.eye(3))
     assert schedule.due(10.0) == []
+
+
+def _hand_out(schedule, ticks, count=None):
+    """Drive a SourceSchedule like the ingestion node: [(tick index, frame, stamp)]."""
+    out = []
+    for k, now in enumerate(ticks):
+        due = schedule.due(now)
+        if count is not None:
+            due = min(due, count)
+        while schedule.index < due:
+            out.append((k, schedule.index, schedule.stamp(schedule.index)))
+            schedule.index += 1
+    return out
+
+
+def test_source_schedule_locks_onto_a_timer_whose_first_tick_came_late():
+    # the timer ticks at k / 30 s; its first tick was handled 10 ms late, so t0 = 0.010
+    # and every later tick is 10 ms before its frame: without the lock frame k would go
+    # out at tick k + 1, one period (33 ms) late, all stream long
+    s = SourceSchedule(30.0)
+    s.start(0.010)
+    ticks = [0.010] + [k / 30.0 for k in range(1, 10)]
+    out = _hand_out(s, ticks)
+    assert [(k, i) for k, i, _ in out] == [(k, k) for k in range(10)]
+    stamps = [t for _, _, t in out]
+    assert stamps[0] == pytest.approx(0.010)
+    assert stamps[1:] == pytest.approx([k / 30.0 for k in range(1, 10)])
+    assert s.shift == pytest.approx(0.010)
+
+
+def test_source_schedule_keeps_its_stamps_on_time_ticks_and_catches_up_after_a_late_one():
+    s = SourceSchedule(30.0)
+    s.start(0.0)
+    # on time, then a tick 75 ms late (a busy CPU: the timer skipped two), then on time
+    ticks = [0.0, 1 / 30, 2 / 30, 2 / 30 + 0.075, 5 / 30, 6 / 30]
+    out = _hand_out(s, ticks)
+    assert [(k, i) for k, i, _ in out] == [(0, 0), (1, 1), (2, 2), (3, 3), (3, 4),
+                                           (4, 5), (5, 6)]
+    assert [t for _, _, t in out] == pytest.approx([i / 30.0 for i in range(7)])
+    assert s.shift == 0.0
+
+
+def test_source_schedule_stamps_increase_and_its_shift_is_bounded_under_jitter():
+    rng = np.random.default_rng(3)
+    s = SourceSchedule(60.0)
+    s.start(0.004)  # the first tick 4 ms late; later ticks 0-3 ms late
+    ticks = [0.004] + [k / 60.0 + rng.uniform(0.0, 0.003) for k in range(1, 600)]
+    out = _hand_out(s, ticks)
+    stamps = np.array([t for _, _, t in out])
+    assert len(out) == 600 and np.all(np.diff(stamps) > 0)
+    # the lock settles at the earliest tick phase: t0 moved back by under 4 ms in all
+    assert 0.0 < s.shift <= 0.004
+    # and every frame went out at the tick of its own index
+    assert all(k == i for k, i, _ in out)

@@ -377,13 +377,13 @@ def test_folder_source_keeps_its_schedule_when_the_timer_is_late(tmp_path):
                                         real_publish(msg))
         node.publish_next()              # the first tick starts the clock: frame 0
         assert node.published == 1
-        node.t0 -= 0.1                   # 100 ms later: frames 1, 2, 3 are due too
+        node.schedule.t0 -= 0.1          # 100 ms later: frames 1, 2, 3 are due too
         node.publish_next()
         assert node.published == 4
         node.publish_next()              # nothing new is due yet
         assert node.published == 4
         assert np.allclose(np.diff(stamps[1:]), 1 / 30.0, atol=1e-6)  # (t0 was moved)
-        node.t0 -= 1.0                   # long overdue: the rest, then the timer stops
+        node.schedule.t0 -= 1.0          # long overdue: the rest, then the timer stops
         node.publish_next()
         assert node.published == 8 and node.timer.is_canceled()
     finally:
