@@ -32,15 +32,18 @@ from mirror_pose_ros.body.lbs import kinematic_levels
 # [r]x as a gather of r's components with signs: row-major (3, 3) entries
 _SKEW_INDEX = np.array([0, 2, 1, 2, 0, 0, 1, 0, 0])
 _SKEW_SIGN = np.array([0.0, -1.0, 1.0, 1.0, 0.0, -1.0, -1.0, 1.0, 0.0])
+_EYE3 = np.eye(3)
+_EYE3.setflags(write=False)
 
 
 def rodrigues(r, jacobian=False):
     """Rotation matrices (and left Jacobians of SO(3)) of axis-angle vectors.
 
     R = I + a [r]x + b [r]x^2 and J_l = I + b [r]x + c [r]x^2 with a = sin t / t,
-    b = (1 - cos t) / t^2, c = (t - sin t) / t^3, t = |r| (Taylor series near 0); [r]x
-    built by one gather, [r]x^2 by one batched matmul (half the time of writing the nine
-    entries out).
+    b = (1 - cos t) / t^2, c = (t - sin t) / t^3, t = |r| (Taylor series near 0, only
+    where a joint is that near 0: the common case takes no np.where); [r]x built by one
+    gather, [r]x^2 as r r^T - t^2 I (one broadcast product: a third of a batched 3 x 3
+    matmul's time).
 
     Args:
         r: (..., 3) radians.
@@ -48,19 +51,26 @@ def rodrigues(r, jacobian=False):
         R (..., 3, 3); with ``jacobian`` also J_l (..., 3, 3), dR/dr_a = [J_l e_a]x R.
     """
     sq = np.einsum('...i,...i->...', r, r)
-    small = sq < 1e-6
-    t = np.sqrt(np.where(small, 1.0, sq))
-    sin, cos = np.sin(t), np.cos(t)
-    a = np.where(small, 1.0 - sq / 6.0, sin / t)[..., None, None]
-    b = np.where(small, 0.5 - sq / 24.0, (1.0 - cos) / (t * t))[..., None, None]
+    if sq.size and sq.min() >= 1e-6:
+        t = np.sqrt(sq)
+        sin = np.sin(t)
+        a = (sin / t)[..., None, None]
+        b = ((1.0 - np.cos(t)) / sq)[..., None, None]
+        c = ((t - sin) / (sq * t))[..., None, None] if jacobian else None
+    else:
+        small = sq < 1e-6
+        t = np.sqrt(np.where(small, 1.0, sq))
+        sin, cos = np.sin(t), np.cos(t)
+        a = np.where(small, 1.0 - sq / 6.0, sin / t)[..., None, None]
+        b = np.where(small, 0.5 - sq / 24.0, (1.0 - cos) / (t * t))[..., None, None]
+        c = np.where(small, 1.0 / 6.0 - sq / 120.0,
+                     (t - sin) / (t * t * t))[..., None, None] if jacobian else None
     k = (r[..., _SKEW_INDEX] * _SKEW_SIGN).reshape(r.shape[:-1] + (3, 3))
-    k2 = k @ k
-    eye = np.eye(3)
-    rot = eye + a * k + b * k2
+    k2 = r[..., :, None] * r[..., None, :] - sq[..., None, None] * _EYE3
+    rot = _EYE3 + a * k + b * k2
     if not jacobian:
         return rot
-    c = np.where(small, 1.0 / 6.0 - sq / 120.0, (t - sin) / (t * t * t))[..., None, None]
-    return rot, eye + b * k + c * k2
+    return rot, _EYE3 + b * k + c * k2
 
 
 class KeypointKinematics:
@@ -95,6 +105,14 @@ class KeypointKinematics:
         k = self.gather.shape[0]
         mp = self.gather[:, None, :] * sub[None, :, self.pair_joint]        # (K, 24, P)
         self.m_pairs = mp.reshape(k * n_j, -1)
+        # its nonzeros (under 1% of it: a keypoint's few pairs, below few joints), summed
+        # row by row (np.add.reduceat): the whole tree's S in ~60% of the dense matmul's time
+        rows, cols = np.nonzero(self.m_pairs)
+        self._nz_cols, self._nz_vals = cols, self.m_pairs[rows, cols][:, None]
+        self._nz_rows, self._nz_starts = np.unique(rows, return_index=True)
+        # ... which are the (keypoint, joint) rows with a nonzero Jacobian block
+        # (weight_below is zero elsewhere too): (R,) keypoint and joint of each
+        self._nz_k, self._nz_i = self._nz_rows // n_j, self._nz_rows % n_j
         self.root_rows = np.arange(k) * n_j                                 # (k, i = 0)
         mj = self.jw[:, None, :] * sub[None]                                # (K, 24, 24)
         self.m_joints = mj.reshape(k * n_j, n_j)
@@ -108,9 +126,16 @@ class KeypointKinematics:
         self.bone_dirs = self.j_dirs - self.j_dirs[self.parent_index]
         self.bone_dirs[0] = self.j_dirs[0]
         self.ancestors = sub.T.astype(np.float64)
-        # level plan: (joints, their parents) per depth below the root
-        self.plan = [(np.array(lvl), np.array([self.parents[i] for i in lvl]))
-                     for lvl in self.levels[1:]]
+        # level plan in breadth-first order (each depth a contiguous range, so a level
+        # reads and writes slices; only its parents are gathered): (start, stop, the
+        # parents' breadth-first indices) per depth below the root; ``bfs`` joint order,
+        # ``bfs_inverse`` back
+        self.bfs = np.concatenate([np.array(lvl, dtype=np.int64) for lvl in self.levels])
+        self.bfs_inverse = np.argsort(self.bfs)
+        bounds = np.cumsum([0] + [len(lvl) for lvl in self.levels])
+        self.plan = [(int(bounds[d]), int(bounds[d + 1]),
+                      self.bfs_inverse[[self.parents[j] for j in self.levels[d]]])
+                     for d in range(1, len(self.levels))]
 
     def forward(self, betas, pose, transl, jacobian=False, shape_jacobian=False):
         """Keypoints (and their Jacobians) of shaped, posed bodies.
@@ -130,17 +155,19 @@ class KeypointKinematics:
         rot, jl = rodrigues(r, True)
         rest, offsets, q_rest = self._shaped(betas)
         # local transforms [R_j | J_j - J_parent] as 4 x 4, composed one tree level at a
-        # time: one gather and one matmul per level
+        # time: one gather and one matmul per level (breadth-first order)
         local = np.zeros((b, n_j, 4, 4))
         local[..., :3, :3] = rot
         local[..., :3, 3] = offsets
         local[..., 3, 3] = 1.0
+        local = local[:, self.bfs]
         tf = local.copy()
-        for lvl, par in self.plan:
-            tf[:, lvl] = tf[:, par] @ local[:, lvl]
+        for start, stop, par in self.plan:
+            tf[:, start:stop] = tf[:, par] @ local[:, start:stop]
+        tf = tf[:, self.bfs_inverse]
         world, pos = tf[..., :3, :3], tf[..., :3, 3]
         if self.qp is not None:
-            feature = (rot[:, 1:] - np.eye(3)).reshape(b, -1)
+            feature = (rot[:, 1:] - _EYE3).reshape(b, -1)
             q_rest = q_rest + (feature @ self.qp.T).reshape(b, -1, 3)
         # G_j q_p + c_p t_j with t_j = p_j - G_j J_j: G_j (q_p - c_p J_j) + c_p p_j
         posed = (world[:, self.pair_joint] @ q_rest[..., None])[..., 0] + \
@@ -161,19 +188,37 @@ class KeypointKinematics:
         if jacobian:
             joints_used = 1 if jacobian == 'root' else n_j
             parent_rot = world[:, self.parent_index[:joints_used]]             # G_parent(i)
-            parent_rot[:, 0] = np.eye(3)
+            parent_rot[:, 0] = _EYE3
             omega = parent_rot @ jl[:, :joints_used]  # (B, J, 3, a): G_parent J_l e_a
             k = self.num_keypoints
-            rows = k * n_j if joints_used == n_j else self.root_rows
-            s = self.m_pairs[rows] @ posed if joints_used == 1 else self.m_pairs @ posed
-            if self.has_joint_terms:
-                s = s + (self.m_joints[rows] if joints_used == 1 else self.m_joints) @ pos
-            d = s.reshape(b, k, joints_used, 3) - \
-                self.weight_below[None, :, :joints_used, None] * pos[:, None, :joints_used]
-            # omega_ia x d_ki for every (k, i, a), component by component
-            ox, oy, oz = (omega[:, None, :, c, :] for c in range(3))          # (B,1,24,a)
-            dx, dy, dz = (d[..., c, None] for c in range(3))                  # (B,K,24,1)
-            cr = np.stack([oy * dz - oz * dy, oz * dx - ox * dz, ox * dy - oy * dx], 2)
+            if joints_used == 1:
+                s = self.m_pairs[self.root_rows] @ posed
+                if self.has_joint_terms:
+                    s = s + self.m_joints[self.root_rows] @ pos
+                d = s.reshape(b, k, 1, 3) - \
+                    self.weight_below[None, :, :1, None] * pos[:, None, :1]
+                # omega_ia x d_ki for every (k, i, a), component by component
+                ox, oy, oz = (omega[:, None, :, c, :] for c in range(3))      # (B,1,1,a)
+                dx, dy, dz = (d[..., c, None] for c in range(3))              # (B,K,1,1)
+                cr = np.stack([oy * dz - oz * dy, oz * dx - ox * dz, ox * dy - oy * dx], 2)
+            elif self.has_joint_terms:
+                s = self.m_pairs @ posed + self.m_joints @ pos
+                d = s.reshape(b, k, n_j, 3) - self.weight_below[None, :, :, None] * pos[:, None]
+                # -[d_ki]x omega_i: every (k, i) block in one batched matmul
+                cr = np.matmul((d[..., _SKEW_INDEX] * -_SKEW_SIGN).reshape(b, k, n_j, 3, 3),
+                               omega[:, None]).transpose(0, 1, 3, 2, 4)
+            else:
+                # only the R (k, i) rows whose subtree holds some of k's pairs are nonzero
+                # (~140 of 600): d there from the nonzeros of m_pairs, and each block
+                # omega_ia x d_ki = -[d_ki]x omega_i in one batched matmul, put in place
+                ki, kk = self._nz_i, self._nz_k
+                d = np.add.reduceat(self._nz_vals * posed[:, self._nz_cols], self._nz_starts,
+                                    axis=1) - \
+                    self.weight_below[kk, ki][:, None] * pos[:, ki]               # (B, R, 3)
+                blocks = np.matmul((d[..., _SKEW_INDEX] * -_SKEW_SIGN).reshape(
+                    b, len(ki), 3, 3), omega[:, ki])                              # (B,R,3,a)
+                cr = np.zeros((b, k, 3, n_j, 3))
+                cr[:, kk, :, ki] = blocks.transpose(1, 0, 2, 3)
             out['d_pose'] = cr.reshape(b, k, 3, joints_used * 3)              # (B,K,3,72)
         if shape_jacobian:
             out['d_betas'] = self._shape_jacobian(world, rest, betas)
@@ -205,7 +250,7 @@ class KeypointKinematics:
         # G_parent(a) (J_a - J_parent(a))': every term in one matmul, summed by the
         # ancestor matrix in another (not one tree level at a time)
         parent_rot = world[:, self.parent_index].copy()
-        parent_rot[:, 0] = np.eye(3)
+        parent_rot[:, 0] = _EYE3
         terms = parent_rot @ self.bone_dirs                                   # (B, 24, 3, S)
         dpos = (self.ancestors @ terms.reshape(b, n_j, 3 * s)).reshape(b, n_j, 3, s)
         dtrans = dpos - world @ jd                                            # (B, 24, 3, S)

@@ -20,6 +20,12 @@ from mirror_pose_ros.fitting.init import TORSO
 from mirror_pose_ros.geometry.mirror import reflect_points
 
 FLIP25 = np.array(kpfmt.FLIP['body25'])
+_EYE3 = np.eye(3)
+_EYE3.setflags(write=False)
+# a mirror image's body pose: left and right joints swapped, y and z of each axis negated
+_POSE_FLIP = np.array([p - 1 for p in kpfmt.FLIP['smpl24'][1:]])
+_PAIR_SIGNS = np.array([1.0, -1.0, -1.0])
+_FLIP_X = np.array([-1.0, 1.0, 1.0])
 TORSO_WEIGHT = np.zeros(25)
 TORSO_WEIGHT[TORSO] = 1.0
 SIZES = {'global_orient': 3, 'body_pose': 69, 'transl': 3, 'plane': 4}
@@ -117,15 +123,20 @@ class Problem:
         self.K = _np(f.K64)
         w = self.w = f.w
         self.data3d = bool(stage.get('data3d'))
-        real = _row(data.real, row).copy()
+        arrays = data.arrays  # (B = 1: the observation's own arrays, not converted back)
+        real = (arrays[0] if arrays is not None else _row(data.real, row)).copy()
         if stage.get('torso_only'):
             real[:, 2] *= TORSO_WEIGHT
         self.real = real
-        self.scale_real = float(_row(data.scale_real, row))
+        self.scale_real = float(arrays[2] if arrays is not None else
+                                _row(data.scale_real, row))
         self.mirror_terms = form.has_plane and not self.data3d
         if self.mirror_terms:
-            self.mirror = _row(data.mirror, row)
-            self.scale_mirror = float(_row(data.scale_mirror, row))
+            if arrays is not None:
+                self.mirror, self.scale_mirror = arrays[1], float(arrays[3])
+            else:
+                self.mirror = _row(data.mirror, row)
+                self.scale_mirror = float(_row(data.scale_mirror, row))
             self.both_obs = np.concatenate([self.real, self.mirror])
             self.both_scale = np.repeat([self.scale_real, self.scale_mirror], 25)
         if self.data3d:
@@ -151,6 +162,10 @@ class Problem:
         self.temporal_rows = 0 if prev is None else 69 + 3
         self.final_r = None
         self._forward_key = self._forward_out = None
+
+    def forward_at(self, x):
+        """The last forward's output if it was at ``x`` (P,), else None."""
+        return self._forward_out if self._forward_key == x.tobytes() else None
 
     def x0(self):
         """The stage's start (P,) from the fixed state."""
@@ -234,7 +249,7 @@ class Problem:
             if 'body_pose' in sl:
                 dkp[..., sl['body_pose']] = out['d_pose'][0, ..., 3:]
             if 'transl' in sl:
-                dkp[..., sl['transl']] = self.kin.transl_weight[:, None, None] * np.eye(3)
+                dkp[..., sl['transl']] = self.kin.transl_weight[:, None, None] * _EYE3
             if 'betas' in sl:
                 dkp[..., sl['betas']] = out['d_betas'][0]
         rows, jrows = [], []
@@ -276,7 +291,7 @@ class Problem:
     def _plane_terms(self, st, add, jacobian):
         w, sl, p = self.w, self.slices, self.size
         v = st['plane'][:3]
-        vn = max(np.linalg.norm(v), 1e-9)
+        vn = max(math.sqrt(float(v @ v)), 1e-9)
         n = v / vn
         jp = None
         if jacobian:
@@ -290,7 +305,7 @@ class Problem:
             if jacobian:
                 jn = np.zeros((3, p))
                 if 'plane' in sl:
-                    proj = (np.eye(3) - np.outer(n, n)) / vn
+                    proj = (_EYE3 - n[:, None] * n) / vn
                     c = sl['plane'].start
                     jn[:, c:c + 3] = -sw * _skew3(self.normal_prior) @ proj
             add(sw * cross3(n, self.normal_prior), jn)
@@ -341,18 +356,18 @@ def reflected(kp, dkp, v, d, plane_col=None):
     from dkp (N, 3, P) or None: H dkp, plus the plane's columns (``plane_col``: where its
     four (v, d) start, None when not optimised). Returns (N, 3), (N, 3, P) or None, in the
     points' own labels (callers flip them)."""
-    vn = max(np.linalg.norm(v), 1e-9)
+    vn = max(math.sqrt(float(v @ v)), 1e-9)
     n = v / vn
     dist = kp @ n - d                                                       # (N,)
     out = kp - 2.0 * dist[:, None] * n
     if dkp is None:
         return out, None
-    eye = np.eye(3)
-    jac = np.matmul(eye - 2.0 * np.outer(n, n), dkp)
+    nn = n[:, None] * n
+    jac = np.matmul(_EYE3 - 2.0 * nn, dkp)
     if plane_col is not None:
         # d/dn of kp - 2 (kp.n - d) n = -2 [(kp.n - d) I + n kp^T]; dn/dv = (I - nn^T) / |v|
-        dn = -2.0 * (dist[:, None, None] * eye + n[None, :, None] * kp[:, None, :])
-        jac[..., plane_col:plane_col + 3] += dn @ ((eye - np.outer(n, n)) / vn)
+        dn = -2.0 * (dist[:, None, None] * _EYE3 + n[None, :, None] * kp[:, None, :])
+        jac[..., plane_col:plane_col + 3] += dn @ ((_EYE3 - nn) / vn)
         jac[..., plane_col + 3] += 2.0 * n
     return out, jac
 
@@ -468,6 +483,15 @@ def state_row(state, i=0):
     return {k: _np(v)[i] for k, v in state.items()}
 
 
+BODY_KEYS = ('betas', 'global_orient', 'body_pose', 'transl')
+
+
+def body_key(state):
+    """Bytes that tell row 0 of a state's body apart (its betas, pose and translation as
+    stored): a cached body of the same key is this body."""
+    return b''.join(state[k].detach()[0].numpy().tobytes() for k in BODY_KEYS)
+
+
 def body(kin, betas, orient, pose, transl):
     """Keypoints (25, 3), joints (24, 3) and the rest pelvis (3,) of one body."""
     out = kin.forward(betas[None], np.concatenate([orient, pose])[None], transl[None])
@@ -479,13 +503,10 @@ def mirror_body(orient, pose, transl, rest_root, n, d):
     """geometry.mirror.reflect_body_params for one body in numpy (OpenCV's Rodrigues both
     ways): (orient (3,), pose (69,), transl (3,)) of the mirror image."""
     import cv2
-
-    from mirror_pose_ros.body.keypoints import FLIP
-    h = np.eye(3) - 2.0 * np.outer(n, n)
+    h = _EYE3 - 2.0 * (n[:, None] * n)
     r0 = cv2.Rodrigues(np.asarray(orient, dtype=np.float64).reshape(3, 1))[0]
-    m_orient = cv2.Rodrigues(h @ r0 @ np.diag([-1.0, 1.0, 1.0]))[0].reshape(3)
-    perm = [p - 1 for p in FLIP['smpl24'][1:]]
-    m_pose = (pose.reshape(23, 3)[perm] * np.array([1.0, -1.0, -1.0])).reshape(69)
+    m_orient = cv2.Rodrigues(h @ (r0 * _FLIP_X))[0].reshape(3)  # (r0 diag(-1, 1, 1))
+    m_pose = (pose.reshape(23, 3)[_POSE_FLIP] * _PAIR_SIGNS).reshape(69)
     root = rest_root + transl
     return m_orient, m_pose, reflect_points(root[None], n, d)[0] - rest_root
 

@@ -322,9 +322,7 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
     def _keypoints_np(self, state, i=0):
         """BODY_25 keypoints (25, 3) float64 of batch row i of a state."""
         if fast.supports(self.form):
-            s = fast.state_row(state, i)
-            return fast.body(fast.kinematics_of(self.model64), s['betas'], s['global_orient'],
-                             s['body_pose'], s['transl'])[0]
+            return self._body_np(state, i)[0]
         with torch.no_grad():
             return self.model(betas=state['betas'][i:i + 1],
                               body_pose=state['body_pose'][i:i + 1],
@@ -369,12 +367,23 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
                          iterations=iterations, time_ms=time_ms, method=self.method)
 
 
+    def _body_np(self, state, i=0):
+        """Keypoints (25, 3), joints (24, 3) and the rest pelvis (3,) of batch row i of a
+        state, float64: the solver's last forward where it is this body (the solution of
+        the last stage run, ``_solved_body``; its float64 point, which the state holds
+        rounded to float32: 1e-7 m apart), else a forward."""
+        kin = fast.kinematics_of(self.model64)
+        solved = getattr(self, '_solved_body', None)
+        if i == 0 and solved is not None and solved[0] == fast.body_key(state):
+            betas = state['betas'].detach()[0].double().numpy()
+            return solved[1].copy(), solved[2].copy(), kin.j_template[0] + kin.j_dirs[0] @ betas
+        s = fast.state_row(state, i)
+        return fast.body(kin, s['betas'], s['global_orient'], s['body_pose'], s['transl'])
+
     def _result_np(self, state, obs, iterations, time_ms):
         """:meth:`_result` of the reflect and single formulations, in numpy."""
         s = fast.state_row(state)
-        kin = fast.kinematics_of(self.model64)
-        kp, joints, rest_root = fast.body(kin, s['betas'], s['global_orient'], s['body_pose'],
-                                          s['transl'])
+        kp, joints, rest_root = self._body_np(state)
         f32 = np.float32
         real = BodyParams(s['betas'].astype(f32), s['global_orient'].astype(f32),
                           s['body_pose'].astype(f32), s['transl'].astype(f32))

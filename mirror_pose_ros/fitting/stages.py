@@ -185,6 +185,12 @@ class StageRunner:
             for k, sl in problem.slices.items():
                 state[k] = state[k].clone()
                 state[k][i] = torch.as_tensor(x[sl], dtype=state[k].dtype)
+            if rows == 1 and problem.forward_at(x) is not None:
+                # the body at the solution, from the solver's own last forward: the
+                # result and the checks need not run it again (fast.body_key)
+                out = problem.forward_at(x)
+                self._solved_body = (fast.body_key(state), out['keypoints'][0],
+                                     out['joints'][0])
             if rows == 1 and not (stage.get('data3d') or stage.get('torso_only')):
                 # the cost _solve reports (all terms but the temporal ones), for free
                 r = problem.final_r

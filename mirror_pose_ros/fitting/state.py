@@ -16,6 +16,9 @@ class Data:
     scale_mirror: torch.Tensor  # (B,)
     X3d: torch.Tensor = None    # (B, 25, 3) triangulated keypoints (reflect init), metres
     w3d: torch.Tensor = None    # (B, 25) their weights
+    # (B = 1, from :meth:`of`: real (25, 3), mirror (25, 3) or None, scale_real and
+    # scale_mirror as float64 numpy, which the analytic path reads without converting)
+    arrays: tuple = None
 
     def take(self, rows):
         """The observations of batch rows ``rows`` (N,) long, one per row (B = N)."""
@@ -27,19 +30,21 @@ class Data:
     @classmethod
     def of(cls, obs):
         """From an :class:`~mirror_pose_ros.types.Observation` (float64, B = 1)."""
-        real = torch.as_tensor(obs.real, dtype=torch.float64)[None]
-        mirror = None if obs.mirror is None else torch.as_tensor(obs.mirror,
-                                                                 dtype=torch.float64)[None]
-        sm = person_scale(obs.mirror) if obs.mirror is not None else 1.0
-        return cls(real=real, mirror=mirror,
-                   scale_real=torch.tensor([person_scale(obs.real)], dtype=torch.float64),
-                   scale_mirror=torch.tensor([sm], dtype=torch.float64))
+        real_np = np.array(obs.real, dtype=np.float64)
+        mirror_np = None if obs.mirror is None else np.array(obs.mirror, dtype=np.float64)
+        sr = person_scale(real_np)
+        sm = person_scale(mirror_np) if mirror_np is not None else 1.0
+        return cls(real=torch.from_numpy(real_np)[None],
+                   mirror=None if mirror_np is None else torch.from_numpy(mirror_np)[None],
+                   scale_real=torch.tensor([sr], dtype=torch.float64),
+                   scale_mirror=torch.tensor([sm], dtype=torch.float64),
+                   arrays=(real_np, mirror_np, sr, sm))
 
 
 def person_scale(kp):
     """The person's apparent size (px / 1000): the larger extent of the visible keypoints
     (at least 50 px); 0.3 with fewer than 2 visible. kp: (25, 3)."""
-    vis = kp[kp[:, 2] > 0]
+    vis = kp[kp[:, 2] > 0, :2]
     if len(vis) < 2:
         return 0.3
-    return max(np.ptp(vis[:, 1]), np.ptp(vis[:, 0]), 50.0) / 1000.0
+    return max(float((vis.max(0) - vis.min(0)).max()), 50.0) / 1000.0

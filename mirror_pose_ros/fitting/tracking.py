@@ -20,6 +20,10 @@ LIMB25 = [BODY25.index(f'{side}_{j}') for side in ('right', 'left')
           for j in ('elbow', 'wrist', 'knee', 'ankle')]
 PAIR_A = np.array([i for i, _ in FLIP25_PAIRS])
 PAIR_B = np.array([j for _, j in FLIP25_PAIRS])
+# the four pairings of a left/right pair's keypoints with its projections, stacked
+_SWAP_OBS = np.concatenate([PAIR_A, PAIR_B, PAIR_B, PAIR_A])
+_SWAP_PROJ = np.concatenate([PAIR_A, PAIR_B, PAIR_A, PAIR_B])
+_AS_IS_AND_FLIPPED = np.stack([np.arange(25), FLIP25])  # a view's labels, and flipped
 
 
 class Tracking:
@@ -51,10 +55,10 @@ class Tracking:
             for kp, proj in views:
                 margin = 60.0 * person_scale(kp)  # px: 60 per 1000 px of body height
                 seen = (kp[a, 2] > 0) & (kp[b, 2] > 0)
-                as_is = np.linalg.norm(kp[a, :2] - proj[a], axis=1) + \
-                    np.linalg.norm(kp[b, :2] - proj[b], axis=1)
-                swapped = np.linalg.norm(kp[b, :2] - proj[a], axis=1) + \
-                    np.linalg.norm(kp[a, :2] - proj[b], axis=1)
+                # |a - proj a|, |b - proj b|, |b - proj a|, |a - proj b| of every pair
+                diff = kp[_SWAP_OBS, :2] - proj[_SWAP_PROJ]                    # (4P, 2)
+                dist = np.sqrt((diff * diff).sum(1)).reshape(4, -1)
+                as_is, swapped = dist[0] + dist[1], dist[2] + dist[3]
                 swaps.append(seen & (swapped + margin < as_is) & (swapped < 0.5 * as_is))
             v0 = self._warm_v0(previous) if len(views) == 2 else None
             if v0 is not None and (swaps[0] ^ swaps[1]).any():
@@ -111,8 +115,8 @@ class Tracking:
                 continue
             # (either labelling: a whole-body relabelling of the view is a swap, for
             # _correct_swaps, not another person)
-            both = np.stack([proj[seen], proj[FLIP25][seen]])          # (2, n, 2)
-            off = fast.median(np.linalg.norm(kp[seen, :2] - both, axis=-1), axis=1).min()
+            diff = kp[seen, :2] - proj[_AS_IS_AND_FLIPPED[:, seen]]     # (2, n, 2)
+            off = fast.median(np.sqrt((diff * diff).sum(-1)), axis=1).min()
             if off > factor * 1000.0 * person_scale(kp):
                 return True
         return False
@@ -120,8 +124,8 @@ class Tracking:
     @staticmethod
     def _plane_np(state):
         """A state's mirror plane: (unit normal (3,), offset d), float64."""
-        v = fast.state_row(state)['plane']
-        return v[:3] / max(np.linalg.norm(v[:3]), 1e-9), float(v[3])
+        v = state['plane'].detach()[0].double().numpy()
+        return v[:3] / max(float(np.sqrt(v[:3] @ v[:3])), 1e-9), float(v[3])
 
     def _warm_v0(self, state):
         """The mirror's vanishing point (3,) under a state's plane, or None."""
