@@ -8,6 +8,8 @@ H X + 2 d n = mu * r' (H = I - 2 n n^T), linear and homogeneous in (lam, mu, d):
 body is triangulated up to one global scale, which the body's proportions fix.
 """
 
+import math
+
 import numpy as np
 
 from mirror_pose_ros.body import keypoints as kpfmt
@@ -41,21 +43,27 @@ def triangulate_with_mirror(real_xy, mirror_xy, K, normal, weights=None):
     rm = homogeneous(mirror_xy) @ kinv.T
     h = np.eye(3) - 2.0 * np.outer(normal, normal)
     w = np.ones(n_pts) if weights is None else np.sqrt(np.asarray(weights, dtype=np.float64))
+    # point i's three rows: w_i (lambda_i H r_i - mu_i r'_i + 2 d n) = 0
     a = np.zeros((3 * n_pts, 2 * n_pts + 1))
-    for i in range(n_pts):
-        rows = slice(3 * i, 3 * i + 3)
-        a[rows, i] = w[i] * (h @ r[i])
-        a[rows, n_pts + i] = -w[i] * rm[i]
-        a[rows, -1] = w[i] * 2.0 * normal
-    _, sv, vt = np.linalg.svd(a, full_matrices=False)
-    sol = vt[-1]
+    rows, point = np.arange(3 * n_pts), np.repeat(np.arange(n_pts), 3)
+    a[rows, point] = ((r @ h.T) * w[:, None]).reshape(-1)
+    a[rows, n_pts + point] = (-rm * w[:, None]).reshape(-1)
+    a[:, -1] = (w[:, None] * (2.0 * normal)).reshape(-1)
+    # the least singular vector of A, as the least eigenvector of A^T A (2N + 1 square:
+    # half an SVD's time; the same vector to 1e-12 while the two least singular values
+    # are not within 1e-4 of the largest)
+    ev, vec = np.linalg.eigh(a.T @ a)
+    sol = vec[:, 0]
+    # (the least singular value as |A v|: its square root of the eigenvalue has lost half
+    # the digits)
+    sv = (math.sqrt(max(float(ev[-1]), 0.0)), float(np.linalg.norm(a @ sol)))
     lam = sol[:n_pts]
     if np.median(lam) < 0:
         sol = -sol
         lam = -lam
     scale = np.median(lam)
     X = r * (lam / scale)[:, None]
-    return X, sol[-1] / scale, sv[-1] / max(sv[0], 1e-12)
+    return X, sol[-1] / scale, sv[1] / max(sv[0], 1e-12)
 
 
 def body_scale(X, reference, valid):
