@@ -59,6 +59,8 @@ pose_fitting:
     stale_frames: 1.5
     catch_up_s: 1.0           # ... except in the stream's first second: fitted, not skipped
     catch_up_max_s: 3.0       # and after it until a frame is on time, up to this long
+    catch_up_deadline: true   # first-second late frames skipped where the backlog (at the
+                              # last frames' cost) would outlast catch_up_s
     max_ahead_s: 5.0          # refuse stamps this far ahead of the clock
     rewind_after: 5           # this many stamps before the latest in a row: a new timeline
 mcap_recorder:

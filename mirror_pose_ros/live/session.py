@@ -12,6 +12,7 @@ Times are seconds: ``stamp`` (the image's), ``received`` and ``now`` (the node's
 header's stamp, say); it comes back on the events that answer it.
 """
 
+import collections
 import time
 from dataclasses import dataclass, field
 from typing import Any, List, Optional
@@ -51,6 +52,8 @@ class SessionParams:
     stale_frames: float = 1.5
     catch_up_s: float = 1.0           # stale frames are fitted this long from the start
     catch_up_max_s: float = 3.0       # and after it until a frame is on time, this long
+    catch_up_deadline: bool = True    # ... but a late frame whose backlog would outlast
+    #                                   catch_up_s at the frames' cost is skipped
     max_ahead_s: float = 5.0
     rewind_after: int = 5
     shape: str = 'worker'             # one of SHAPE_POLICIES
@@ -116,6 +119,7 @@ class LiveSession:
         self.primary = self.primary_seen = None  # the track the stream's fitter follows
         self.stream_start = None  # stamp of the stream's first observation (or last reset)
         self.caught_up = False    # a frame on time since catch_up_s (the start's backlog gone)
+        self.frame_costs = collections.deque(maxlen=5)  # s, the last frames fitted one a call
         self.scene = None         # the other tracks' fitters (several people)
         self.startup = []         # events of the constructor (for the caller's log)
         # First calls (imports, caches, BLAS buffers) paid now, before any stream: one fit of
@@ -237,7 +241,11 @@ class LiveSession:
                               self._counts(queued=len(self.waiting)), counted=False)]
             return [self._warn(tag, 'no camera_info yet: frame dropped')]
         events = self._flush_waiting(now) if self.waiting else []
-        return events + self._observe(people, stamp, received, now, tag, frame)
+        began = self.clock()
+        mine = self._observe(people, stamp, received, now, tag, frame)
+        if any(e.kind in ('fitted', 'fitted_body') for e in mine):
+            self.frame_costs.append(self.clock() - began)  # (what a frame costs now)
+        return events + mine
 
     def _observe(self, people, stamp, received, now, tag, frame):
         try:
@@ -266,6 +274,10 @@ class LiveSession:
         if verdict.stale and since >= self.p.catch_up_s and (
                 self.caught_up or since >= max(self.p.catch_up_max_s, self.p.catch_up_s)):
             return events + [self._warn(tag, verdict.reason, throttle=True)]
+        if verdict.stale and since < self.p.catch_up_s and self.p.catch_up_deadline and \
+                self._backlog_outlasts(stamp, now, since):
+            return events + [self._warn(tag, verdict.reason + ' (the start\'s backlog '
+                                        'would outlast catch_up_s)', throttle=True)]
         # (within catch_up_s of the stream's start a late frame is fitted, not skipped:
         # the cold start and the frames held for the camera make the first ones late, and
         # the queue is caught up on a warm start's few milliseconds a frame. Where that
@@ -296,6 +308,24 @@ class LiveSession:
             values.update(track=primary, bodies=1 + len(others), unpaired=unpaired)
         return events + [Event('fitted', 'fitted', tag, values, result=res)] + \
             self._fit_others(primary, others, stamp, tag, unpaired, res)
+
+    def _backlog_outlasts(self, stamp, now, since):
+        """Whether, fitting every frame from this late one on, the stream would still be
+        more than stale_frames behind at catch_up_s: its backlog now (frame intervals)
+        less what each frame's slack drains (1 - cost / interval, the cost the median of
+        the last 3-5 frames fitted: a cold start among them is outvoted) over the frames
+        left until then. Such a late frame is
+        skipped: a backlog that outlasts the first second is paid for by the frames after
+        it, late (a 3-person stream's first cold starts, 250-460 ms, drained at 5-8 ms a
+        frame, held every frame 450 ms late for 3 s and then lost 21), while one stream's
+        (one cold start, 2-3 frames) drains in a few frames and is fitted whole."""
+        t = self.timing
+        late = t.late_frames(stamp, now)
+        if late is None or len(self.frame_costs) < 3 or not t.period:
+            return False  # (the cost not known yet, past the cold start: fitted)
+        cost = float(np.median(self.frame_costs)) / t.period
+        left = max(self.p.catch_up_s - since, 0.0) / t.period
+        return late + left * (cost - 1.0) > t.stale_frames
 
     def camera_known(self) -> bool:
         """Whether a camera_info has been taken (frames are fitted, not held)."""

@@ -52,6 +52,10 @@ PARAMS = {
     'catch_up_max_s': (3.0, 'after catch_up_s stale observations are still fitted until '
                        'one is on time (the start\'s backlog gone), this long from the start '
                        'at most', common.non_negative),
+    'catch_up_deadline': (True, 'within catch_up_s a stale observation is skipped after all '
+                          'where, at what the last frames cost, the backlog would outlast '
+                          'catch_up_s (a crowd\'s first cold starts): the stream is on time '
+                          'when the first second ends', None),
     'stale_frames': (1.5, 'how late (frame intervals) an observation is stale',
                      common.positive),
     'max_ahead_s': (5.0, 'observations stamped more than this ahead of the node\'s clock '
@@ -72,8 +76,8 @@ class PoseFitting(Node):
         self.p = common.declare(self, PARAMS, live=LIVE, on_change=self._on_change)
         torch.set_num_threads(1)
         keys = ('method', 'height', 'reset_gap_s', 'calibration_delay_s', 'skip_stale',
-                'catch_up_s', 'catch_up_max_s', 'stale_frames', 'max_ahead_s', 'rewind_after',
-                'shape', 'shape_frames', 'shape_delay_s')
+                'catch_up_s', 'catch_up_max_s', 'catch_up_deadline', 'stale_frames',
+                'max_ahead_s', 'rewind_after', 'shape', 'shape_frames', 'shape_delay_s')
         params = SessionParams(**{k: self.p[k] for k in keys})
         worker = error = None
         if params.shape == 'worker' and params.method == 'reflect':

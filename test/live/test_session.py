@@ -178,9 +178,11 @@ def test_a_backlog_that_outlasts_the_first_second_is_fitted_until_it_is_gone(bod
     intervals, 50 ms, late) until frame 40 (1.33 s), past catch_up_s, and fitted, not
     skipped; frame 44 is on time, the grace is over, and a frame 0.2 s late (frame 55) is
     skipped. With catch_up_max_s at catch_up_s (the grace on the clock alone) frames 30-39
-    are skipped."""
+    are skipped. (The backlog here is imposed, not what the fits cost: the first second's
+    deadline, tested below, is off.)"""
     def run(catch_up_max_s):
-        s = ready_session(body_model, scene, catch_up_max_s=catch_up_max_s)
+        s = ready_session(body_model, scene, catch_up_max_s=catch_up_max_s,
+                          catch_up_deadline=False)
         obs = observations_from_scene(scene)
         out = {}
         for i in range(60):
@@ -195,6 +197,64 @@ def test_a_backlog_that_outlasts_the_first_second_is_fitted_until_it_is_gone(bod
     assert kept[55] == ['warn']
     clock = run(1.0)
     assert [i for i in range(60) if clock[i] == ['warn']] == list(range(30, 40)) + [55]
+
+
+def _queued_stream(session, scene, cost_s, first_s, frames=60):
+    """Frames at 30 fps through one fitting queue whose fits cost ``cost_s`` each
+    (``first_s`` the first: the cold starts) on the session's clock, a skipped frame
+    nothing: each frame is handed over when it has arrived and the one before is done.
+    Returns {frame: (event kinds, latency s when done)}."""
+    clock = [0.0]
+    session.clock = lambda: clock[0]
+    fit = session.fitter.fit_frame
+
+    def costed(*args, **kw):
+        clock[0] += first_s if session.frames == 0 else cost_s
+        return fit(*args, **kw)
+    session.fitter.fit_frame = costed
+    obs = observations_from_scene(scene)
+    free, out = 100.0, {}
+    for i in range(frames):
+        o, t = obs[i % scene.frames], 100.0 + i * P
+        start = max(t + 0.005, free)
+        before = clock[0]
+        kinds_i = kinds(session.on_observation([o.real, o.mirror], t, t + 0.005, start,
+                                               tag=i))
+        free = start + (clock[0] - before)
+        out[i] = (kinds_i, free - t)
+    return out
+
+
+@pytest.mark.parametrize('deadline', [True, False])
+def test_a_backlog_that_would_outlast_the_first_second_is_cut_within_it(body_model, scene,
+                                                                         deadline):
+    """A crowd's start: cold starts of 0.45 s, then 25 ms a frame (8 ms of slack in a 33 ms
+    interval: the backlog would take 56 frames to drain). With the deadline, late frames
+    of the first second are skipped until the rest can catch up by 1 s: every frame from
+    1 s on is fitted within 2 intervals (66 ms) of its stamp. Without it, the first
+    second's frames are all fitted and the frames after it come out 0.17-0.2 s late."""
+    s = ready_session(body_model, scene, catch_up_deadline=deadline)
+    out = _queued_stream(s, scene, cost_s=0.025, first_s=0.45)
+    after = [i for i in out if i >= 30]
+    early_skips = [i for i in out if i < 30 and out[i][0] == ['warn']]
+    if deadline:
+        assert all(out[i][0] == ['fitted'] for i in after)
+        assert max(out[i][1] for i in after) < 2 * P
+        # (the 0.45 s less 27 frames' slack of 8 ms, to within 1.5 intervals: 6 frames)
+        assert 4 <= len(early_skips) <= 10, early_skips
+    else:
+        assert early_skips == []
+        assert all(out[i][0] == ['fitted'] for i in range(30, 45))
+        assert min(out[i][1] for i in range(30, 35)) > 0.15
+
+
+def test_one_streams_cold_start_is_fitted_whole_within_the_first_second(body_model, scene):
+    """One person: a cold start of 60 ms and 5 ms a frame drain in 3 frames; nothing is
+    skipped (the 30 fps demo's 300 of 300)."""
+    s = ready_session(body_model, scene)
+    out = _queued_stream(s, scene, cost_s=0.005, first_s=0.06)
+    assert all(k == ['fitted'] for k, _ in out.values())
+    assert max(out[i][1] for i in range(5, 60)) < P
 
 
 @pytest.mark.parametrize('period, late_until, checks', [
