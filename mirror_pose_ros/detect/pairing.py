@@ -275,7 +275,8 @@ class Pairing:
     real_track: int
     mirror_track: int
     mirror_kp: np.ndarray
-    cue: str           # 'geometry' (this frame agreed), 'tracks' (kept from earlier frames)
+    cue: str           # 'geometry' (this frame agreed), 'tracks' (kept from earlier frames),
+    #                    'few joints' (2-3 shared joints on a known v0: _few_joint_pairs)
     votes: float       # the pair's accumulated evidence for this role order (> 0)
 
 
@@ -288,11 +289,13 @@ class RoleTracker:
 
     def __init__(self, max_score=25.0, decay=0.97, min_votes=0.5, v0_after=15,
                  v0_every=30, v0_frames=40, relabel_votes=3.5,
-                 contradicted=0.5, rejected=3.0, early_frames=10, early_agree=3):
+                 contradicted=0.5, rejected=3.0, early_frames=10, early_agree=3,
+                 few_score=10.0):
         self.max_score, self.decay, self.min_votes = max_score, decay, min_votes
         self.relabel_votes, self.contradicted = relabel_votes, contradicted
         self.rejected = rejected
         self.early_frames, self.early_agree = early_frames, early_agree
+        self.few_score = few_score  # (_few_joint_pairs: the gate, px per 1000 px)
         self._early: List[list] = []  # per recent frame: its best candidate pairs' lines
         self.v0_after, self.v0_every, self.v0_frames = v0_after, v0_every, v0_frames
         self.associator = Associator()
@@ -374,8 +377,54 @@ class RoleTracker:
                 continue
             used |= set(key)
             out.append(self._pairing(key, people, by_id, geometric.get(key)))
+        if trusted is not None:
+            for i, j in self._few_joint_pairs(people, ids, used, trusted):
+                key = (min(ids[i], ids[j]), max(ids[i], ids[j]))
+                pair = self.pairs.setdefault(key, {'votes': 0.0, 'relabel': False,
+                                                   'seen': 0, 'relabel_votes': 0.0})
+                pair['votes'] += 1.0 if ids[i] == key[0] else -1.0
+                pair['seen'] += 1
+                used |= set(key)
+                out.append(Pairing(i, j, ids[i], ids[j], people[j], 'few joints',
+                                   abs(pair['votes'])))
         self.unpaired = [i for i in range(len(people)) if ids[i] not in used]
         return out
+
+    def _few_joint_pairs(self, people, ids, used, v0):
+        """Pairs the geometric test cannot see, where a known v0 can: a person and a
+        reflection, both unpaired, whose two views share 2 or 3 joints (the test needs 4:
+        a reflection seen by 4-7 keypoints behind its person often shares fewer), each
+        of them on its epipolar line through v0 (every one within ``few_score`` px per 1000
+        px of the person's height) and on the v0 side of the person's (the reflection lies
+        between the person and v0), and the only such pairing of either. (Held-out crowd
+        seeds 24-35, 4 people: 27 of the 42 person-frames not paired right were such
+        reflections, tracked but never paired.) Returns [(real index, mirror index)]."""
+        if abs(v0[2]) < 1e-12:
+            return []  # (v0 at infinity: no side to tell the order by)
+        p = v0[:2] / v0[2]
+        free = [i for i in range(len(people)) if ids[i] not in used]
+        found = []
+        for i in free:
+            a = people[i]
+            height = max(float(np.ptp(a[a[:, 2] > 0, 1])) if (a[:, 2] > 0).sum() > 1
+                         else 0.0, 1.0)
+            for j in free:
+                if j == i:
+                    continue
+                b = people[j][FLIP25]
+                ok = (a[:, 2] > 0) & (b[:, 2] > 0)
+                if not 2 <= ok.sum() <= 3:
+                    continue
+                d = epipolar_distance(a[ok, :2], b[ok, :2], v0) * (1000.0 / height)
+                nearer = np.linalg.norm(b[ok, :2] - p, axis=1) < \
+                    np.linalg.norm(a[ok, :2] - p, axis=1)
+                if d.max() <= self.few_score and nearer.all():
+                    found.append((i, j))
+        reals = [i for i, _ in found]
+        mirrors = [j for _, j in found]
+        roles = set(reals) & set(mirrors)  # (one detection both a person and a reflection)
+        return [(i, j) for i, j in found if reals.count(i) == 1 and mirrors.count(j) == 1
+                and i not in roles and j not in roles]
 
     def _this_frames_v0(self, people):
         """The v0 this frame's roles are decided with, and the same when several pairs

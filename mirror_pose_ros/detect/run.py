@@ -44,7 +44,7 @@ def detect_clip(source, out, detector, progress=True, limit=None, fps=None):
     # One frame kept for the scene's lines (the focal): the middle one, or the first.
     scene_at = (min(src.count, limit) if limit and src.count else src.count) // 2
     scene_frame = None
-    per_frame, ms, cues = [], [], {'geometry': 0, 'tracks': 0}
+    per_frame, ms, cues = [], [], {'geometry': 0, 'tracks': 0, 'few joints': 0}
     paired = 0
     t0 = time.perf_counter()
     for i, name, rgb in src:
@@ -62,7 +62,7 @@ def detect_clip(source, out, detector, progress=True, limit=None, fps=None):
             used |= {pair.real, pair.mirror}
         if pairs:
             paired += 1
-            cues[pairs[0].cue] += 1
+            cues[pairs[0].cue] = cues.get(pairs[0].cue, 0) + 1
         pair = pairs[0] if pairs else None
         written += [(UNPAIRED_ID + (ids[k] if ids[k] is not None else k), kps[k])
                     for k in range(len(kps)) if k not in used]
@@ -105,5 +105,6 @@ def format_summary(s):
     return (f'{s["frames"]} frames: 2+ people in {s["frames_2plus"]} '
             f'({100 * s["frames_2plus"] / n:.1f}%), paired {s["frames_paired"]} '
             f'({100 * s["frames_paired"] / n:.1f}%; by geometry {s["paired_by"]["geometry"]}, '
-            f'by tracks {s["paired_by"]["tracks"]}); people per frame '
+            f'by tracks {s["paired_by"]["tracks"]}, by few joints '
+            f'{s["paired_by"]["few joints"]}); people per frame '
             f'{json.dumps(s["people_per_frame"])}; {fps} frames/s')

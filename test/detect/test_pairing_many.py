@@ -95,6 +95,59 @@ def test_two_people_crossing(base):
     assert right >= 0.9 * 2 * base.frames
 
 
+def _few_joints(frames, k, joints):
+    """Copy k's reflection seen by its ``joints`` (BODY_25 indices, detector labels) only:
+    the others missed (confidence 0), in every frame."""
+    out = []
+    for frame in frames:
+        frame = list(frame)
+        person, mirror = frame[k]
+        m = mirror.copy()
+        hide = np.ones(25, bool)
+        hide[joints] = False
+        m[hide] = 0.0
+        frame[k] = (person, m)
+        out.append(frame)
+    return out
+
+
+def test_a_reflection_that_shares_three_joints_with_its_person_is_paired(base):
+    """Copy 1's reflection shows 6 keypoints in every frame, 3 of them joints its person
+    shows too (the reflection's right wrist, elbow and shoulder are the person's left
+    ones; its left leg is the person's right, hidden): the geometric test needs 4 common
+    joints, and the pair was never established (before: paired in no frame). With v0
+    known (copy 0's pair), the 3 on their epipolar lines, on the v0 side of the person's,
+    and no other person's, pair it; copy 0's pairing is untouched."""
+    from mirror_pose_ros.body.keypoints import BODY25
+    rng = np.random.default_rng(5)
+    u, n = _along(base)
+    frames = _views(base, [lambda t: 0 * u, lambda t: 1.0 * u], rng)
+    arm = [BODY25.index(f'right_{j}') for j in ('wrist', 'elbow', 'shoulder')]
+    legs = [BODY25.index(f'{side}_{j}') for side in ('left',) for j in ('knee', 'ankle',
+                                                                         'heel')]
+    frames = _few_joints(frames, 1, arm + legs)
+    left_arm = [BODY25.index(f'left_{j}') for j in ('wrist', 'elbow', 'shoulder')]
+    leftleg = [BODY25.index(f'right_{j}') for j in ('knee', 'ankle', 'heel')]
+    for frame in frames:  # the person hides what the reflection shows but the arm
+        person = frame[1][0]
+        person[leftleg, 2] = 0.0
+    common = ((frames[30][1][0][:, 2] > 0) & (frames[30][1][1][FLIP25][:, 2] > 0)).sum()
+    assert common == 3
+    assert all(j in left_arm for j in np.flatnonzero(
+        (frames[30][1][0][:, 2] > 0) & (frames[30][1][1][FLIP25][:, 2] > 0)))
+    tracker = RoleTracker()
+    paired = []  # per frame from 15 on (v0 known by then): [(person, mirror) entries]
+    for t, frame in enumerate(frames):
+        items = [(k, v) for k in (0, 1) for v in (0, 1)]
+        items = [items[i] for i in rng.permutation(4)]
+        pairs = tracker.update([frame[k][v] for k, v in items])
+        if t >= 15:
+            paired.append({(items[p.real], items[p.mirror]) for p in pairs})
+    assert all(p <= {((0, 0), (0, 1)), ((1, 0), (1, 1))} for p in paired)  # none wrong
+    assert all(((0, 0), (0, 1)) in p for p in paired)
+    assert sum(((1, 0), (1, 1)) in p for p in paired) >= 0.9 * len(paired)
+
+
 def test_batched_distances_equal_the_pairwise_ones():
     """The associator's cost matrix in one go: the same numbers as keypoint_distance pair by
     pair, with missing joints, detections of fewer than 3 joints and of none."""
