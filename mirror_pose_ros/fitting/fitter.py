@@ -366,7 +366,6 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
                          reproj_px_real=res_real, reproj_px_mirror=res_m,
                          iterations=iterations, time_ms=time_ms, method=self.method)
 
-
     def _body_np(self, state, i=0):
         """Keypoints (25, 3), joints (24, 3) and the rest pelvis (3,) of batch row i of a
         state, float64: the solver's last forward where it is this body (the solution of

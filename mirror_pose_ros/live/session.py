@@ -314,11 +314,11 @@ class LiveSession:
         more than stale_frames behind at catch_up_s: its backlog now (frame intervals)
         less what each frame's slack drains (1 - cost / interval, the cost the median of
         the last 3-5 frames fitted: a cold start among them is outvoted) over the frames
-        left until then. Such a late frame is
-        skipped: a backlog that outlasts the first second is paid for by the frames after
-        it, late (a 3-person stream's first cold starts, 250-460 ms, drained at 5-8 ms a
-        frame, held every frame 450 ms late for 3 s and then lost 21), while one stream's
-        (one cold start, 2-3 frames) drains in a few frames and is fitted whole."""
+        left until then. Such a late frame is skipped: a backlog that outlasts the first
+        second is paid for by the frames after it, late (a 3-person stream's first cold
+        starts, 250-460 ms, drained at 5-8 ms a frame, held every frame 450 ms late for 3 s
+        and then lost 21), while one stream's (one cold start, 2-3 frames) drains in a few
+        frames and is fitted whole."""
         t = self.timing
         late = t.late_frames(stamp, now)
         if late is None or len(self.frame_costs) < 3 or not t.period:
