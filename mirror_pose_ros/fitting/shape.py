@@ -100,18 +100,29 @@ class ShapePolicy:
         """The beta (1, S) whose rest body (joints and BODY_25 keypoints about the root,
         linear in beta) is nearest, in least squares, ``betas``' (1, S) scaled by
         ``ratio``: the body's shape kept, its size changed."""
-        m = self.model64
-        nb = betas.shape[1]
-        with torch.no_grad():
-            basis = torch.cat([torch.zeros(1, nb, dtype=torch.float64),
-                               torch.eye(nb, dtype=torch.float64), betas.double()])
-            out = m(betas=basis)
-            points = torch.cat([out.joints, out.keypoints], 1)         # (S + 2, J, 3)
-            points = (points - out.joints[:, :1]).reshape(nb + 2, -1)  # about the root
-        zero, dirs, current = points[0], points[1:nb + 1] - points[0], points[nb + 1]
+        zero, dirs = self._rest_basis()
+        current = zero + betas.double()[0] @ dirs        # (the rest body is linear in beta)
         target = ratio * current - zero
         new = torch.linalg.lstsq(dirs.T, target[:, None]).solution       # (S, 1)
         return new.T.to(betas.dtype)
+
+    def _rest_basis(self):
+        """The rest body's points about the root (joints, then BODY_25 keypoints) at beta 0
+        (P,) and their change per shape coefficient (S, P), float64: one forward of S + 1
+        bodies, once per model (cached on it). A rescale ran that forward every time: ~100
+        ms of a live crowd's frame when the first shape was adopted and the others were
+        rescaled to it."""
+        m = self.model64
+        basis = m.__dict__.get('_rest_basis')
+        if basis is None:
+            nb = m.shapedirs.shape[-1]
+            with torch.no_grad():
+                out = m(betas=torch.cat([torch.zeros(1, nb, dtype=torch.float64),
+                                         torch.eye(nb, dtype=torch.float64)]))
+                points = torch.cat([out.joints, out.keypoints], 1)
+                points = (points - out.joints[:, :1]).reshape(nb + 1, -1)
+            basis = m.__dict__['_rest_basis'] = (points[0], points[1:] - points[0])
+        return basis
 
     def lock_windows_shape(self):
         """Lock the running stream's beta to its last finished shape window's (the

@@ -120,6 +120,7 @@ class LiveSession:
         self.stream_start = None  # stamp of the stream's first observation (or last reset)
         self.caught_up = False    # a frame on time since catch_up_s (the start's backlog gone)
         self.frame_costs = collections.deque(maxlen=5)  # s, the last frames fitted one a call
+        self._deadline_skips = 0  # frames skipped in a row by the first second's deadline
         self.scene = None         # the other tracks' fitters (several people)
         self.startup = []         # events of the constructor (for the caller's log)
         # First calls (imports, caches, BLAS buffers) paid now, before any stream: one fit of
@@ -275,9 +276,13 @@ class LiveSession:
                 self.caught_up or since >= max(self.p.catch_up_max_s, self.p.catch_up_s)):
             return events + [self._warn(tag, verdict.reason, throttle=True)]
         if verdict.stale and since < self.p.catch_up_s and self.p.catch_up_deadline and \
-                self._backlog_outlasts(stamp, now, since):
+                self._deadline_skips < 3 and self._backlog_outlasts(stamp, now, since):
+            # (3 in a row at most: after more, the bodies had moved too far for a warm
+            # start: 15 skipped in a row, then 3 cold starts took 530 ms, a backlog anew)
+            self._deadline_skips += 1
             return events + [self._warn(tag, verdict.reason + ' (the start\'s backlog '
                                         'would outlast catch_up_s)', throttle=True)]
+        self._deadline_skips = 0
         # (within catch_up_s of the stream's start a late frame is fitted, not skipped:
         # the cold start and the frames held for the camera make the first ones late, and
         # the queue is caught up on a warm start's few milliseconds a frame. Where that
@@ -311,7 +316,7 @@ class LiveSession:
 
     def _backlog_outlasts(self, stamp, now, since):
         """Whether, fitting every frame from this late one on, the stream would still be
-        more than stale_frames behind at catch_up_s: its backlog now (frame intervals)
+        over a frame interval behind at catch_up_s: its backlog now (frame intervals)
         less what each frame's slack drains (1 - cost / interval, the cost the median of
         the last 3-5 frames fitted: a cold start among them is outvoted) over the frames
         left until then. Such a late frame is skipped: a backlog that outlasts the first
@@ -325,7 +330,9 @@ class LiveSession:
             return False  # (the cost not known yet, past the cold start: fitted)
         cost = float(np.median(self.frame_costs)) / t.period
         left = max(self.p.catch_up_s - since, 0.0) / t.period
-        return late + left * (cost - 1.0) > t.stale_frames
+        # (on time at catch_up_s, not just within stale_frames: a frame's cost varies by
+        # half in a slow hour, and a backlog left at 1 s is paid for by the frames after)
+        return late + left * (cost - 1.0) > 1.0
 
     def camera_known(self) -> bool:
         """Whether a camera_info has been taken (frames are fitted, not held)."""

@@ -230,7 +230,8 @@ def test_a_backlog_that_would_outlast_the_first_second_is_cut_within_it(body_mod
                                                                          deadline):
     """A crowd's start: cold starts of 0.45 s, then 25 ms a frame (8 ms of slack in a 33 ms
     interval: the backlog would take 56 frames to drain). With the deadline, late frames
-    of the first second are skipped until the rest can catch up by 1 s: every frame from
+    of the first second are skipped (3 in a row at most) until the rest can catch up by
+    1 s: every frame from
     1 s on is fitted within 2 intervals (66 ms) of its stamp. Without it, the first
     second's frames are all fitted and the frames after it come out 0.17-0.2 s late."""
     s = ready_session(body_model, scene, catch_up_deadline=deadline)
@@ -240,8 +241,10 @@ def test_a_backlog_that_would_outlast_the_first_second_is_cut_within_it(body_mod
     if deadline:
         assert all(out[i][0] == ['fitted'] for i in after)
         assert max(out[i][1] for i in after) < 2 * P
-        # (the 0.45 s less 27 frames' slack of 8 ms, to within 1.5 intervals: 6 frames)
+        # (the 0.45 s less 27 frames' slack of 8 ms, to within an interval: 7 frames),
+        # never more than 3 in a row (the warm start would be too far behind)
         assert 4 <= len(early_skips) <= 10, early_skips
+        assert not any({i + 1, i + 2, i + 3} <= set(early_skips) for i in early_skips)
     else:
         assert early_skips == []
         assert all(out[i][0] == ['fitted'] for i in range(30, 45))
