@@ -137,6 +137,7 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
         self._last_reinit_check = -10 ** 9
         self._reinit_interval = int(self.config.get('reinit_every', 1))
         self._cold_pending = False  # a check found no cold start: try one next frame
+        self._spike_deferrals = 0  # spike refits the live frame budget put off in a row
         self._checks_done = 0  # of restart_checks, this stream
         window = self._window_config()
         self._shape_buf = collections.deque(maxlen=window['span'] if window else 1)

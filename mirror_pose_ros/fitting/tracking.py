@@ -2,6 +2,8 @@
 detector left/right swaps undone before fitting, and a lost track (a cost spike, or a fit
 far from this frame's mirror triangulation) refitted from scratch."""
 
+import time
+
 import numpy as np
 import torch
 
@@ -198,9 +200,27 @@ class Tracking:
             far = self._far_from_triangulation(obs, state)
         if not spike and far < 3:
             return state, cost, False, 0
+        deferrals = getattr(self, '_spike_deferrals', 0)
+        if spike and self.restart_gate is not None and deferrals < 5 and \
+                not self.restart_gate(self):
+            # A live stream whose frame budget holds no cold start now (restart_gate, as
+            # for the checks): the warm fit stands and the cold start is tried on the next
+            # frame, 5 frames at most (at 60 fps the budget never holds one). Ungated, one
+            # crowd body's spike refit took 192 ms on a frame already 4 intervals late, and
+            # the next 9 frames came out 0.3 s late.
+            self._spike_deferrals = deferrals + 1
+            self._cold_pending = deferred = True
+            if far < 3:
+                return state, cost, False, 0
+            spike = False  # (the refit from this frame's triangulation still may run)
+        else:
+            deferred = False
+            self._spike_deferrals = 0
         try:
             if spike:
+                t_cold = time.perf_counter()
                 cold, iters, cold_cost = self._solve(obs, self._data(obs), None)
+                self._note_cold_ms(1000.0 * (time.perf_counter() - t_cold))
             else:
                 cold, iters, cold_cost = self._refit_from_triangulation(obs, state, previous)
         except ValueError:
@@ -212,7 +232,7 @@ class Tracking:
             # retry, a lost track stayed lost (seed 18, 4 people: 100 -> 300 mm).
             self._cold_pending = True
             return state, cost, False, 0
-        self._cold_pending = False
+        self._cold_pending = deferred
         if spike:
             better = cold_cost < cost
         else:

@@ -194,6 +194,9 @@ class PoseFitting(Node):
         """Publish the session's answers: fits, diagnostics, log lines. ``t0``: when the
         callback started (perf_counter), for ``callback_ms``."""
         bodies = []
+        # (the other bodies' fit times ride on the frame's diagnostics: track:ms, ...)
+        body_ms = ','.join(f'{ev.values["track"]}:{ev.values["fit_ms"]}' for ev in events
+                           if ev.kind == 'fitted_body' and 'fit_ms' in ev.values)
         for ev in events:
             if ev.kind == 'info':
                 self.get_logger().info(ev.message)
@@ -211,6 +214,8 @@ class PoseFitting(Node):
                     f'{1000 * (self._now() - convert.stamp_to_sec(ev.tag)):.1f}'
                 values['callback_ms'] = f'{1000 * (time.perf_counter() - t0):.1f}' \
                     if t0 is not None else 'n/a'
+                if body_ms:
+                    values['bodies_ms'] = body_ms
             elif ev.kind == 'warn':
                 level = common.WARN
                 if ev.throttle:  # (rclpy: one call site, one set of logging filters)

@@ -692,3 +692,36 @@ def test_a_reflection_seen_by_its_head_and_shoulders_tries_the_upright_facings(
     assert len(kept) == 1 and kept[0] >= 1          # an upright facing, not the line's
     assert res.reproj_px_real < 10
     assert metrics.pa_mpjpe(res.keypoints[None], crowd.kp3d[0, 21][None])[0] < 120
+
+
+@pytest.mark.parametrize('budget', [False, True])
+def test_a_spike_refit_waits_for_the_live_frame_budget_five_frames_at_most(body_model,
+                                                                          budget):
+    """A cost spike (the recent costs made 1000x smaller than this frame's) asks for a cold
+    start. With a live stream's gate saying the frame budget holds none, the warm fit
+    stands and the cold start is put off, 5 frames in a row at most (60 fps never holds
+    one); with the budget there it runs at once."""
+    s = make_scene(body_model, np.random.default_rng(8), frames=14, motion='squat')
+    f = MirrorFitter(body_model, Camera(s.K), 'reflect', normal_prior=s.plane_normal)
+    f.restart_checks = ()  # (the gate under test, not the early-track checks)
+    f.restart_gate = lambda fitter: budget
+    obs = observations_from_scene(s)
+    for o in obs[:6]:
+        f.fit_frame(o, f.previous_state)
+    cold = []
+    solve = f._solve
+    f._solve = lambda o, data, previous: (cold.append(previous is None),
+                                          solve(o, data, previous))[1]
+    refitted = []
+    for o in obs[6:13]:
+        cost = float(np.median(f._recent_costs))
+        f._recent_costs.clear()
+        f._recent_costs.extend([cost * 1e-3] * 5)  # this frame is a spike against them
+        res = f.fit_frame(o, f.previous_state)
+        refitted.append(sum(cold))
+        cold.clear()
+    if budget:
+        assert refitted == [1] * 7  # a cold start on every spike
+    else:
+        assert refitted == [0, 0, 0, 0, 0, 1, 0]  # put off 5 times, then run anyway
+    assert res.reproj_px_real < 10.0

@@ -26,6 +26,17 @@ def test_three_people_each_fitted_under_their_own_body_id(tmp_path):
         # clip depending on which frames the stream skipped; PA-MPJPE 12-36 mm)
         assert b['frames'] >= 35 and b['mpjpe_mm'] < 150.0 and b['pa_mpjpe_mm'] < 45.0
     assert (tmp_path / 'capture.mcap').stat().st_size > 0
+    # the other bodies' fit times on each frame's diagnostics: track:ms of the two others
+    from mirror_pose_ros.io.capture import _decoded_messages
+    messages, _ = _decoded_messages(tmp_path / 'capture.mcap', ['/diagnostics'])
+    fitted = [{v.key: v.value for v in st.values} for _, msg in messages
+              for st in msg.status if st.name == 'pose_fitting' and st.message == 'fitted']
+    with_others = [kv for kv in fitted if 'bodies_ms' in kv]
+    assert len(with_others) >= 30
+    for kv in with_others:
+        others = dict(item.split(':') for item in kv['bodies_ms'].split(','))
+        assert kv['track'] not in others and len(others) == int(kv['bodies']) - 1
+        assert all(float(ms) > 0 for ms in others.values())
 
 
 @pytest.mark.parametrize('args, message', [
