@@ -32,8 +32,8 @@ from mirror_pose_ros.body.lbs import kinematic_levels
 # [r]x as a gather of r's components with signs: row-major (3, 3) entries
 _SKEW_INDEX = np.array([0, 2, 1, 2, 0, 0, 1, 0, 0])
 _SKEW_SIGN = np.array([0.0, -1.0, 1.0, 1.0, 0.0, -1.0, -1.0, 1.0, 0.0])
-_EYE3 = np.eye(3)
-_EYE3.setflags(write=False)
+EYE3 = np.eye(3)  # (read-only; shared with fitting/fast.py)
+EYE3.setflags(write=False)
 
 
 def rodrigues(r, jacobian=False):
@@ -66,11 +66,11 @@ def rodrigues(r, jacobian=False):
         c = np.where(small, 1.0 / 6.0 - sq / 120.0,
                      (t - sin) / (t * t * t))[..., None, None] if jacobian else None
     k = (r[..., _SKEW_INDEX] * _SKEW_SIGN).reshape(r.shape[:-1] + (3, 3))
-    k2 = r[..., :, None] * r[..., None, :] - sq[..., None, None] * _EYE3
-    rot = _EYE3 + a * k + b * k2
+    k2 = r[..., :, None] * r[..., None, :] - sq[..., None, None] * EYE3
+    rot = EYE3 + a * k + b * k2
     if not jacobian:
         return rot
-    return rot, _EYE3 + b * k + c * k2
+    return rot, EYE3 + b * k + c * k2
 
 
 class KeypointKinematics:
@@ -167,7 +167,7 @@ class KeypointKinematics:
         tf = tf[:, self.bfs_inverse]
         world, pos = tf[..., :3, :3], tf[..., :3, 3]
         if self.qp is not None:
-            feature = (rot[:, 1:] - _EYE3).reshape(b, -1)
+            feature = (rot[:, 1:] - EYE3).reshape(b, -1)
             q_rest = q_rest + (feature @ self.qp.T).reshape(b, -1, 3)
         # G_j q_p + c_p t_j with t_j = p_j - G_j J_j: G_j (q_p - c_p J_j) + c_p p_j
         posed = (world[:, self.pair_joint] @ q_rest[..., None])[..., 0] + \
@@ -188,7 +188,7 @@ class KeypointKinematics:
         if jacobian:
             joints_used = 1 if jacobian == 'root' else n_j
             parent_rot = world[:, self.parent_index[:joints_used]]             # G_parent(i)
-            parent_rot[:, 0] = _EYE3
+            parent_rot[:, 0] = EYE3
             omega = parent_rot @ jl[:, :joints_used]  # (B, J, 3, a): G_parent J_l e_a
             k = self.num_keypoints
             if joints_used == 1:
@@ -250,7 +250,7 @@ class KeypointKinematics:
         # G_parent(a) (J_a - J_parent(a))': every term in one matmul, summed by the
         # ancestor matrix in another (not one tree level at a time)
         parent_rot = world[:, self.parent_index].copy()
-        parent_rot[:, 0] = _EYE3
+        parent_rot[:, 0] = EYE3
         terms = parent_rot @ self.bone_dirs                                   # (B, 24, 3, S)
         dpos = (self.ancestors @ terms.reshape(b, n_j, 3 * s)).reshape(b, n_j, 3, s)
         dtrans = dpos - world @ jd                                            # (B, 24, 3, S)

@@ -33,7 +33,7 @@ from typing import Dict, List, Optional, Sequence, Tuple
 import numpy as np
 
 from mirror_pose_ros.geometry.roles import FLIP25, IDENTITY, assign_roles, pair_score, \
-    pair_scores_at
+    pair_scores_at, person_height
 from mirror_pose_ros.geometry.vanishing import epipolar_distance, refine
 
 
@@ -406,8 +406,7 @@ class RoleTracker:
         found = []
         for i in free:
             a = people[i]
-            height = max(float(np.ptp(a[a[:, 2] > 0, 1])) if (a[:, 2] > 0).sum() > 1
-                         else 0.0, 1.0)
+            height = person_height(a)  # (pair_score's scale)
             for j in free:
                 if j == i:
                     continue

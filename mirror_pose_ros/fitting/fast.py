@@ -15,13 +15,11 @@ import math
 import numpy as np
 
 from mirror_pose_ros.body import keypoints as kpfmt
-from mirror_pose_ros.body.kinematics import KeypointKinematics
+from mirror_pose_ros.body.kinematics import EYE3, KeypointKinematics
 from mirror_pose_ros.fitting.init import TORSO
 from mirror_pose_ros.geometry.mirror import reflect_points
 
 FLIP25 = np.array(kpfmt.FLIP['body25'])
-_EYE3 = np.eye(3)
-_EYE3.setflags(write=False)
 # a mirror image's body pose: left and right joints swapped, y and z of each axis negated
 _POSE_FLIP = np.array([p - 1 for p in kpfmt.FLIP['smpl24'][1:]])
 _PAIR_SIGNS = np.array([1.0, -1.0, -1.0])
@@ -249,7 +247,7 @@ class Problem:
             if 'body_pose' in sl:
                 dkp[..., sl['body_pose']] = out['d_pose'][0, ..., 3:]
             if 'transl' in sl:
-                dkp[..., sl['transl']] = self.kin.transl_weight[:, None, None] * _EYE3
+                dkp[..., sl['transl']] = self.kin.transl_weight[:, None, None] * EYE3
             if 'betas' in sl:
                 dkp[..., sl['betas']] = out['d_betas'][0]
         rows, jrows = [], []
@@ -305,7 +303,7 @@ class Problem:
             if jacobian:
                 jn = np.zeros((3, p))
                 if 'plane' in sl:
-                    proj = (_EYE3 - n[:, None] * n) / vn
+                    proj = (EYE3 - n[:, None] * n) / vn
                     c = sl['plane'].start
                     jn[:, c:c + 3] = -sw * _skew3(self.normal_prior) @ proj
             add(sw * cross3(n, self.normal_prior), jn)
@@ -363,11 +361,11 @@ def reflected(kp, dkp, v, d, plane_col=None):
     if dkp is None:
         return out, None
     nn = n[:, None] * n
-    jac = np.matmul(_EYE3 - 2.0 * nn, dkp)
+    jac = np.matmul(EYE3 - 2.0 * nn, dkp)
     if plane_col is not None:
         # d/dn of kp - 2 (kp.n - d) n = -2 [(kp.n - d) I + n kp^T]; dn/dv = (I - nn^T) / |v|
-        dn = -2.0 * (dist[:, None, None] * _EYE3 + n[None, :, None] * kp[:, None, :])
-        jac[..., plane_col:plane_col + 3] += dn @ ((_EYE3 - nn) / vn)
+        dn = -2.0 * (dist[:, None, None] * EYE3 + n[None, :, None] * kp[:, None, :])
+        jac[..., plane_col:plane_col + 3] += dn @ ((EYE3 - nn) / vn)
         jac[..., plane_col + 3] += 2.0 * n
     return out, jac
 
@@ -483,27 +481,22 @@ def state_row(state, i=0):
     return {k: _np(v)[i] for k, v in state.items()}
 
 
-BODY_KEYS = ('betas', 'global_orient', 'body_pose', 'transl')
-
-
-def body_key(state):
-    """Bytes that tell row 0 of a state's body apart (its betas, pose and translation as
-    stored): a cached body of the same key is this body."""
-    return b''.join(state[k].detach()[0].numpy().tobytes() for k in BODY_KEYS)
-
-
 def body(kin, betas, orient, pose, transl):
     """Keypoints (25, 3), joints (24, 3) and the rest pelvis (3,) of one body."""
     out = kin.forward(betas[None], np.concatenate([orient, pose])[None], transl[None])
-    rest_root = kin.j_template[0] + kin.j_dirs[0] @ betas
-    return out['keypoints'][0], out['joints'][0], rest_root
+    return out['keypoints'][0], out['joints'][0], rest_root(kin, betas)
+
+
+def rest_root(kin, betas):
+    """The rest pelvis (3,) of betas (S,)."""
+    return kin.j_template[0] + kin.j_dirs[0] @ betas
 
 
 def mirror_body(orient, pose, transl, rest_root, n, d):
     """geometry.mirror.reflect_body_params for one body in numpy (OpenCV's Rodrigues both
     ways): (orient (3,), pose (69,), transl (3,)) of the mirror image."""
     import cv2
-    h = _EYE3 - 2.0 * (n[:, None] * n)
+    h = EYE3 - 2.0 * (n[:, None] * n)
     r0 = cv2.Rodrigues(np.asarray(orient, dtype=np.float64).reshape(3, 1))[0]
     m_orient = cv2.Rodrigues(h @ (r0 * _FLIP_X))[0].reshape(3)  # (r0 diag(-1, 1, 1))
     m_pose = (pose.reshape(23, 3)[_POSE_FLIP] * _PAIR_SIGNS).reshape(69)

@@ -25,7 +25,7 @@ from mirror_pose_ros.fitting.formulations import FORMULATIONS, METHODS, unit
 from mirror_pose_ros.fitting.sequence import prefers_reverse, Sequence
 from mirror_pose_ros.fitting.shape import ShapePolicy
 from mirror_pose_ros.fitting.stages import load_config, StageRunner
-from mirror_pose_ros.fitting.state import Data
+from mirror_pose_ros.fitting.state import body_key, Data
 from mirror_pose_ros.fitting.tracking import Tracking
 from mirror_pose_ros.geometry.camera import project
 from mirror_pose_ros.geometry.mirror import reflect_points
@@ -374,9 +374,9 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
         rounded to float32: 1e-7 m apart), else a forward."""
         kin = fast.kinematics_of(self.model64)
         solved = getattr(self, '_solved_body', None)
-        if i == 0 and solved is not None and solved[0] == fast.body_key(state):
+        if i == 0 and solved is not None and solved[0] == body_key(state):
             betas = state['betas'].detach()[0].double().numpy()
-            return solved[1].copy(), solved[2].copy(), kin.j_template[0] + kin.j_dirs[0] @ betas
+            return solved[1].copy(), solved[2].copy(), fast.rest_root(kin, betas)
         s = fast.state_row(state, i)
         return fast.body(kin, s['betas'], s['global_orient'], s['body_pose'], s['transl'])
 

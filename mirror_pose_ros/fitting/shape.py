@@ -109,9 +109,8 @@ class ShapePolicy:
     def _rest_basis(self):
         """The rest body's points about the root (joints, then BODY_25 keypoints) at beta 0
         (P,) and their change per shape coefficient (S, P), float64: one forward of S + 1
-        bodies, once per model (cached on it). A rescale ran that forward every time: ~100
-        ms of a live crowd's frame when the first shape was adopted and the others were
-        rescaled to it."""
+        bodies, once per model (cached on it; a rescale ran that forward every time: 4.0 ->
+        1.7 ms a rescale)."""
         m = self.model64
         basis = m.__dict__.get('_rest_basis')
         if basis is None:

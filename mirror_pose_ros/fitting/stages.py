@@ -21,6 +21,7 @@ import yaml
 from mirror_pose_ros.fitting import fast
 from mirror_pose_ros.fitting.formulations import prior_terms
 from mirror_pose_ros.fitting.solver import levenberg_marquardt, levenberg_marquardt_rows
+from mirror_pose_ros.fitting.state import body_key
 
 LOG = logging.getLogger('mirror_pose_ros.fitting.fitter')
 DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / 'config' / 'fitting.yaml'
@@ -185,12 +186,11 @@ class StageRunner:
             for k, sl in problem.slices.items():
                 state[k] = state[k].clone()
                 state[k][i] = torch.as_tensor(x[sl], dtype=state[k].dtype)
-            if rows == 1 and problem.forward_at(x) is not None:
+            out = problem.forward_at(x) if rows == 1 else None
+            if out is not None:
                 # the body at the solution, from the solver's own last forward: the
-                # result and the checks need not run it again (fast.body_key)
-                out = problem.forward_at(x)
-                self._solved_body = (fast.body_key(state), out['keypoints'][0],
-                                     out['joints'][0])
+                # result and the checks need not run it again (state.body_key)
+                self._solved_body = (body_key(state), out['keypoints'][0], out['joints'][0])
             if rows == 1 and not (stage.get('data3d') or stage.get('torso_only')):
                 # the cost _solve reports (all terms but the temporal ones), for free
                 r = problem.final_r

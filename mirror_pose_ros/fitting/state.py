@@ -41,6 +41,15 @@ class Data:
                    arrays=(real_np, mirror_np, sr, sm))
 
 
+BODY_KEYS = ('betas', 'global_orient', 'body_pose', 'transl')
+
+
+def body_key(state):
+    """Bytes that tell row 0 of a state's body apart (its betas, pose and translation as
+    stored): a cached body of the same key is this body."""
+    return b''.join(state[k].detach()[0].numpy().tobytes() for k in BODY_KEYS)
+
+
 def person_scale(kp):
     """The person's apparent size (px / 1000): the larger extent of the visible keypoints
     (at least 50 px); 0.3 with fewer than 2 visible. kp: (25, 3)."""

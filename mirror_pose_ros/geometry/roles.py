@@ -51,7 +51,9 @@ def _size(kp, other):
     return total
 
 
-def _person_height(kp):
+def person_height(kp):
+    """The vertical extent (px) of a detection's visible keypoints (25, 3), at least 1:
+    the scale pair scores are per 1000 px of."""
     vis = kp[kp[:, 2] > 0]
     return max(float(np.ptp(vis[:, 1])) if len(vis) > 1 else 0.0, 1.0)
 
@@ -96,7 +98,7 @@ def pair_score(a, b, labelling, v0=None, min_points=4, mask=None, robust=False):
         lines = correspondence_lines(a[ok, :2], bb[ok, :2])
         v0 = vanishing_point(lines, np.minimum(a[ok, 2], bb[ok, 2]))
     dist = epipolar_distance(a[ok, :2], bb[ok, :2], v0)
-    scale = 1000.0 / max(_person_height(a), _person_height(b))
+    scale = 1000.0 / max(person_height(a), person_height(b))
     return float(np.median(dist) * scale), v0
 
 
@@ -123,7 +125,7 @@ def pair_scores_at(people, labelling, v0, min_points=4):
     rows = np.arange(len(iu))
     lo, hi = np.maximum(count - 1, 0) // 2, count // 2
     med = 0.5 * (srt[rows, lo] + srt[rows, np.minimum(hi, srt.shape[1] - 1)])
-    height = np.array([_person_height(p) for p in kp])
+    height = np.array([person_height(p) for p in kp])
     scale = 1000.0 / np.maximum(height[iu], height[ju])
     vals = np.where(count >= min_points, med * scale, np.inf)
     out[iu, ju] = vals

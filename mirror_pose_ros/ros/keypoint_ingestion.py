@@ -58,8 +58,7 @@ class KeypointIngestion(Node):
             self.pairs, _, pair_errors = pairs_from_frames(frames)
             for e in pair_errors:
                 self.get_logger().warning(f'frame {e["frame"]}: {e["reason"]}')
-            self.index = 0
-            self.schedule = SourceSchedule(self.p['rate'])
+            self.schedule = SourceSchedule(self.p['rate'])  # (its index: the next frame)
             self.timer = self.create_timer(1.0 / self.p['rate'], self.publish_next)
             self.get_logger().info(f'publishing {len(self.pairs)} frames from '
                                    f'{self.p["folder"]} at {self.p["rate"]} fps')
@@ -88,15 +87,15 @@ class KeypointIngestion(Node):
         # (locked onto the timer's ticks: a tick a little before its frame is due hands
         # the frame out now, instead of a whole period later)
         due = min(len(self.pairs), self.schedule.due(now))
-        while self.index < due:
-            name, real, mirror = self.pairs[self.index]
-            stamp = convert.sec_to_stamp(self.schedule.stamp(self.index))
-            self.index += 1
-            self.schedule.index = self.index
+        sched = self.schedule
+        while sched.index < due:
+            name, real, mirror = self.pairs[sched.index]
+            stamp = convert.sec_to_stamp(sched.stamp(sched.index))
+            sched.index += 1
             self.pub.publish(convert.people_to_polygon(
                 [self._clean(real), self._clean(mirror)], stamp, self.p['frame_id']))
             self.published += 1
-        if self.index >= len(self.pairs):
+        if self.schedule.index >= len(self.pairs):
             self.timer.cancel()
             self.get_logger().info(f'finished: {self.published} observations published')
 
