@@ -65,12 +65,17 @@ def rodrigues(r, jacobian=False):
         b = np.where(small, 0.5 - sq / 24.0, (1.0 - cos) / (t * t))[..., None, None]
         c = np.where(small, 1.0 / 6.0 - sq / 120.0,
                      (t - sin) / (t * t * t))[..., None, None] if jacobian else None
-    k = (r[..., _SKEW_INDEX] * _SKEW_SIGN).reshape(r.shape[:-1] + (3, 3))
+    k = skew(r)
     k2 = r[..., :, None] * r[..., None, :] - sq[..., None, None] * EYE3
     rot = EYE3 + a * k + b * k2
     if not jacobian:
         return rot
     return rot, EYE3 + b * k + c * k2
+
+
+def skew(v):
+    """[v]x (..., 3, 3) of (..., 3): one gather."""
+    return (v[..., _SKEW_INDEX] * _SKEW_SIGN).reshape(v.shape[:-1] + (3, 3))
 
 
 class KeypointKinematics:
@@ -226,18 +231,22 @@ class KeypointKinematics:
     def _shaped(self, betas):
         """Rest joints (B, 24, 3), their offsets from their parents (B, 24, 3) and the
         pair points relative to their joints q_p - c_p J_j (B, P, 3) of ``betas`` (B, S):
-        the shape-only part of :meth:`forward`, kept for the last betas seen (a warm frame
-        changes the pose, not the shape)."""
+        the shape-only part of :meth:`forward`, kept for the last 8 betas seen (a warm
+        frame changes the pose, not the shape; a scene's bodies share one model and take
+        turns, each with its own beta)."""
         key = (betas.shape, betas.tobytes())
-        cached = self.__dict__.get('_shape_cache')
-        if cached is not None and cached[0] == key:
-            return cached[1]
+        cache = self.__dict__.setdefault('_shape_cache', {})
+        value = cache.get(key)
+        if value is not None:
+            return value
         rest = self.j_template + np.einsum('jcs,bs->bjc', self.j_dirs, betas)
         offsets = rest - rest[:, self.parent_index]
         offsets[:, 0] = rest[:, 0]
         q = self.q0 + np.einsum('pcs,bs->bpc', self.qs, betas)
         value = (rest, offsets, q - self.c[:, None] * rest[:, self.pair_joint])
-        self._shape_cache = (key, value)
+        if len(cache) >= 8:
+            del cache[next(iter(cache))]  # (the oldest)
+        cache[key] = value
         return value
 
     def _shape_jacobian(self, world, rest, betas):

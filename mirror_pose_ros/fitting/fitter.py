@@ -25,7 +25,7 @@ from mirror_pose_ros.fitting.formulations import FORMULATIONS, METHODS, unit
 from mirror_pose_ros.fitting.sequence import prefers_reverse, Sequence
 from mirror_pose_ros.fitting.shape import ShapePolicy
 from mirror_pose_ros.fitting.stages import load_config, StageRunner
-from mirror_pose_ros.fitting.state import body_key, Data
+from mirror_pose_ros.fitting.state import body_key, Data, Frame
 from mirror_pose_ros.fitting.tracking import Tracking
 from mirror_pose_ros.geometry.camera import project
 from mirror_pose_ros.geometry.mirror import reflect_points
@@ -200,6 +200,16 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
         Returns:
             :class:`~mirror_pose_ros.types.FitResult`.
         """
+        frame = self.begin_frame(obs, previous)
+        self.solve_frame(frame)
+        return self.end_frame(frame)
+
+    def begin_frame(self, obs: Observation, previous: Optional[dict] = None) -> Frame:
+        """The first part of :meth:`fit_frame`: checks, the shape window's news, the track
+        checks before the solve (a jump, left/right swaps) and the frame's data. Then
+        :meth:`solve_frame` (or a solve of several bodies' frames together,
+        :func:`~.batch.fit_frames`) and :meth:`end_frame`. ValueError on too few
+        keypoints."""
         t0 = time.perf_counter()
         if self.form.needs_mirror and (obs.mirror is None or (obs.mirror[:, 2] > 0).sum() < 4):
             raise ValueError(f'{self.method} needs the reflection (at least 4 keypoints)')
@@ -218,10 +228,27 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
         jumped = pred is not None and self._jumped(obs, pred)
         if jumped:  # another person or reflection than the warm start's: a cold start
             previous, pred, self.seq_plane = None, None, None
-        raw = obs
-        obs, swaps = self._correct_swaps(obs, previous, pred)
-        data = self._data(obs)
-        state, iterations, cost = self._solve(obs, data, previous)
+        fixed, swaps = self._correct_swaps(obs, previous, pred)
+        return Frame(raw=obs, obs=fixed, data=self._data(fixed), previous=previous,
+                     jumped=jumped, swaps=swaps, applied=applied,
+                     spent=time.perf_counter() - t0)
+
+    def solve_frame(self, frame: Frame) -> None:
+        """The frame's stages, from its warm start or cold (``frame.solved``)."""
+        t0 = time.perf_counter()
+        frame.solved = self._solve(frame.obs, frame.data, frame.previous)
+        frame.spent += time.perf_counter() - t0
+
+    def end_frame(self, frame: Frame) -> FitResult:
+        """The rest of :meth:`fit_frame` on a solved frame: the track checks after the
+        solve (a cost spike, the early-track restarts), the stream's running beta and
+        plane, the shape window, and the result."""
+        t0 = time.perf_counter()
+
+        def elapsed_ms():  # (the frame's own time: its parts, not others' between them)
+            return 1000.0 * (frame.spent + time.perf_counter() - t0)
+        raw, obs, data, previous = frame.raw, frame.obs, frame.data, frame.previous
+        state, iterations, cost = frame.solved
         reinit = False
         if previous is not None:
             state, cost, reinit, extra = self._maybe_reinitialize(obs, data, previous, state,
@@ -238,7 +265,7 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
                 self._note_cold_ms(1000.0 * (time.perf_counter() - t_check))
         if previous is None:
             self._cold_pending = False  # (this frame started cold)
-            self._note_cold_ms(1000.0 * (time.perf_counter() - t0))
+            self._note_cold_ms(elapsed_ms())
         self._recent_costs.append(cost)
         self._update_sequence(state)
         window = False
@@ -247,16 +274,16 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
         # the state before: the warm start's velocity (stages._warm_start), unless refitted
         self._before_previous = None if reinit else previous
         self.previous_state = {k: v.detach().clone() for k, v in state.items()}
-        result = self._result(state, obs, iterations, (time.perf_counter() - t0) * 1000.0)
+        result = self._result(state, obs, iterations, elapsed_ms())
         # (the next frame's _predict_2d of this state: the result's own projections)
         self._predicted = (self.previous_state, *self._result_px) if fast.supports(
             self.form) else None
         result.extras['reinitialized'] = reinit
-        result.extras['jumped'] = jumped
-        result.extras['swaps_corrected'] = swaps
+        result.extras['jumped'] = frame.jumped
+        result.extras['swaps_corrected'] = frame.swaps
         result.extras['cost'] = cost
         result.extras['shape_window'] = window      # a window started on this frame
-        result.extras['shape_applied'] = applied    # this frame started from a new beta
+        result.extras['shape_applied'] = frame.applied  # this frame started from a new beta
         if self.seq_plane is not None:  # the stream's one plane: running mean of the fits
             n = self.seq_plane[:3].double()
             result.extras['stream_plane'] = ((n / n.norm()).numpy(), float(self.seq_plane[3]))

@@ -37,6 +37,7 @@ from typing import Callable, Dict, List, Optional
 import numpy as np
 import torch
 
+from mirror_pose_ros.fitting.batch import fit_frames
 from mirror_pose_ros.types import FitResult, Observation
 
 
@@ -102,6 +103,7 @@ class SceneFitter:
         self.scale_tolerance = scale_tolerance
         self.tracks: Dict[int, Track] = {}
         self.normal: Optional[np.ndarray] = None  # (3,) the mirror's, shared
+        self.errors: Dict[int, ValueError] = {}  # the last frame's, of the pairs not fitted
         self.normal_prior = normal_prior
 
     @property
@@ -115,41 +117,38 @@ class SceneFitter:
             np.asarray(value, dtype=np.float64) / np.linalg.norm(value)
 
     def fit(self, pairs: Dict[int, Observation], stamp: float,
-            fitted: Optional[dict] = None) -> Dict[int, FitResult]:
-        """Fit this frame's pairs {track id: Observation}. Returns {track id: FitResult};
-        a pair that cannot be fitted (too few keypoints) is left out, its warm start
-        reset. ``fitted``: {track id: (fitter, FitResult)} of tracks the caller
-        fitted with fitters of its own this frame (a live stream's primary track): they
-        share the normal too."""
+            fitted: Optional[dict] = None, own: Optional[dict] = None
+            ) -> Dict[int, FitResult]:
+        """Fit this frame's pairs {track id: Observation}, their warm solves together
+        (:func:`~.batch.fit_frames`). Returns {track id: FitResult}; a pair that cannot
+        be fitted (too few keypoints) is left out, its warm start reset and its error in
+        ``errors``. ``fitted``: {track id: (fitter, FitResult)} of tracks the caller
+        fitted with fitters of its own this frame; ``own``: {track id: (fitter,
+        Observation)} of tracks the caller's fitters are to fit here, with the others
+        (a live stream's primary track: its result is returned too, as is). Both share
+        the normal."""
         for tid in [t for t, tr in self.tracks.items() if stamp - tr.last_seen > self.forget_s]:
             del self.tracks[tid]
-        results = {}
+        results, self.errors = {}, {}
         for tid, (fitter, res) in (fitted or {}).items():
-            track = self.tracks.get(tid)
-            if track is None or track.fitter is not fitter:
-                track = self.tracks[tid] = Track(fitter, stamp)
-            track.last_seen = stamp
+            track = self._caller_track(tid, fitter, stamp)
             track.frames += 1
             track.observe_normal(res.plane_normal)
+        jobs = []
+        for tid, (fitter, obs) in sorted((own or {}).items()):
+            self._caller_track(tid, fitter, stamp)
+            jobs.append((tid, fitter, obs))
         for tid in sorted(pairs):
-            track = self.tracks.get(tid)
-            if track is None:
-                fitter = self.make_fitter()
-                checks = fitter.config.get('scene_restart_checks')
-                if checks is not None:  # (a scene's tracks are checked from frame 1: config)
-                    fitter.restart_checks = tuple(int(n) for n in checks)
-                track = self.tracks[tid] = Track(fitter, stamp)
-            elif stamp - track.last_seen > self.reset_gap_s:
-                track.fitter.previous_state = None  # back after a while: cold, same beta
-            track.last_seen = stamp
-            f = track.fitter
-            try:
-                results[tid] = f.fit_frame(pairs[tid], f.previous_state)
-            except ValueError:
+            jobs.append((tid, self._pair_track(tid, stamp).fitter, pairs[tid]))
+        outcomes = fit_frames([(f, obs, f.previous_state) for _, f, obs in jobs])
+        for (tid, f, _), res in zip(jobs, outcomes):
+            if isinstance(res, ValueError):
                 f.previous_state = None
+                self.errors[tid] = res
                 continue
-            track.frames += 1
-            track.observe_normal(results[tid].plane_normal)
+            results[tid] = res
+            self.tracks[tid].frames += 1
+            self.tracks[tid].observe_normal(res.plane_normal)
         self._share_plane()
         if self.share_scale:
             self._share_scale()
@@ -160,11 +159,36 @@ class SceneFitter:
                 plane[:3] = torch.as_tensor(self.normal, dtype=plane.dtype)
                 f.seq_plane = plane
         for tid, res in results.items():
+            if own and tid in own:
+                continue  # (the caller's track: its result as its fitter gave it)
             if self.normal is not None:
-                own = self.tracks[tid].fitter.seq_plane
-                res.extras['stream_plane'] = (self.normal.copy(), float(own[3]))
+                plane = self.tracks[tid].fitter.seq_plane
+                res.extras['stream_plane'] = (self.normal.copy(), float(plane[3]))
             res.extras['track'] = tid
         return results
+
+    def _pair_track(self, tid, stamp):
+        """A pair's track, new (its own fitter) or known (cold again after a gap), seen
+        now."""
+        track = self.tracks.get(tid)
+        if track is None:
+            fitter = self.make_fitter()
+            checks = fitter.config.get('scene_restart_checks')
+            if checks is not None:  # (a scene's tracks are checked from frame 1: config)
+                fitter.restart_checks = tuple(int(n) for n in checks)
+            track = self.tracks[tid] = Track(fitter, stamp)
+        elif stamp - track.last_seen > self.reset_gap_s:
+            track.fitter.previous_state = None  # back after a while: cold, same beta
+        track.last_seen = stamp
+        return track
+
+    def _caller_track(self, tid, fitter, stamp):
+        """The track of a caller's fitter (a new one where the fitter is new), seen now."""
+        track = self.tracks.get(tid)
+        if track is None or track.fitter is not fitter:
+            track = self.tracks[tid] = Track(fitter, stamp)
+        track.last_seen = stamp
+        return track
 
     def _share_plane(self):
         """The scene's normal: the calibration's, else the tracks' running normals averaged

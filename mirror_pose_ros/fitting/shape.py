@@ -17,7 +17,7 @@ import math
 import numpy as np
 import torch
 
-from mirror_pose_ros.fitting import fast
+from mirror_pose_ros.fitting import fast, window_problem
 from mirror_pose_ros.fitting.formulations import FLIP25, unit
 from mirror_pose_ros.fitting.residuals import reprojection
 from mirror_pose_ros.fitting.solver import LevenbergMarquardt
@@ -378,7 +378,7 @@ class ShapePolicy:
                 m = self.model64
                 stature = (float(m.v_template[top, 1] - m.v_template[bottom, 1]),
                            (m.shapedirs[top, 1] - m.shapedirs[bottom, 1]).numpy())
-            problem = fast.WindowProblem(
+            problem = window_problem.WindowProblem(
                 fast.kinematics_of(self.model64), K.numpy(), real.numpy(), mirror.numpy(),
                 sc_r.numpy(), sc_m.numpy(), pose.double().numpy(), w,
                 None if normal_prior is None else normal_prior.numpy(), height, stature)

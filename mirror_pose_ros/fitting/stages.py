@@ -18,7 +18,7 @@ from pathlib import Path
 import torch
 import yaml
 
-from mirror_pose_ros.fitting import fast
+from mirror_pose_ros.fitting import fast, lm
 from mirror_pose_ros.fitting.formulations import prior_terms
 from mirror_pose_ros.fitting.solver import levenberg_marquardt, levenberg_marquardt_rows
 from mirror_pose_ros.fitting.state import body_key
@@ -86,22 +86,61 @@ class StageRunner:
             state, iterations = self._cold_start(obs, data)
             stages = self.config['stages'][self.form.family]
         else:
-            state = self._warm_start(previous)
-            shape_frame = self.seq_count % int(self.config.get('shape_every', 1)) == 0 and \
-                self._window_config() is None
-            stages = self.config['stages'][self.form.family + ('_warm_shape' if shape_frame
-                                                               else '_warm')]
+            state, stages = self._warm_plan(previous)
         prev = None if previous is None else {k: v.detach() for k, v in previous.items()}
         self._init_pose = state['body_pose'].detach().clone() if \
             self.form.family == 'paper' and previous is None else None
         self._last_fast_cost = None
         for stage in stages:
             iterations += self._run_stage(state, data, stage, prev)
-        if self._last_fast_cost is not None:  # the last stage's residuals, less the temporal
+        return self._solved(state, data, iterations)
+
+    def _solved(self, state, data, iterations):
+        """(state, evaluations, cost) of a solved frame: the cost is the last stage's
+        residuals less the temporal ones where the analytic path left them, else the
+        objective's."""
+        if self._last_fast_cost is not None:
             return state, iterations, self._last_fast_cost
         with torch.no_grad():
             cost, _ = self._objective(state, data, {}, None)
         return state, iterations, float(cost[0])
+
+    def _warm_plan(self, previous):
+        """The warm start's state and its stage schedule (a shape frame every
+        ``shape_every`` frames where no shape window runs)."""
+        shape_frame = self.seq_count % int(self.config.get('shape_every', 1)) == 0 and \
+            self._window_config() is None
+        stages = self.config['stages'][self.form.family + ('_warm_shape' if shape_frame
+                                                           else '_warm')]
+        return self._warm_start(previous), stages
+
+    def warm_problem(self, frame):
+        """A warm frame whose schedule is one analytic stage, as (state, stage,
+        :class:`~.fast.Problem`): for :func:`~.batch.fit_frames` to solve with other
+        bodies' (then :meth:`keep_warm_solution`). None where :meth:`_solve` must run
+        (a cold start, several stages, the torch path)."""
+        if frame.previous is None or not self._analytic(self.form):
+            return None
+        state, stages = self._warm_plan(frame.previous)
+        if len(stages) != 1:
+            return None
+        stage = stages[0]
+        names = self._stage_names(stage, state)
+        if not names:
+            return None
+        prev = {k: v.detach() for k, v in frame.previous.items()}
+        problem = fast.Problem(self, self.form, stage, names, fast.state_row(state),
+                               frame.data, 0, prev)
+        return state, stage, problem
+
+    def keep_warm_solution(self, frame, state, stage, problem, row, x, cost, evaluations):
+        """Row ``row`` of a solved (stacked) warm problem into ``frame.solved``, as
+        :meth:`_solve` would leave it."""
+        self._init_pose = None
+        self._last_fast_cost = None
+        self._keep_fast(state, stage, problem, 0, x, cost, 1, problem.final_r[row],
+                        problem.forward_row(row, x))
+        frame.solved = self._solved(state, frame.data, int(evaluations))
 
     def _warm_start(self, previous):
         """Where a warm frame starts: ``previous`` moved on at constant velocity (config
@@ -126,8 +165,7 @@ class StageRunner:
         solved in lockstep (:func:`levenberg_marquardt_rows`: the same steps as one after
         the other, in far fewer model calls).
         """
-        names = [p for p in stage['params'] if p in state and not (
-            p == 'betas' and self.fixed_betas is not None)]
+        names = self._stage_names(stage, state)
         if not names:
             return 0
         form = form or self.form
@@ -162,6 +200,11 @@ class StageRunner:
             state[k][keep] = part[keep].to(state[k].dtype)
         return n
 
+    def _stage_names(self, stage, state):
+        """The stage's parameters that are optimised (betas not while fixed)."""
+        return [p for p in stage['params'] if p in state and not (
+            p == 'betas' and self.fixed_betas is not None)]
+
     def _analytic(self, form):
         """Whether stages of ``form`` run on the analytic path (config ``solver``:
         ``analytic``, the default, or ``differences``, the torch forward-difference path)."""
@@ -177,26 +220,31 @@ class StageRunner:
         for i in range(rows):
             problem = fast.Problem(self, form, stage, names,
                                    {k: a[i] for k, a in arrays.items()}, data, i, prev)
-            x, cost, n = fast.levenberg_marquardt(problem, problem.x0(), iters,
-                                                  rel_tol=rel_tol)
+            x, cost, n = lm.levenberg_marquardt(problem, problem.x0(), iters,
+                                                rel_tol=rel_tol)
             evaluations += n
-            if not math.isfinite(cost):
-                LOG.warning('stage %s: non-finite cost, parameters kept', stage.get('name'))
-                continue
-            for k, sl in problem.slices.items():
-                state[k] = state[k].clone()
-                state[k][i] = torch.as_tensor(x[sl], dtype=state[k].dtype)
-            out = problem.forward_at(x) if rows == 1 else None
-            if out is not None:
-                # the body at the solution, from the solver's own last forward: the
-                # result and the checks need not run it again (state.body_key)
-                self._solved_body = (body_key(state), out['keypoints'][0], out['joints'][0])
-            if rows == 1 and not (stage.get('data3d') or stage.get('torso_only')):
-                # the cost _solve reports (all terms but the temporal ones), for free
-                r = problem.final_r
-                self._last_fast_cost = float(r[:len(r) - problem.temporal_rows] @
-                                             r[:len(r) - problem.temporal_rows])
+            self._keep_fast(state, stage, problem, i, x, cost, rows, problem.final_r,
+                            problem.forward_row(0, x))
         return evaluations
+
+    def _keep_fast(self, state, stage, problem, i, x, cost, rows, r, body):
+        """A fast stage's solution x (P,) of row i into ``state``; with one row, the
+        solver's body there (``body``: keypoints and joints of its last forward, or None)
+        and the cost the frame reports (``r``: the residuals at x)."""
+        if not math.isfinite(cost):
+            LOG.warning('stage %s: non-finite cost, parameters kept', stage.get('name'))
+            return
+        for k, sl in problem.slices.items():
+            state[k] = state[k].clone()
+            state[k][i] = torch.as_tensor(x[sl], dtype=state[k].dtype)
+        if rows == 1 and body is not None:
+            # the body at the solution, from the solver's own last forward: the result
+            # and the checks need not run it again (state.body_key)
+            self._solved_body = (body_key(state), body[0], body[1])
+        if rows == 1 and not (stage.get('data3d') or stage.get('torso_only')):
+            # the cost _solve reports (all terms but the temporal ones), for free
+            m = len(r) - problem.temporal_rows
+            self._last_fast_cost = float(r[:m] @ r[:m])
 
     def _objective(self, state, data, stage, prev, form=None):
         """Total cost per batch row (B,) = sum of squared residuals, and the terms' costs

@@ -1,4 +1,5 @@
-"""Per-frame observation tensors of the fitter, and small helpers on keypoints."""
+"""Per-frame observation tensors of the fitter, a frame in the fitting, and small helpers
+on keypoints."""
 
 from dataclasses import dataclass
 
@@ -39,6 +40,21 @@ class Data:
                    scale_real=torch.tensor([sr], dtype=torch.float64),
                    scale_mirror=torch.tensor([sm], dtype=torch.float64),
                    arrays=(real_np, mirror_np, sr, sm))
+
+
+@dataclass
+class Frame:
+    """One frame between the fitter's begin_frame, its solve and end_frame."""
+
+    raw: object                  # the Observation as given
+    obs: object                  # ... its left/right swaps corrected
+    data: Data
+    previous: dict = None        # the warm start's state, or None: a cold start
+    jumped: bool = False         # the views were far from the warm start's (cold)
+    swaps: int = 0
+    applied: bool = False        # a shape window's beta applied before the solve
+    spent: float = 0.0           # seconds of this frame's own work so far
+    solved: tuple = None         # (state, evaluations, cost) once solved
 
 
 BODY_KEYS = ('betas', 'global_orient', 'body_pose', 'transl')

@@ -292,16 +292,13 @@ class LiveSession:
         self._checks_left = int(on_time)
         self._frame_clock = (stamp, now, self.clock())
         fitter = self.fitter if primary == self.primary else None
-        res = None
         if fitter is None:  # the primary track is briefly gone: the others only
-            return events + self._fit_others(primary, {primary: obs, **others}, stamp, tag,
-                                             unpaired)
-        try:
-            res = fitter.fit_frame(obs, fitter.previous_state)
-        except ValueError as exc:
+            return events + self._fit_others({primary: obs, **others}, stamp, tag,
+                                             unpaired)[1]
+        res, bodies = self._fit_primary(primary, fitter, obs, others, stamp, tag, unpaired)
+        if isinstance(res, ValueError):
             fitter.previous_state = None
-            return events + [self._warn(tag, f'frame not fitted: {exc}')] + \
-                self._fit_others(primary, others, stamp, tag, unpaired)
+            return events + [self._warn(tag, f'frame not fitted: {res}')] + bodies
         self.frames += 1
         res.extras['track'] = primary
         shape, stature = self.fitter.shape_status()
@@ -311,8 +308,7 @@ class LiveSession:
                               iterations=res.iterations, fit_ms=f'{res.time_ms:.1f}')
         if others or unpaired or self.scene is not None:
             values.update(track=primary, bodies=1 + len(others), unpaired=unpaired)
-        return events + [Event('fitted', 'fitted', tag, values, result=res)] + \
-            self._fit_others(primary, others, stamp, tag, unpaired, res)
+        return events + [Event('fitted', 'fitted', tag, values, result=res)] + bodies
 
     def _backlog_outlasts(self, stamp, now, since):
         """Whether, fitting every frame from this late one on, the stream would still be
@@ -375,22 +371,37 @@ class LiveSession:
             return self.primary
         return min(pairs)  # (the primary is briefly gone: this frame's lowest id)
 
-    def _fit_others(self, primary, others, stamp, tag, unpaired, result=None):
+    def _fit_primary(self, primary, fitter, obs, others, stamp, tag, unpaired):
+        """The primary track's fit (its FitResult, or the ValueError it raised) and the
+        other bodies' events: with others in the frame (or a scene begun), all of them
+        together (:meth:`_fit_others`)."""
+        if others or self.scene is not None:
+            return self._fit_others(others, stamp, tag, unpaired, own=(primary, fitter, obs))
+        try:
+            return fitter.fit_frame(obs, fitter.previous_state), []
+        except ValueError as exc:
+            return exc, []
+
+    def _fit_others(self, others, stamp, tag, unpaired, own=None):
         """The other pairs of the frame (one fitter each, the mirror normal shared with
-        the primary's): ``fitted_body`` events."""
+        the primary's), and with ``own`` (track, fitter, Observation) the primary too,
+        all warm solves together (:meth:`SceneFitter.fit`). Returns (the primary's
+        FitResult, the ValueError of its fit, or None; the others' ``fitted_body``
+        events)."""
         if self.scene is None:
             if not others:
-                return []
+                return None, []
             from mirror_pose_ros.fitting.scene import SceneFitter
             # (a stature given for the stream holds every track's scale: none to share)
             self.scene = SceneFitter(self._body_fitter, self.p.reset_gap_s,
                                      normal_prior=self.normal, share_scale=not self.p.height)
-        fitted = {} if result is None or primary != self.primary else \
-            {primary: (self.fitter, result)}
-        results = self.scene.fit(others, stamp, fitted)
-        return [Event('fitted_body', 'fitted', tag, {
+        mine = {} if own is None else {own[0]: own[1:]}
+        results = self.scene.fit(others, stamp, own=mine)
+        res = None if own is None else results.pop(own[0], self.scene.errors.get(own[0]))
+        n = len(results) + int(isinstance(res, FitResult))
+        return res, [Event('fitted_body', 'fitted', tag, {
             'track': tid, 'residual_px_real': f'{res.reproj_px_real:.2f}',
-            'fit_ms': f'{res.time_ms:.1f}', 'bodies': len(results) + len(fitted),
+            'fit_ms': f'{res.time_ms:.1f}', 'bodies': n,
             'unpaired': unpaired}, result=res) for tid, res in sorted(results.items())]
 
     def _body_fitter(self):

@@ -1,0 +1,147 @@
+"""The Levenberg-Marquardt loops of the analytic path (:mod:`.fast`): one problem, and the
+rows of a stacked :class:`~.fast.Problem` in lockstep (a frame's bodies,
+:mod:`.batch`).
+
+Shapes: x (P,) one problem's parameters, (B, P) one row per body.
+"""
+
+import math
+
+import numpy as np
+
+def levenberg_marquardt(problem, x0, iters, lam=1e-3, rel_tol=1e-7, max_lam=1e8):
+    """Minimize ||r(x)||^2 of a :class:`Problem` (the steps and damping of
+    :class:`~mirror_pose_ros.fitting.solver.LevenbergMarquardt`, with the analytic
+    Jacobian: a trial point's Jacobian is taken with its residuals, so an accepted step
+    costs one evaluation). Stops after ``iters`` accepted steps, when a step lowers the
+    cost by less than ``rel_tol`` of it, when the linear model predicts less than that for
+    the next step (without evaluating it), or when no damping lowers it.
+
+    Returns:
+        x (P,), cost, evaluations; the residuals at x are left in ``problem.final_r``.
+    """
+    x = np.array(x0, dtype=np.float64)
+    last_accepted = True
+    r, a, g = problem.normal_equations(x)
+    cost = float(r @ r)
+    evaluations = 1
+    problem.final_r = r
+    if not math.isfinite(cost):
+        return x, cost, evaluations
+    for it in range(iters):
+        # The last step's Jacobian would never be used: its residuals alone (the same
+        # result, ~half an evaluation less: a warm frame's 3 evaluations -> 2.5)
+        last = it == iters - 1
+        diag = np.diagonal(a) + 1e-6
+        accepted = False
+        while lam < max_lam:
+            try:
+                step = np.linalg.solve(a + np.diag(lam * diag), -g)
+            except np.linalg.LinAlgError:
+                lam *= 10.0
+                continue
+            # The linear model's decrease -2 g.h - h^T A h: below rel_tol of the cost, the
+            # step is not worth an evaluation (a converged warm frame stops here).
+            predicted = -2.0 * float(g @ step) - float(step @ a @ step)
+            if predicted < rel_tol * cost:
+                return x, cost, evaluations
+            # After an accepted step the next is likely accepted too: its residuals and
+            # normal equations in one go; after a rejection, the residuals first (the
+            # forward is kept for the normal equations if it is accepted).
+            trial = x + step
+            if last_accepted and not last:
+                r_new, a_new, g_new = problem.normal_equations(trial)
+            else:
+                r_new = a_new = g_new = problem.evaluate(trial)
+            evaluations += 1
+            c_new = float(r_new @ r_new)
+            if math.isfinite(c_new) and c_new < cost:
+                if last:
+                    problem.final_r = r_new
+                    return trial, c_new, evaluations
+                if a_new is r_new:
+                    r_new, a_new, g_new = problem.normal_equations(trial)
+                accepted = last_accepted = True
+                break
+            last_accepted = False
+            lam *= 4.0
+        if not accepted:
+            break
+        rel = (cost - c_new) / max(cost, 1e-12)
+        lam = max(lam / 3.0, 1e-9)
+        x, r, a, g, cost = x + step, r_new, a_new, g_new, c_new
+        problem.final_r = r
+        if rel < rel_tol:
+            break
+    return x, cost, evaluations
+
+
+def levenberg_marquardt_rows(problem, x0, iters, lam=1e-3, rel_tol=1e-7, max_lam=1e8):
+    """:func:`levenberg_marquardt` on each row of a stacked :class:`Problem`, in lockstep:
+    every round each unfinished row takes the step (or the damped retry) the one-row loop
+    would take next, and all rows are evaluated in one call. Each row's steps, damping
+    and stopping are the one-row loop's, so each row ends where it alone would (to
+    rounding). A finished row is evaluated at its solution in later rounds (no cheaper
+    than leaving it out here, where a call's cost is its overhead).
+
+    Args:
+        x0: (B, P). Returns x (B, P), costs (B,), evaluations (B,) (as the one-row loop
+        counts them); the residuals at x are left in ``problem.final_r`` (B, M).
+    """
+    x = np.array(x0, dtype=np.float64)
+    b, p = x.shape
+    r, a, g = problem.normal_equations_rows(x)
+    cost = np.einsum('bm,bm->b', r, r)
+    evaluations = np.ones(b, dtype=np.int64)
+    lam = np.full(b, float(lam))
+    steps = np.zeros(b, dtype=np.int64)
+    active = np.isfinite(cost)
+    if iters <= 0:
+        active[:] = False
+    idx = np.arange(p)
+    diag = np.diagonal(a, axis1=1, axis2=2) + 1e-6
+    while active.any():
+        rows = np.flatnonzero(active)
+        damped = a[rows].copy()
+        damped[:, idx, idx] += lam[rows, None] * diag[rows]
+        step = np.zeros((b, p))
+        solved = np.ones(len(rows), dtype=bool)
+        try:
+            step[rows] = np.linalg.solve(damped, -g[rows, :, None])[..., 0]
+        except np.linalg.LinAlgError:  # (a singular row: the others solved one by one)
+            for k, i in enumerate(rows):
+                try:
+                    step[i] = np.linalg.solve(damped[k], -g[i])
+                except np.linalg.LinAlgError:
+                    solved[k] = False
+        failed = rows[~solved]
+        lam[failed] *= 10.0
+        active[failed[lam[failed] >= max_lam]] = False
+        rows = rows[solved]
+        sr = step[rows]
+        predicted = -2.0 * np.einsum('bp,bp->b', g[rows], sr) - \
+            np.einsum('bp,bpq,bq->b', sr, a[rows], sr)
+        small = predicted < rel_tol * cost[rows]
+        active[rows[small]] = False
+        rows = rows[~small]
+        if not len(rows):
+            continue
+        trial = x.copy()
+        trial[rows] += step[rows]
+        r_new, a_new, g_new = problem.normal_equations_rows(trial)
+        evaluations[rows] += 1
+        c_new = np.einsum('bm,bm->b', r_new, r_new)[rows]
+        ok = np.isfinite(c_new) & (c_new < cost[rows])
+        good, bad = rows[ok], rows[~ok]
+        rel = (cost[good] - c_new[ok]) / np.maximum(cost[good], 1e-12)
+        x[good], r[good], a[good], g[good] = trial[good], r_new[good], a_new[good], g_new[good]
+        cost[good] = c_new[ok]
+        diag[good] = np.diagonal(a[good], axis1=1, axis2=2) + 1e-6
+        lam[good] = np.maximum(lam[good] / 3.0, 1e-9)
+        steps[good] += 1
+        active[good[(steps[good] >= iters) | (rel < rel_tol)]] = False
+        lam[bad] *= 4.0
+        active[bad[lam[bad] >= max_lam]] = False
+    problem.final_r = r
+    return x, cost, evaluations
+
