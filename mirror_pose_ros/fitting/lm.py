@@ -128,7 +128,12 @@ def levenberg_marquardt_rows(problem, x0, iters, lam=1e-3, rel_tol=1e-7, max_lam
             continue
         trial = x.copy()
         trial[rows] += step[rows]
-        r_new, a_new, g_new = problem.normal_equations_rows(trial)
+        if np.all(steps[rows] == iters - 1):
+            # every row's last step: its Jacobian would never be used (an accepted row is
+            # done, a rejected one retries from the normal equations it has)
+            r_new, a_new, g_new = problem.evaluate_rows(trial), a, g
+        else:
+            r_new, a_new, g_new = problem.normal_equations_rows(trial)
         evaluations[rows] += 1
         c_new = np.einsum('bm,bm->b', r_new, r_new)[rows]
         ok = np.isfinite(c_new) & (c_new < cost[rows])

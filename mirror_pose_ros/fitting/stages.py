@@ -211,21 +211,29 @@ class StageRunner:
         return self.config.get('solver', 'analytic') == 'analytic' and fast.supports(form)
 
     def _run_stage_fast(self, state, data, stage, prev, names, form):
-        """The stage on the analytic path (:mod:`.fast`), one problem per batch row."""
+        """The stage on the analytic path (:mod:`.fast`), one problem per batch row (several
+        rows, a cold start's hypotheses, solved in lockstep)."""
         rows = next(iter(state.values())).shape[0]
         iters, rel_tol = int(stage['iters']), float(stage.get('rel_tol', 1e-7))
-        evaluations = 0
         self._last_fast_cost = None
         arrays = {k: v.detach().double().numpy() for k, v in state.items()}
-        for i in range(rows):
-            problem = fast.Problem(self, form, stage, names,
-                                   {k: a[i] for k, a in arrays.items()}, data, i, prev)
+        problems = [fast.Problem(self, form, stage, names,
+                                 {k: a[i] for k, a in arrays.items()}, data, i, prev)
+                    for i in range(rows)]
+        if rows == 1:
+            problem = problems[0]
             x, cost, n = lm.levenberg_marquardt(problem, problem.x0(), iters,
                                                 rel_tol=rel_tol)
-            evaluations += n
-            self._keep_fast(state, stage, problem, i, x, cost, rows, problem.final_r,
+            self._keep_fast(state, stage, problem, 0, x, cost, 1, problem.final_r,
                             problem.forward_row(0, x))
-        return evaluations
+            return n
+        # hypotheses (a cold start's root alternatives): in lockstep, each row as alone
+        stacked = fast.Problem.stack(problems)
+        x, costs, n = lm.levenberg_marquardt_rows(stacked, stacked.x0_rows(), iters,
+                                                  rel_tol=rel_tol)
+        for i in range(rows):
+            self._keep_fast(state, stage, stacked, i, x[i], float(costs[i]), rows, None, None)
+        return int(n.sum())
 
     def _keep_fast(self, state, stage, problem, i, x, cost, rows, r, body):
         """A fast stage's solution x (P,) of row i into ``state``; with one row, the

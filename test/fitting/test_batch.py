@@ -120,3 +120,22 @@ def test_fit_frames_equals_fitting_each_alone(body_model, monkeypatch):
     again = alone[1].fit_frame(frame[1], alone[1].previous_state)
     assert isinstance(got[0], ValueError) and 'at least 4' in str(got[0])
     assert np.abs(got[1].keypoints - again.keypoints).max() < 1e-9
+
+
+def test_a_stage_of_several_hypotheses_is_each_row_alone(bodies):
+    """A cold start's hypotheses (rows of one state) solved in lockstep: each row as when
+    solved as a state of its own."""
+    fitter, obs = bodies[1]
+    stage = fitter.config['stages']['reflect'][1]  # the pose stage: 10 steps
+    rng = np.random.default_rng(3)
+    rows = [{k: v + 0.05 * torch.as_tensor(rng.normal(size=v.shape), dtype=v.dtype)
+             for k, v in fitter.previous_state.items()} for _ in range(3)]
+    data = fitter._data(obs[6])
+    state = {k: torch.cat([r[k] for r in rows]) for k in rows[0]}
+    together = fitter._run_stage(state, data, stage, None, per_row=True)
+    alone = 0
+    for i, r in enumerate(rows):
+        alone += fitter._run_stage(r, data, stage, None)
+        for k in r:
+            assert torch.allclose(state[k][i].double(), r[k][0].double(), atol=1e-6), k
+    assert together == alone
