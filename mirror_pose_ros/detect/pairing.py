@@ -85,10 +85,14 @@ def keypoint_distances(a, b):
     means = np.linalg.norm(mean_a[:, None] - mean_b[None], axis=-1) / h
     ok = va[:, None] & vb[None]                                             # (N, M, K)
     d = np.linalg.norm(a[:, None, :, :2] - b[None, :, :, :2], axis=-1)
-    d = np.where(ok, d, np.nan)
     n_ok = ok.sum(-1)
-    with np.errstate(all='ignore'):
-        joints = np.nanmedian(np.where(n_ok[..., None] > 0, d, 0.0), axis=-1) / h
+    # the median of the joints seen in both (by one sort, the unseen last as inf: what
+    # np.nanmedian gives, in a tenth of its time), 0 where none is
+    srt = np.sort(np.where(ok, d, np.inf), axis=-1)
+    lo, hi = np.maximum(n_ok - 1, 0) // 2, np.minimum(n_ok // 2, d.shape[-1] - 1)
+    med = 0.5 * (np.take_along_axis(srt, lo[..., None], -1) +
+                 np.take_along_axis(srt, hi[..., None], -1))[..., 0]
+    joints = np.where(n_ok > 0, med, 0.0) / h
 
     def box_centre(kp, vis):
         lo = np.where(vis[..., None], kp[..., :2], np.inf).min(1)

@@ -164,10 +164,16 @@ def assign_roles(people, v0=None, max_score=25.0):
     """
     people = [np.asarray(p, dtype=np.float64) for p in people]
     candidates = []
+    if v0 is not None:  # every pair's scores at the one v0 in one go (the same numbers)
+        flips = pair_scores_at(people, FLIP25, v0)
+        sames = pair_scores_at(people, IDENTITY, v0)
     for i in range(len(people)):
         for j in range(i + 1, len(people)):
-            flip, vf = pair_score(people[i], people[j], FLIP25, v0)
-            same, vs = pair_score(people[i], people[j], IDENTITY, v0)
+            if v0 is None:
+                flip, vf = pair_score(people[i], people[j], FLIP25, v0)
+                same, vs = pair_score(people[i], people[j], IDENTITY, v0)
+            else:
+                flip, same, vf, vs = float(flips[i, j]), float(sames[i, j]), v0, v0
             # Detectors label a reflection by its looks, so the flipped labelling is the
             # rule; a near-symmetric pose can fit both, so the whole-body relabelling is
             # taken only when the flipped one is not acceptable at all.
