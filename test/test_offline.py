@@ -1,6 +1,7 @@
 """`mirror-pose fit / export-dataset / render` on synthetic clips written by the generator."""
 
 import json
+import os
 import shutil
 import signal
 import subprocess
@@ -218,25 +219,37 @@ def test_export_dataset_filters_by_quality(body_model, run, tmp_path):
 
 def test_resume_inside_the_reverse_pass_gives_the_same_outputs(body_model, clip, run,
                                                                tmp_path, monkeypatch):
+    """Interrupted while both passes run in lockstep (the checkpoint holds the forward
+    pass alone), resumed (the rest of the forward pass, then the reverse pass, one after
+    the other), interrupted inside that reverse pass and resumed again: the uninterrupted
+    run's files."""
     from mirror_pose_ros.fitting import fitter as fitter_mod
     _, annots = clip
     out_ref, summary_ref = run
     assert {p['pass'] for p in summary_ref['per_frame']} <= {'forward', 'backward'}
-    real_fit = fitter_mod.MirrorFitter.fit_frame
-    calls = {'n': 0}
+    real_end = fitter_mod.MirrorFitter.end_frame
+    calls = {'n': 0, 'at': None}
 
-    def interrupted(self, obs, previous=None):
+    def interrupted(self, frame):
         calls['n'] += 1
-        if calls["n"] == min(15, FRAMES) + FRAMES + 4:  # shape, forward, 3 reverse frames
+        if calls['n'] == calls['at']:
             raise KeyboardInterrupt
-        return real_fit(self, obs, previous)
-    monkeypatch.setattr(fitter_mod.MirrorFitter, 'fit_frame', interrupted)
+        return real_end(self, frame)
+    monkeypatch.setattr(fitter_mod.MirrorFitter, 'end_frame', interrupted)
     out = tmp_path / 'resumed'
+    shape = min(15, FRAMES)
+    calls['at'] = shape + 2 * 4 + 1  # the shape pass, 4 lockstep frames of both passes
     with pytest.raises(KeyboardInterrupt):  # (a checkpoint after every frame)
         fit_folder(annots, out, body_model, FitOptions(checkpoint_period_s=0), progress=False)
     saved = checkpoints.load(out / '.checkpoint.pt')
+    assert saved['phase'] == 'forward' and len(saved['done']) == 4 and not saved['done_back']
+    calls['n'], calls['at'] = 0, (FRAMES - 4) + 4  # the forward pass's rest, 3 reverse
+    with pytest.raises(KeyboardInterrupt):
+        fit_folder(annots, out, body_model, FitOptions(resume=True, checkpoint_period_s=0),
+                   progress=False)
+    saved = checkpoints.load(out / '.checkpoint.pt')
     assert saved['phase'] == 'backward' and len(saved['done_back']) == 3
-    monkeypatch.setattr(fitter_mod.MirrorFitter, 'fit_frame', real_fit)
+    monkeypatch.setattr(fitter_mod.MirrorFitter, 'end_frame', real_end)
     summary = fit_folder(annots, out, body_model, FitOptions(resume=True), progress=False)
     assert summary['frames_fitted'] == FRAMES
     for sub in ('smpl', 'keypoints3d'):
@@ -248,8 +261,8 @@ def test_checkpoints_are_throttled_and_a_crash_resumes_from_the_last(body_model,
                                                                      tmp_path, monkeypatch):
     """With the default period the checkpoint (which holds every fit so far) is written
     after the first frame and then at most every 2 s, not after each of the 2 x 12 + shape
-    pass frames; a crash after the last frame of the forward pass resumes from the last
-    checkpoint written and still gives the uninterrupted run's files."""
+    pass frames; a crash on the last frame of the passes (in lockstep) resumes from the
+    last checkpoint written and still gives the uninterrupted run's files."""
     from mirror_pose_ros.fitting import fitter as fitter_mod
     _, annots = clip
     out_ref, _ = run
@@ -257,21 +270,21 @@ def test_checkpoints_are_throttled_and_a_crash_resumes_from_the_last(body_model,
     real_save = checkpoints.save
     monkeypatch.setattr(checkpoints, 'save', lambda path, obj: (saves.append(len(
         obj.get('done', []))), real_save(path, obj)))
-    real_fit = fitter_mod.MirrorFitter.fit_frame
+    real_end = fitter_mod.MirrorFitter.end_frame
     calls = {'n': 0}
 
-    def crash(self, obs, previous=None):
+    def crash(self, frame):
         calls['n'] += 1
-        if calls['n'] == min(15, FRAMES) + FRAMES + 1:  # the first reverse frame
+        if calls['n'] == min(15, FRAMES) + 2 * FRAMES:  # the reverse pass's last frame
             raise RuntimeError('crash')
-        return real_fit(self, obs, previous)
-    monkeypatch.setattr(fitter_mod.MirrorFitter, 'fit_frame', crash)
+        return real_end(self, frame)
+    monkeypatch.setattr(fitter_mod.MirrorFitter, 'end_frame', crash)
     out = tmp_path / 'crashed'
     with pytest.raises(RuntimeError):
         fit_folder(annots, out, body_model, FitOptions(checkpoint_period_s=1e6),
                    progress=False)
     assert saves == [1]  # the first frame's only
-    monkeypatch.setattr(fitter_mod.MirrorFitter, 'fit_frame', real_fit)
+    monkeypatch.setattr(fitter_mod.MirrorFitter, 'end_frame', real_end)
     monkeypatch.setattr(checkpoints, 'save', real_save)
     summary = fit_folder(annots, out, body_model, FitOptions(resume=True), progress=False)
     assert summary['frames_fitted'] == FRAMES
@@ -378,6 +391,40 @@ def test_two_workers_give_the_files_of_one(body_model, tmp_path):
     for sub in ('smpl', 'keypoints3d'):
         for path in sorted((out_ref / sub).glob('*.json')):
             assert json.load(open(out / sub / path.name)) == json.load(open(path)), path.name
+
+
+_FORK_AFTER_THREADS = """
+import numpy as np, torch
+from mirror_pose_ros.body.io import load_body_model
+from mirror_pose_ros.fitting.fitter import MirrorFitter, observations_from_scene
+from mirror_pose_ros.synth.scene import make_scene
+from mirror_pose_ros.types import Camera
+torch.set_num_threads(2)
+torch.randn(512, 512) @ torch.randn(512, 512)  # (the parent's OpenMP pool now runs)
+model = load_body_model()
+scene = make_scene(model, np.random.default_rng(5), frames=8, motion='squat')
+f = MirrorFitter(model, Camera(scene.K), 'reflect', normal_prior=scene.plane_normal)
+res = f.fit_sequence(observations_from_scene(scene), workers=2)
+print(sum(r.extras['pass'] == 'backward' for r in res))
+"""
+
+
+def test_the_reverse_worker_runs_after_the_parent_used_torch_threads():
+    """fit_sequence(workers=2) from a Python caller whose torch ran with two threads: the
+    forked reverse pass used to wait forever in its first parallel region (the child
+    inherits an OpenMP pool without its threads); it now takes one thread and finishes."""
+    env = dict(os.environ, OMP_NUM_THREADS='2')
+    proc = subprocess.Popen([sys.executable, '-c', _FORK_AFTER_THREADS], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)  # (its worker too, on a timeout)
+    try:
+        stdout, stderr = proc.communicate(timeout=120)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.communicate()
+        pytest.fail('fit_sequence(workers=2) did not finish in 120 s')
+    assert proc.returncode == 0, stderr[-2000:]
+    assert 0 <= int(stdout.split()[-1]) <= 8
 
 
 def test_several_people_each_pair_fitted_under_its_own_ids(body_model, tmp_path):

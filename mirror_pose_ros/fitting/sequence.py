@@ -53,6 +53,7 @@ class SequenceRun:
         self.fitted_now = 0  # frames fitted by this run (one that both passes fit: once)
         self._forward_now = set()
         self._resumed = False  # load_state_dict: continue, do not reset the fitter
+        self._lockstep_back = 0  # reverse frames fitted in lockstep, not yet decided
 
     @property
     def steps_total(self):
@@ -62,7 +63,7 @@ class SequenceRun:
     @property
     def steps_done(self):
         """Frames of both passes done so far."""
-        return len(self.done) + len(self.done_back)
+        return len(self.done) + len(self.done_back) + self._lockstep_back
 
     def state_dict(self):
         """Everything needed to continue (with the fitter's stream state)."""
@@ -104,6 +105,9 @@ class SequenceRun:
         elif not self._resumed:
             f.reset()
         reverse = fits = None
+        if self.phase == 'forward' and self.backward and self.workers == 1 and \
+                not self.done and not self.done_back:
+            self._both_passes(keep, skip, step)  # (a fresh run: the passes in lockstep)
         if self.phase == 'forward':
             todo = [o for o in self.obs if o.frame not in self.done]
             self._forward_now = {o.frame for o in todo}
@@ -132,11 +136,49 @@ class SequenceRun:
                 if step:
                     step()
 
-    def _forward_frame(self, obs, keep, skip):
+    def _both_passes(self, keep, skip, step):
+        """The forward and the reverse pass in one loop, frame k of each solved together
+        (:func:`~.batch.fit_frames`: the two warm solves as one, ~1.3x one's numpy calls).
+        The reverse pass's stream is a reset copy of the fitter, as the pass starts after
+        the forward one (the fixed beta kept), so the fits are the sequential ones; its
+        choices (:meth:`_decide`) are made once both passes are over, and the fitter is
+        left as the reverse pass leaves it. ``state_dict`` during the loop holds the
+        forward pass alone (a resumed run fits the reverse pass again, the same fits)."""
+        import copy
+        from mirror_pose_ros.fitting.batch import fit_frames
+        f = self.fitter
+        twin = copy.copy(f)  # (shares the model, camera and config; its own stream)
+        twin.reset()
+        n, back = len(self.obs), {}
+        self._forward_now = {o.frame for o in self.obs}
+        for k, obs in enumerate(self.obs):
+            rev = self.obs[n - 1 - k]
+            res, res_back = fit_frames([(f, obs, f.previous_state),
+                                        (twin, rev, twin.previous_state)])
+            self._forward_frame(obs, keep, skip, res)
+            if isinstance(res_back, ValueError):
+                twin.previous_state = None  # (the reverse pass's outcome: none here)
+                res_back = None
+            back[rev.frame] = res_back
+            self._lockstep_back = len(back)
+            if step:
+                step()
+        self.phase = 'backward'
+        f.__dict__.update(twin.__dict__)  # (the fitter as after a sequential reverse pass)
+        for obs in self.obs[::-1]:
+            self._backward_frame(obs, keep, fitted=back[obs.frame])
+            self._lockstep_back -= 1  # (now in done_back)
+
+    def _forward_frame(self, obs, keep, skip, res=None):
+        """One forward frame; ``res``: its fit (or the ValueError it raised) where it was
+        fitted already."""
         f = self.fitter
         prev = None if self.independent else f.previous_state
         try:
-            res = f.fit_frame(obs, prev)
+            if res is None:
+                res = f.fit_frame(obs, prev)
+            elif isinstance(res, ValueError):
+                raise res
         except ValueError as exc:
             LOG.warning('frame %s skipped: %s', obs.frame, exc)
             f.previous_state = None
@@ -226,7 +268,13 @@ class ReversePass:
         def target():
             import os
             import signal
+
+            import torch
             signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides
+            # one intra-op thread: a fork inherits the parent's OpenMP pool but not its
+            # threads, and the child's first parallel region then waited forever (a
+            # Python caller with torch's default threads; the CLI sets one)
+            torch.set_num_threads(1)
             try:
                 child.send(('ok', reverse_fits(fitter, obs)))
             except BaseException as exc:  # noqa: BLE001 - reported to the parent
