@@ -113,7 +113,9 @@ def summarize(row, per_scene):
             'ms_per_frame_after_first': float(np.mean(warm_ms)) if warm_ms else None,
             'ms_p50_after_first': float(np.median(warm_ms)) if warm_ms else None,
             'ms_p99_after_first': float(np.percentile(warm_ms, 99)) if warm_ms else None,
-            # each sequence's first frame (a cold start for every row)
+            # each sequence's first frame as kept: a cold start for the per-frame rows; with
+            # a reverse pass (reflect-seq) often that pass's warm fit (tools/bench_fit.py
+            # times the cold starts)
             'ms_first_frame': float(np.median(cold_ms)) if cold_ms else None}
 
 
