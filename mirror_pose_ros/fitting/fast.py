@@ -102,10 +102,10 @@ def reprojection(X, dX, obs, scale, sigma, K):
 # what a Problem holds per row (stacked by Problem.stack; None where a term is absent)
 _ROW_ARRAYS = ('K', 'real', 'scale_real', 'mirror', 'scale_mirror', 'both_obs',
                'both_scale', 'x3d', 'w3d', 'normal_prior', 'prior_skew', 'seq_plane',
-               'seq_betas', 'seq_w', 'beta_w', 'lo', 'hi', 'neutral', 'height')
+               'seq_betas', 'seq_w', 'beta_w', 'lo', 'hi', 'neutral')
 # the weights its terms read as scalars: rows solved together share them
 _SHARED_WEIGHTS = ('data_sigma', 'kp3d', 'kp3d_sigma', 'joint_limits', 'pose_l2',
-                   'normal_prior', 'height', 'smooth_pose', 'smooth_transl')
+                   'normal_prior', 'smooth_pose', 'smooth_transl')
 
 
 class Problem:
@@ -176,12 +176,14 @@ class Problem:
         self.beta_w = np.array([math.sqrt(w['betas'] / max(f.seq_count, 1)) if
                                 self.seq_betas is not None else math.sqrt(w['betas'])])
         self.lo, self.hi, self.neutral = (a[None] for a in f.limits_np)
-        self.height = None if f.height is None else np.array([float(f.height)])
+        # the stature term: its target (B,) and sqrt weight (B,) (a known stature's or a
+        # scene's, held to different tolerances); a row without one, stacked with rows
+        # that have one, gets weight 0 (a zero row: its solve unchanged)
+        self.height = self.height_w = None
         if f.height is not None:
-            top, bottom = f._stature_ids
-            m = f.model64
-            self.stature0 = float(m.v_template[top, 1] - m.v_template[bottom, 1])
-            self.stature_dir = _np(m.shapedirs[top, 1] - m.shapedirs[bottom, 1])
+            self.height = np.array([float(f.height)])
+            self.height_w = np.array([math.sqrt(w['height'])])
+        self.stature0, self.stature_dir = stature_of(f)
         self.prev = None if prev is None else {k: _row(v, 0)[None] for k, v in prev.items()}
         # the temporal terms are the last rows (smooth_pose, smooth_transl)
         self.temporal_rows = 0 if prev is None else 69 + 3
@@ -192,7 +194,7 @@ class Problem:
         self.signature = (
             id(self.kin), form.name, tuple(self.names), self.data3d, self.mirror_terms,
             self.normal_prior is None, self.seq_plane is None, self.seq_betas is None,
-            self.height is None, self.prev is None,
+            self.prev is None,
             tuple(float(w[k]) for k in _SHARED_WEIGHTS if k in w))
 
     @classmethod
@@ -211,6 +213,12 @@ class Problem:
         out.fixed = {k: np.concatenate([p.fixed[k] for p in problems]) for k in first.fixed}
         if first.prev is not None:
             out.prev = {k: np.concatenate([p.prev[k] for p in problems]) for k in first.prev}
+        if any(p.height is not None for p in problems):
+            none = np.zeros(1)
+            out.height = np.concatenate([none if p.height is None else p.height
+                                         for p in problems])
+            out.height_w = np.concatenate([none if p.height is None else p.height_w
+                                           for p in problems])
         out.final_r = None
         out._forward_key = out._forward_x = out._forward_out = None
         return out
@@ -424,19 +432,32 @@ class Problem:
         add(self.beta_w[:, None] * betas,
             self._identity('betas', self.beta_w[:, None]) if jacobian else None)
         if self.height is not None:
-            sh = math.sqrt(w['height'])
+            sh = self.height_w
             jh = None
             if jacobian:
                 jh = np.zeros((self.rows, 1, self.size))
                 if 'betas' in self.slices:
-                    jh[:, 0, self.slices['betas']] = sh * self.stature_dir
-            add(sh * (self.stature0 + betas @ self.stature_dir - self.height)[:, None], jh)
+                    jh[:, 0, self.slices['betas']] = sh[:, None] * self.stature_dir
+            add((sh * (self.stature0 + betas @ self.stature_dir - self.height))[:, None], jh)
         if self.prev is not None:
             s1, s2 = math.sqrt(w['smooth_pose']), math.sqrt(w['smooth_transl'])
             add(s1 * (pose - self.prev['body_pose']),
                 self._identity('body_pose', s1) if jacobian else None)
             add(s2 * (st['transl'] - self.prev['transl']),
                 self._identity('transl', s2) if jacobian else None)
+
+
+def stature_of(f):
+    """The fitter's model's rest stature (m) and its change per beta (S,), float64 (cached
+    on the fitter)."""
+    cached = f.__dict__.get('_stature_np')
+    if cached is None:
+        top, bottom = f._stature_ids
+        m = f.model64
+        cached = f.__dict__['_stature_np'] = (
+            float(m.v_template[top, 1] - m.v_template[bottom, 1]),
+            _np(m.shapedirs[top, 1] - m.shapedirs[bottom, 1]))
+    return cached
 
 
 def reflected(kp, dkp, v, d, plane_col=None):

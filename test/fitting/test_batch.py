@@ -139,3 +139,24 @@ def test_a_stage_of_several_hypotheses_is_each_row_alone(bodies):
         for k in r:
             assert torch.allclose(state[k][i].double(), r[k][0].double(), atol=1e-6), k
     assert together == alone
+
+
+def test_a_row_with_a_stature_stacks_with_rows_without(bodies):
+    """A track held to a stature (a scene's, or a known one) and tracks without one in one
+    solve: the stature's row is zero for the others, and each row ends as alone."""
+    fitter = bodies[0][0]
+    saved = fitter.height
+    fitter.height = 1.62
+    try:
+        problems = _warm_problems(bodies)
+    finally:
+        fitter.height = saved
+    assert problems[0].height is not None and problems[1].height is None
+    stacked = fast.Problem.stack(problems)
+    assert list(stacked.height_w[1:]) == [0.0, 0.0]
+    x, costs, evaluations = lm.levenberg_marquardt_rows(stacked, stacked.x0_rows(), 6,
+                                                        rel_tol=1e-4)
+    for i, p in enumerate(problems):
+        x1, c1, n1 = lm.levenberg_marquardt(p, p.x0(), 6, rel_tol=1e-4)
+        assert np.abs(x[i] - x1).max() < 1e-9 and evaluations[i] == n1
+        assert abs(costs[i] - c1) < 1e-9 * c1
