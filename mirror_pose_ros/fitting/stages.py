@@ -13,6 +13,7 @@ import logging
 import math
 import os
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 import torch
@@ -75,6 +76,16 @@ def _parse_config(text):
     return config
 
 
+@dataclass
+class Plan:
+    """A frame's solve, stage by stage: the state (B = 1) and what is left to run."""
+
+    state: dict
+    stages: list
+    prev: dict = None       # the previous frame's state (temporal terms), None when cold
+    evaluations: int = 0
+
+
 class StageRunner:
     """Runs stage schedules on a state: :meth:`_solve` (a frame), :meth:`_run_stage`."""
 
@@ -114,33 +125,45 @@ class StageRunner:
                                                            else '_warm')]
         return self._warm_start(previous), stages
 
-    def warm_problem(self, frame):
-        """A warm frame whose schedule is one analytic stage, as (state, stage,
-        :class:`~.fast.Problem`): for :func:`~.batch.fit_frames` to solve with other
-        bodies' (then :meth:`keep_warm_solution`). None where :meth:`_solve` must run
-        (a cold start, several stages, the torch path)."""
-        if frame.previous is None or not self._analytic(self.form):
+    def frame_plan(self, frame):
+        """The frame's solve as :meth:`_solve` runs it, for :func:`~.batch.fit_frames` to
+        run stage by stage beside other bodies': a :class:`Plan` (its start: the warm
+        state, or the cold start's, whose own stages run here), then
+        :meth:`stage_problem` and :meth:`keep_stage_row` per stage and
+        :meth:`finish_plan`. None on the torch path (:meth:`solve_frame` runs it).
+        ValueError where the cold start cannot start."""
+        if not self._analytic(self.form):
             return None
-        state, stages = self._warm_plan(frame.previous)
-        if len(stages) != 1:
-            return None
-        stage = stages[0]
-        names = self._stage_names(stage, state)
+        if frame.previous is None:
+            state, evaluations = self._cold_start(frame.obs, frame.data)
+            plan = Plan(state, self.config['stages'][self.form.family], None, evaluations)
+        else:
+            state, stages = self._warm_plan(frame.previous)
+            plan = Plan(state, stages, {k: v.detach() for k, v in frame.previous.items()})
+        self._init_pose = None  # (the paper formulations', which take the torch path)
+        self._last_fast_cost = None
+        return plan
+
+    def stage_problem(self, plan, stage, data):
+        """The plan's ``stage`` as a one-row :class:`~.fast.Problem`, or None where it
+        optimises nothing (betas fixed)."""
+        names = self._stage_names(stage, plan.state)
         if not names:
             return None
-        prev = {k: v.detach() for k, v in frame.previous.items()}
-        problem = fast.Problem(self, self.form, stage, names, fast.state_row(state),
-                               frame.data, 0, prev)
-        return state, stage, problem
-
-    def keep_warm_solution(self, frame, state, stage, problem, row, x, cost, evaluations):
-        """Row ``row`` of a solved (stacked) warm problem into ``frame.solved``, as
-        :meth:`_solve` would leave it."""
-        self._init_pose = None
         self._last_fast_cost = None
-        self._keep_fast(state, stage, problem, 0, x, cost, 1, problem.final_r[row],
+        return fast.Problem(self, self.form, stage, names, fast.state_row(plan.state), data,
+                            0, plan.prev)
+
+    def keep_stage_row(self, plan, stage, problem, row, x, cost, evaluations, r):
+        """Row ``row`` of a solved (stacked) stage problem into the plan's state: its
+        solution x (P,), cost, evaluations and residuals r (M,)."""
+        self._keep_fast(plan.state, stage, problem, 0, x, cost, 1, r,
                         problem.forward_row(row, x))
-        frame.solved = self._solved(state, frame.data, int(evaluations))
+        plan.evaluations += int(evaluations)
+
+    def finish_plan(self, frame, plan):
+        """``frame.solved`` from a plan whose stages have run, as :meth:`_solve` leaves it."""
+        frame.solved = self._solved(plan.state, frame.data, plan.evaluations)
 
     def _warm_start(self, previous):
         """Where a warm frame starts: ``previous`` moved on at constant velocity (config

@@ -112,7 +112,9 @@ def test_fit_frames_equals_fitting_each_alone(body_model, monkeypatch):
             worst = max(worst, float(np.abs(e.keypoints - g.keypoints).max()))
             assert e.iterations == g.iterations
     assert worst < 1e-9
-    assert stacked_rows == [3] * 5  # (frames 1-5 warm: their three solves as one)
+    # frame 0: the three cold starts' three stages (root-plane, pose, shape), each as one
+    # solve of three rows; frames 1-5: the three warm solves as one
+    assert stacked_rows == [3] * (3 + 5)
     blank = Observation(real=np.zeros((25, 3)), mirror=np.zeros((25, 3)),
                         image_size=frame[0].image_size)
     got = fit_frames([(together[0], blank, together[0].previous_state),
