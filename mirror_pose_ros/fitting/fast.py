@@ -111,7 +111,7 @@ _SHARED_WEIGHTS = ('data_sigma', 'kp3d', 'kp3d_sigma', 'joint_limits', 'pose_l2'
 class Problem:
     """One stage of the reflect (or single) objective on B rows: one row of the state, or
     (:meth:`stack`) several bodies' problems of the same stage, solved in lockstep
-    (:func:`levenberg_marquardt_rows`: a frame's bodies in the numpy calls of about one).
+    (:func:`~.lm.levenberg_marquardt_rows`: a frame's bodies in the numpy calls of about one).
 
     Args:
         f: the fitter (weights, camera, stream means, limits).

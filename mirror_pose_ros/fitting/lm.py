@@ -10,7 +10,7 @@ import math
 import numpy as np
 
 def levenberg_marquardt(problem, x0, iters, lam=1e-3, rel_tol=1e-7, max_lam=1e8):
-    """Minimize ||r(x)||^2 of a :class:`Problem` (the steps and damping of
+    """Minimize ||r(x)||^2 of a :class:`~.fast.Problem` (the steps and damping of
     :class:`~mirror_pose_ros.fitting.solver.LevenbergMarquardt`, with the analytic
     Jacobian: a trial point's Jacobian is taken with its residuals, so an accepted step
     costs one evaluation). Stops after ``iters`` accepted steps, when a step lowers the
@@ -77,7 +77,7 @@ def levenberg_marquardt(problem, x0, iters, lam=1e-3, rel_tol=1e-7, max_lam=1e8)
 
 
 def levenberg_marquardt_rows(problem, x0, iters, lam=1e-3, rel_tol=1e-7, max_lam=1e8):
-    """:func:`levenberg_marquardt` on each row of a stacked :class:`Problem`, in lockstep:
+    """:func:`levenberg_marquardt` on each row of a stacked :class:`~.fast.Problem`, in lockstep:
     every round each unfinished row takes the step (or the damped retry) the one-row loop
     would take next, and all rows are evaluated in one call. Each row's steps, damping
     and stopping are the one-row loop's, so each row ends where it alone would (to

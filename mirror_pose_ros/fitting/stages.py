@@ -92,19 +92,24 @@ class StageRunner:
     def _solve(self, obs, data, previous):
         """Run the stages from a cold or warm start. Returns state, evaluations, and the
         cost without temporal terms (comparable between cold and warm solutions)."""
-        iterations = 0
+        plan = self._start(obs, data, previous)
+        for stage in plan.stages:
+            plan.evaluations += self._run_stage(plan.state, data, stage, plan.prev)
+        return self._solved(plan.state, data, plan.evaluations)
+
+    def _start(self, obs, data, previous):
+        """Where a frame's solve starts, as a :class:`Plan`: the warm state (from
+        ``previous``) or the cold start's (its own stages run here), and the stages left."""
         if previous is None:
-            state, iterations = self._cold_start(obs, data)
-            stages = self.config['stages'][self.form.family]
+            state, evaluations = self._cold_start(obs, data)
+            plan = Plan(state, self.config['stages'][self.form.family], None, evaluations)
         else:
             state, stages = self._warm_plan(previous)
-        prev = None if previous is None else {k: v.detach() for k, v in previous.items()}
+            plan = Plan(state, stages, {k: v.detach() for k, v in previous.items()})
         self._init_pose = state['body_pose'].detach().clone() if \
             self.form.family == 'paper' and previous is None else None
         self._last_fast_cost = None
-        for stage in stages:
-            iterations += self._run_stage(state, data, stage, prev)
-        return self._solved(state, data, iterations)
+        return plan
 
     def _solved(self, state, data, iterations):
         """(state, evaluations, cost) of a solved frame: the cost is the last stage's
@@ -127,22 +132,13 @@ class StageRunner:
 
     def frame_plan(self, frame):
         """The frame's solve as :meth:`_solve` runs it, for :func:`~.batch.fit_frames` to
-        run stage by stage beside other bodies': a :class:`Plan` (its start: the warm
-        state, or the cold start's, whose own stages run here), then
+        run stage by stage beside other bodies': its :class:`Plan` (:meth:`_start`), then
         :meth:`stage_problem` and :meth:`keep_stage_row` per stage and
         :meth:`finish_plan`. None on the torch path (:meth:`solve_frame` runs it).
         ValueError where the cold start cannot start."""
         if not self._analytic(self.form):
             return None
-        if frame.previous is None:
-            state, evaluations = self._cold_start(frame.obs, frame.data)
-            plan = Plan(state, self.config['stages'][self.form.family], None, evaluations)
-        else:
-            state, stages = self._warm_plan(frame.previous)
-            plan = Plan(state, stages, {k: v.detach() for k, v in frame.previous.items()})
-        self._init_pose = None  # (the paper formulations', which take the torch path)
-        self._last_fast_cost = None
-        return plan
+        return self._start(frame.obs, frame.data, frame.previous)
 
     def stage_problem(self, plan, stage, data):
         """The plan's ``stage`` as a one-row :class:`~.fast.Problem`, or None where it
