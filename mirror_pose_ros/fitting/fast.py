@@ -502,7 +502,6 @@ def cross3(a, b):
                      a[0] * b[1] - a[1] * b[0]])
 
 
-
 def _skew3(v):
     return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
 

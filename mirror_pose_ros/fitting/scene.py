@@ -117,23 +117,16 @@ class SceneFitter:
             np.asarray(value, dtype=np.float64) / np.linalg.norm(value)
 
     def fit(self, pairs: Dict[int, Observation], stamp: float,
-            fitted: Optional[dict] = None, own: Optional[dict] = None
-            ) -> Dict[int, FitResult]:
-        """Fit this frame's pairs {track id: Observation}, their warm solves together
+            own: Optional[dict] = None) -> Dict[int, FitResult]:
+        """Fit this frame's pairs {track id: Observation}, their solves together
         (:func:`~.batch.fit_frames`). Returns {track id: FitResult}; a pair that cannot
         be fitted (too few keypoints) is left out, its warm start reset and its error in
-        ``errors``. ``fitted``: {track id: (fitter, FitResult)} of tracks the caller
-        fitted with fitters of its own this frame; ``own``: {track id: (fitter,
-        Observation)} of tracks the caller's fitters are to fit here, with the others
-        (a live stream's primary track: its result is returned too, as is). Both share
-        the normal."""
+        ``errors``. ``own``: {track id: (fitter, Observation)} of tracks the caller's
+        fitters are to fit here, with the others (a live stream's primary track: its
+        result is returned too, as is); they share the normal."""
         for tid in [t for t, tr in self.tracks.items() if stamp - tr.last_seen > self.forget_s]:
             del self.tracks[tid]
         results, self.errors = {}, {}
-        for tid, (fitter, res) in (fitted or {}).items():
-            track = self._caller_track(tid, fitter, stamp)
-            track.frames += 1
-            track.observe_normal(res.plane_normal)
         jobs = []
         for tid, (fitter, obs) in sorted((own or {}).items()):
             self._caller_track(tid, fitter, stamp)

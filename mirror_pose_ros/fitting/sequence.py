@@ -3,9 +3,11 @@ each frame's lower-cost fit (:func:`prefers_reverse`). One runner, :class:`Seque
 serves :meth:`Sequence.fit_sequence` (the bench, Python users) and ``mirror-pose fit``
 (folders and captures, resumable per frame through :meth:`SequenceRun.state_dict`)."""
 
+import copy
 import logging
 from typing import Callable, List, Optional
 
+from mirror_pose_ros.fitting.batch import fit_frames
 from mirror_pose_ros.types import FitResult, Observation
 
 LOG = logging.getLogger('mirror_pose_ros.fitting.fitter')
@@ -144,8 +146,6 @@ class SequenceRun:
         choices (:meth:`_decide`) are made once both passes are over, and the fitter is
         left as the reverse pass leaves it. ``state_dict`` during the loop holds the
         forward pass alone (a resumed run fits the reverse pass again, the same fits)."""
-        import copy
-        from mirror_pose_ros.fitting.batch import fit_frames
         f = self.fitter
         twin = copy.copy(f)  # (shares the model, camera and config; its own stream)
         twin.reset()

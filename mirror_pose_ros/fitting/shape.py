@@ -372,12 +372,7 @@ class ShapePolicy:
 
         shared = nb + 4  # beta and plane; then per frame: orient (3), transl (3)
         if self._analytic(self.form):
-            stature = None
-            if height is not None:
-                top, bottom = self._stature_ids
-                m = self.model64
-                stature = (float(m.v_template[top, 1] - m.v_template[bottom, 1]),
-                           (m.shapedirs[top, 1] - m.shapedirs[bottom, 1]).numpy())
+            stature = None if height is None else fast.stature_of(self)
             problem = window_problem.WindowProblem(
                 fast.kinematics_of(self.model64), K.numpy(), real.numpy(), mirror.numpy(),
                 sc_r.numpy(), sc_m.numpy(), pose.double().numpy(), w,
