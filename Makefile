@@ -23,6 +23,8 @@ $(STAMP): requirements.txt requirements-dev.txt requirements-build.txt requireme
 	$(PIP) install -q --no-deps -r requirements-build.txt
 	$(PIP) install -q --no-deps -r requirements-nodeps.txt
 	$(PIP) install -q --no-deps -e .
+	# the fitter's compiled loops, compiled once here (numba's disk cache), not in a test
+	$(PY) -m mirror_pose_ros.fitting.views_kernel
 	touch $@
 
 demo: $(STAMP)

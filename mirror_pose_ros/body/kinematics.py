@@ -26,6 +26,7 @@ the 23 body joints' axis-angle.
 
 import numpy as np
 
+from mirror_pose_ros.body import kinematics_kernel as kernel
 from mirror_pose_ros.body.lbs import kinematic_levels
 
 
@@ -141,6 +142,46 @@ class KeypointKinematics:
         self.plan = [(int(bounds[d]), int(bounds[d + 1]),
                       self.bfs_inverse[[self.parents[j] for j in self.levels[d]]])
                      for d in range(1, len(self.levels))]
+        # the compiled loops' constants (kinematics_kernel; None: the numpy path)
+        self.compiled = self._kernel_constants() if kernel.AVAILABLE else None
+
+    def _kernel_constants(self):
+        """What :mod:`.kinematics_kernel` reads: the gather's nonzeros as (pair, keypoint,
+        weight) entries, and the (k, i) rows of the pose Jacobian with their pair and
+        joint entries (the rows where either is nonzero)."""
+        k_idx, p_idx = np.nonzero(self.gather)
+        order = np.argsort(p_idx, kind='stable')
+        k_idx, p_idx = k_idx[order], p_idx[order]
+        n_j = len(self.parents)
+        pair_rows = np.abs(self.m_pairs).sum(1) > 0
+        joint_rows = np.abs(self.m_joints).sum(1) > 0
+        rows = np.flatnonzero(pair_rows | joint_rows)
+        pair_start, pair_idx, pair_val = [0], [], []
+        joint_start, joint_idx, joint_val = [0], [], []
+        for r in rows:
+            cols = np.flatnonzero(self.m_pairs[r])
+            pair_idx += list(cols)
+            pair_val += list(self.m_pairs[r, cols])
+            pair_start.append(len(pair_idx))
+            cols = np.flatnonzero(self.m_joints[r])
+            joint_idx += list(cols)
+            joint_val += list(self.m_joints[r, cols])
+            joint_start.append(len(joint_idx))
+        i64 = np.int64
+        return {
+            'parents': np.array(self.parents, dtype=i64),
+            'e_pair': p_idx.astype(i64), 'e_k': k_idx.astype(i64),
+            'e_w': self.gather[k_idx, p_idx].astype(np.float64),
+            'row_k': (rows // n_j).astype(i64), 'row_i': (rows % n_j).astype(i64),
+            'row_w': self.weight_below.reshape(-1)[rows].astype(np.float64),
+            'pair_start': np.array(pair_start, dtype=i64),
+            'pair_idx': np.array(pair_idx, dtype=i64),
+            'pair_val': np.array(pair_val, dtype=np.float64),
+            'joint_start': np.array(joint_start, dtype=i64),
+            'joint_idx': np.array(joint_idx, dtype=i64),
+            'joint_val': np.array(joint_val, dtype=np.float64),
+            'qp': np.ascontiguousarray(self.qp) if self.qp is not None else np.zeros((0, 0)),
+        }
 
     def forward(self, betas, pose, transl, jacobian=False, shape_jacobian=False):
         """Keypoints (and their Jacobians) of shaped, posed bodies.
@@ -156,9 +197,20 @@ class KeypointKinematics:
         """
         b = pose.shape[0]
         n_j = len(self.parents)
+        rest, offsets, q_rest = self._shaped(betas)
+        if self.compiled is not None:
+            kc = self.compiled
+            kp, joints, world, pos, posed, jl = kernel.forward(
+                np.ascontiguousarray(pose, dtype=np.float64),
+                np.ascontiguousarray(transl, dtype=np.float64), offsets, q_rest,
+                kc['parents'], self.pair_joint, self.c, kc['e_pair'], kc['e_k'], kc['e_w'],
+                self.vw_sum, self.jw, kc['qp'])
+            out = {'keypoints': kp, 'joints': joints,
+                   'cache': (world, pos, posed, jl, rest, betas)}
+            self.add_jacobians(out, jacobian, shape_jacobian)
+            return out
         r = pose.reshape(b, n_j, 3)
         rot, jl = rodrigues(r, True)
-        rest, offsets, q_rest = self._shaped(betas)
         # local transforms [R_j | J_j - J_parent] as 4 x 4, composed one tree level at a
         # time: one gather and one matmul per level (breadth-first order)
         local = np.zeros((b, n_j, 4, 4))
@@ -190,6 +242,19 @@ class KeypointKinematics:
         output, from its cached intermediates (no second forward)."""
         world, pos, posed, jl, rest, betas = out['cache']
         b, n_j = pos.shape[:2]
+        if self.compiled is not None:
+            kc = self.compiled
+            if jacobian:
+                out['d_pose'] = kernel.pose_jacobian(
+                    world, pos, posed, jl, kc['parents'], 1 if jacobian == 'root' else n_j,
+                    self.num_keypoints, kc['row_k'], kc['row_i'], kc['row_w'],
+                    kc['pair_start'], kc['pair_idx'], kc['pair_val'], kc['joint_start'],
+                    kc['joint_idx'], kc['joint_val'])
+            if shape_jacobian:
+                out['d_betas'] = kernel.shape_jacobian(
+                    world, kc['parents'], self.bone_dirs, self.j_dirs, self.pair_joint,
+                    self.c, self.qs, kc['e_pair'], kc['e_k'], kc['e_w'], self.jw)
+            return
         if jacobian:
             joints_used = 1 if jacobian == 'root' else n_j
             parent_rot = world[:, self.parent_index[:joints_used]]             # G_parent(i)

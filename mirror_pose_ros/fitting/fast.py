@@ -16,6 +16,7 @@ import numpy as np
 
 from mirror_pose_ros.body import keypoints as kpfmt
 from mirror_pose_ros.body.kinematics import EYE3, KeypointKinematics, skew
+from mirror_pose_ros.fitting import views_kernel
 from mirror_pose_ros.fitting.init import TORSO
 from mirror_pose_ros.geometry.mirror import reflect_points
 
@@ -375,6 +376,13 @@ class Problem:
         Jacobian (B, 100, P) or None, as one block (the real view's 50 rows first)."""
         sl = self.slices
         plane = st['plane']
+        if views_kernel.AVAILABLE:  # (compiled: the same rows in one call)
+            jac = dkp is not None
+            r, j = views_kernel.both_views(
+                kp, dkp if jac else np.zeros(kp.shape + (0,)), np.ascontiguousarray(plane),
+                sl['plane'].start if jac and 'plane' in sl else -1, FLIP25, self.both_obs,
+                self.both_scale, float(self.w['data_sigma']), self.K, EPS_Z)
+            return r, (j if jac else None)
         kpm, dkpm = reflected(kp, dkp, plane[:, :3], plane[:, 3],
                               sl['plane'].start if 'plane' in sl else None)
         points = np.concatenate([kp, kpm[:, FLIP25]], 1)

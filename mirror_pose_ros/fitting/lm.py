@@ -9,6 +9,31 @@ import math
 
 import numpy as np
 
+from mirror_pose_ros.fitting import views_kernel
+
+
+def damped_step(a, g, lam, diag):
+    """The step h of (a + diag(lam * diag)) h = -g for each row (a (B, P, P), g, diag
+    (B, P), lam (B,)): h (B, P) and ok (B,) (False: singular, no step). By the compiled
+    Cholesky where numba is (:func:`.views_kernel.damped_solve`), else np.linalg.solve
+    (rows that fail it solved one by one)."""
+    if views_kernel.AVAILABLE:
+        return views_kernel.damped_solve(a, g, lam, diag)
+    damped = a.copy()
+    idx = np.arange(a.shape[1])
+    damped[:, idx, idx] += lam[:, None] * diag
+    ok = np.ones(len(a), dtype=bool)
+    try:
+        return np.linalg.solve(damped, -g[..., None])[..., 0], ok
+    except np.linalg.LinAlgError:
+        step = np.zeros(g.shape)
+        for k in range(len(a)):
+            try:
+                step[k] = np.linalg.solve(damped[k], -g[k])
+            except np.linalg.LinAlgError:
+                ok[k] = False
+        return step, ok
+
 def levenberg_marquardt(problem, x0, iters, lam=1e-3, rel_tol=1e-7, max_lam=1e8):
     """Minimize ||r(x)||^2 of a :class:`~.fast.Problem` (the steps and damping of
     :class:`~mirror_pose_ros.fitting.solver.LevenbergMarquardt`, with the analytic
@@ -32,14 +57,14 @@ def levenberg_marquardt(problem, x0, iters, lam=1e-3, rel_tol=1e-7, max_lam=1e8)
         # The last step's Jacobian would never be used: its residuals alone (the same
         # result, ~half an evaluation less: a warm frame's 3 evaluations -> 2.5)
         last = it == iters - 1
-        diag = np.diagonal(a) + 1e-6
+        diag = (np.diagonal(a) + 1e-6)[None]
         accepted = False
         while lam < max_lam:
-            try:
-                step = np.linalg.solve(a + np.diag(lam * diag), -g)
-            except np.linalg.LinAlgError:
+            step, ok = damped_step(a[None], g[None], np.array([lam]), diag)
+            if not ok[0]:
                 lam *= 10.0
                 continue
+            step = step[0]
             # The linear model's decrease -2 g.h - h^T A h: below rel_tol of the cost, the
             # step is not worth an evaluation (a converged warm frame stops here).
             predicted = -2.0 * float(g @ step) - float(step @ a @ step)
@@ -98,22 +123,11 @@ def levenberg_marquardt_rows(problem, x0, iters, lam=1e-3, rel_tol=1e-7, max_lam
     active = np.isfinite(cost)
     if iters <= 0:
         active[:] = False
-    idx = np.arange(p)
     diag = np.diagonal(a, axis1=1, axis2=2) + 1e-6
     while active.any():
         rows = np.flatnonzero(active)
-        damped = a[rows].copy()
-        damped[:, idx, idx] += lam[rows, None] * diag[rows]
         step = np.zeros((b, p))
-        solved = np.ones(len(rows), dtype=bool)
-        try:
-            step[rows] = np.linalg.solve(damped, -g[rows, :, None])[..., 0]
-        except np.linalg.LinAlgError:  # (a singular row: the others solved one by one)
-            for k, i in enumerate(rows):
-                try:
-                    step[i] = np.linalg.solve(damped[k], -g[i])
-                except np.linalg.LinAlgError:
-                    solved[k] = False
+        step[rows], solved = damped_step(a[rows], g[rows], lam[rows], diag[rows])
         failed = rows[~solved]
         lam[failed] *= 10.0
         active[failed[lam[failed] >= max_lam]] = False

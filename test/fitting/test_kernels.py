@@ -1,0 +1,139 @@
+"""The compiled loops (body/kinematics_kernel.py, fitting/views_kernel.py) against the numpy
+path they replace: the same keypoints, Jacobians, reprojection rows, damped steps and
+fits, to rounding."""
+
+import copy
+import types
+
+import numpy as np
+import pytest
+import torch
+
+from mirror_pose_ros.body import kinematics_kernel
+from mirror_pose_ros.body.kinematics import KeypointKinematics
+from mirror_pose_ros.fitting import fast, views_kernel
+from mirror_pose_ros.fitting.fitter import MirrorFitter, observations_from_scene
+from mirror_pose_ros.synth.scene import make_scene
+from mirror_pose_ros.types import Camera
+
+pytestmark = pytest.mark.skipif(not kinematics_kernel.AVAILABLE, reason='numba not installed')
+
+
+def _numpy_twin(kin):
+    twin = copy.copy(kin)
+    twin.compiled = None
+    return twin
+
+
+def _rows(kin, seed=0, b=3):
+    rng = np.random.default_rng(seed)
+    pose = rng.normal(scale=0.6, size=(b, 72))
+    pose[1, 9:12] = 1e-5                  # a joint at the series' end of rodrigues
+    return rng.normal(size=(b, kin.num_betas)), pose, rng.normal(size=(b, 3))
+
+
+def _assert_same(kin, rows, jacobian=True):
+    a = kin.forward(*rows, jacobian, True)
+    b = _numpy_twin(kin).forward(*rows, jacobian, True)
+    for key in ('keypoints', 'joints', 'd_pose', 'd_betas'):
+        scale = np.abs(b[key]).max()
+        assert scale > 1e-3  # (a real array, not zeros on both sides)
+        assert np.abs(a[key] - b[key]).max() < 1e-12 * max(scale, 1.0), key
+    return a
+
+
+def test_keypoints_and_jacobians_equal_the_numpy_path(body_model):
+    kin = KeypointKinematics(body_model)
+    out = _assert_same(kin, _rows(kin))
+    assert out['d_pose'].shape == (3, 25, 3, 72)
+    root = _assert_same(kin, _rows(kin, 1), jacobian='root')
+    assert root['d_pose'].shape == (3, 25, 3, 3)
+
+
+def test_pose_correctives_and_joint_terms_equal_the_numpy_path(body_model):
+    """SMPL files have pose correctives (posedirs) and may regress keypoints from joints
+    (jw): the embedded model has neither, so both are made up here."""
+    rng = np.random.default_rng(2)
+    attrs = {k: getattr(body_model, k) for k in dir(body_model)
+             if k.startswith('kp_body25_') or k in ('_parents', 'J_template', 'J_dirs')}
+    jw = np.zeros((25, 24))
+    jw[[1, 4, 7], [12, 19, 21]] = 0.3      # neck, right wrist, left ankle: part joints
+    attrs['kp_body25_jw'] = torch.as_tensor(jw)
+    pairs = body_model.kp_body25_pair_q0.shape[0]
+    attrs['kp_body25_pair_qp'] = torch.as_tensor(rng.normal(scale=0.01, size=(pairs * 3, 207)))
+    attrs['posedirs'] = torch.zeros(1)
+    kin = KeypointKinematics(types.SimpleNamespace(**attrs))
+    assert kin.has_joint_terms and kin.qp is not None
+    _assert_same(kin, _rows(kin, 3))
+
+
+@pytest.fixture(scope='module')
+def fitter_and_obs(body_model):
+    scene = make_scene(body_model, np.random.default_rng(4), frames=6, motion='squat')
+    fitter = MirrorFitter(body_model, Camera(scene.K), 'reflect',
+                          normal_prior=scene.plane_normal)
+    return fitter, observations_from_scene(scene)
+
+
+@pytest.mark.parametrize('stage', ['root-plane', 'pose', 'shape'])
+def test_two_view_rows_equal_the_numpy_path(fitter_and_obs, stage, monkeypatch):
+    fitter, obs = fitter_and_obs
+    fitter.reset()
+    fitter.fit_frame(obs[0])
+    state = fitter.previous_state
+    st_dict = next(s for s in fitter.config['stages']['reflect'] if s['name'] == stage)
+    names = fitter._stage_names(st_dict, state)
+    problem = fast.Problem(fitter, fitter.form, st_dict, names, fast.state_row(state, 0),
+                           fitter._data(obs[0]), 0, None)
+    st = problem.state_of(problem.x0()[None])
+    kp = problem.kin.forward(st['betas'], np.concatenate([st['global_orient'],
+                                                           st['body_pose']], 1),
+                             st['transl'])['keypoints']
+    dkp = np.random.default_rng(5).normal(size=(1, 25, 3, problem.size))
+    r1, j1 = problem._both_views(st, kp, dkp)
+    r_only, none = problem._both_views(st, kp, None)
+    monkeypatch.setattr(views_kernel, 'AVAILABLE', False)
+    r0, j0 = problem._both_views(st, kp, dkp)
+    assert none is None and j1.shape == j0.shape == (1, 100, problem.size)
+    assert np.abs(r1 - r0).max() < 1e-10 and np.abs(r_only - r0).max() < 1e-10
+    assert np.abs(r0).max() > 0.1
+    assert np.abs(j1 - j0).max() < 1e-12 * np.abs(j0).max()
+    plane = problem.slices.get('plane')
+    assert plane is not None and np.abs(j0[0, 50:, plane]).max() > 1.0  # (the plane columns)
+
+
+def test_damped_step_is_the_linear_solve_and_refuses_an_indefinite_matrix():
+    rng = np.random.default_rng(6)
+    jac = rng.normal(size=(3, 120, 40))
+    a = np.einsum('bmp,bmq->bpq', jac, jac)
+    g = rng.normal(size=(3, 40))
+    lam, diag = np.array([1e-3, 1.0, 10.0]), np.diagonal(a, axis1=1, axis2=2) + 1e-6
+    h, ok = views_kernel.damped_solve(a, g, lam, diag)
+    for b in range(3):
+        want = np.linalg.solve(a[b] + np.diag(lam[b] * diag[b]), -g[b])
+        assert ok[b] and np.abs(h[b] - want).max() < 1e-10 * np.abs(want).max()
+    bad = -np.eye(4)[None]
+    h, ok = views_kernel.damped_solve(bad, np.ones((1, 4)), np.array([1e-3]), np.ones((1, 4)))
+    assert not ok[0] and not h.any()
+
+
+def test_a_fit_is_the_numpy_paths_fit(fitter_and_obs, monkeypatch):
+    """A cold start and warm frames through the compiled loops and through numpy: the same
+    bodies (the solver's decisions the same; rounding apart)."""
+    fitter, obs = fitter_and_obs
+
+    def run():
+        fitter.reset()
+        out, prev = [], None
+        for o in obs:
+            res = fitter.fit_frame(o, prev)
+            prev = fitter.previous_state
+            out.append(res.keypoints)
+        return np.stack(out)
+    compiled = run()
+    kin = fast.kinematics_of(fitter.model64)
+    monkeypatch.setattr(kin, 'compiled', None)
+    monkeypatch.setattr(views_kernel, 'AVAILABLE', False)
+    plain = run()
+    assert compiled.shape == (6, 25, 3)
+    assert np.abs(compiled - plain).max() < 1e-6
