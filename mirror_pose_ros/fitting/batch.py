@@ -88,3 +88,4 @@ def _run_stage(jobs, frames, plans, step):
             jobs[k][0].keep_stage_row(plans[k], stage, problem, row, x[row], float(costs[row]),
                                       evaluations[row], residuals[row])
             frames[k].spent += share + time.perf_counter() - t1
+            frames[k].shared |= len(group) > 1

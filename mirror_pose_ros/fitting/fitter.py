@@ -261,11 +261,14 @@ class MirrorFitter(ShapePolicy, Tracking, ColdStart, StageRunner, Sequence):
                 state, cost, reinit, extra, obs, data = self._maybe_restart(raw, obs, data,
                                                                             state, cost)
                 iterations += extra
-                # (a check is a cold start and its comparison: it takes longer)
-                self._note_cold_ms(1000.0 * (time.perf_counter() - t_check))
+                # (a check is a cold start and its comparison: it takes longer; one that
+                # could not triangulate ran none, and says nothing of their time)
+                if extra:
+                    self._note_cold_ms(1000.0 * (time.perf_counter() - t_check))
         if previous is None:
             self._cold_pending = False  # (this frame started cold)
-            self._note_cold_ms(elapsed_ms())
+            if not frame.shared:  # (a stacked cold start's time is its share of a solve)
+                self._note_cold_ms(elapsed_ms())
         self._recent_costs.append(cost)
         self._update_sequence(state)
         window = False

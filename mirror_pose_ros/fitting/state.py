@@ -54,6 +54,8 @@ class Frame:
     swaps: int = 0
     applied: bool = False        # a shape window's beta applied before the solve
     spent: float = 0.0           # seconds of this frame's own work so far
+    shared: bool = False         # some of its solve ran stacked with other bodies' (spent
+                                 # holds a share of it: not a cold start's time alone)
     solved: tuple = None         # (state, evaluations, cost) once solved
 
 

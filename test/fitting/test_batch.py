@@ -111,6 +111,11 @@ def test_fit_frames_equals_fitting_each_alone(body_model, monkeypatch):
         for e, g in zip(expected, got):
             worst = max(worst, float(np.abs(e.keypoints - g.keypoints).max()))
             assert e.iterations == g.iterations
+        if t == 0:
+            # a cold start alone sets how long the stream's cold starts take (the live
+            # gate's budget); a stacked one's time is its share of the solves: it does not
+            assert all(f.cold_ms != 50.0 for f in alone)
+            assert all(f.cold_ms == 50.0 for f in together)
     assert worst < 1e-9
     # frame 0: the three cold starts' three stages (root-plane, pose, shape), each as one
     # solve of three rows; frames 1-5: the three warm solves as one
