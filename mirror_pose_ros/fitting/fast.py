@@ -16,7 +16,7 @@ import numpy as np
 
 from mirror_pose_ros.body import keypoints as kpfmt
 from mirror_pose_ros.body.kinematics import EYE3, KeypointKinematics, skew
-from mirror_pose_ros.fitting import views_kernel
+from mirror_pose_ros.fitting import priors_kernel, views_kernel
 from mirror_pose_ros.fitting.init import TORSO
 from mirror_pose_ros.geometry.mirror import reflect_points
 
@@ -190,6 +190,7 @@ class Problem:
         self.temporal_rows = 0 if prev is None else 69 + 3
         self.final_r = None  # (M,) (one row) or (B, M): the residuals at the solution
         self._forward_key = self._forward_x = self._forward_out = None
+        self._compiled = None  # (_extra_compiled's constants, made on first use)
         # what rows solved together must share: the parameters, the terms and the
         # scalars they read (the rest is stacked row by row)
         self.signature = (
@@ -222,6 +223,7 @@ class Problem:
                                            for p in problems])
         out.final_r = None
         out._forward_key = out._forward_x = out._forward_out = None
+        out._compiled = None
         return out
 
     def forward_at(self, x):
@@ -262,6 +264,10 @@ class Problem:
 
     def evaluate_rows(self, x, jacobian=False):
         """Residuals R (B, M) (and J (B, M, P)) at x (B, P)."""
+        if not jacobian and views_kernel.AVAILABLE:
+            st, kp, _ = self._forward_parts(x, False)
+            r_data, _ = self._data_rows(st, kp, None)
+            return np.concatenate([r_data, self._extra_compiled(st, False)[0]], 1)
         r, blocks = self._terms(x, jacobian)
         if not jacobian:
             return r
@@ -284,6 +290,8 @@ class Problem:
     def normal_equations_rows(self, x):
         """R (B, M), J^T J (B, P, P) and J^T r (B, P) at x (B, P), without forming the
         prior rows of J (identities on a parameter: they add to the diagonal only)."""
+        if views_kernel.AVAILABLE:
+            return self._normal_equations_compiled(x)
         r, blocks = self._terms(x, True)
         b_rows, p = self.rows, self.size
         g = np.zeros((b_rows, p))
@@ -312,9 +320,44 @@ class Problem:
         a.reshape(b_rows, -1)[:, ::p + 1] += diag  # (the diagonals, as a strided view)
         return r, a, g
 
+    def _normal_equations_compiled(self, x):
+        """:meth:`normal_equations_rows` with the plane rows and priors compiled: one J^T J
+        of the data rows and the dense extra rows, the diagonal rows added."""
+        st, kp, dkp = self._forward_parts(x, True)
+        r_data, j_data = self._data_rows(st, kp, dkp)
+        r_x, rd, jd, dg, gg = self._extra_compiled(st, True)
+        r = np.concatenate([r_data, r_x], 1)
+        jac = np.concatenate([j_data, jd], 1)
+        res = np.concatenate([r_data, rd], 1)
+        p = self.size
+        if self.rows == 1:  # (2-D products: BLAS without the stacked loop's overhead)
+            a = (jac[0].T @ jac[0])[None]
+            g = (jac[0].T @ res[0])[None] + gg
+        else:
+            a = np.matmul(jac.transpose(0, 2, 1), jac)
+            g = np.matmul(res[:, None, :], jac)[:, 0] + gg
+        a.reshape(self.rows, -1)[:, ::p + 1] += dg
+        return r, a, g
+
     def _terms(self, x, jacobian):
         """R (B, M) and, with ``jacobian``, its row blocks: dense (B, m, P) arrays or
         :class:`Diag` identities."""
+        st, kp, dkp = self._forward_parts(x, jacobian)
+        rows, jrows = [], []
+
+        def add(r, j):
+            rows.append(r)
+            if jacobian:
+                jrows.append(j)
+        add(*self._data_rows(st, kp, dkp))
+        if self.mirror_terms:
+            self._plane_terms(st, add, jacobian)
+        self._priors(st, add, jacobian)
+        return np.concatenate(rows, 1), jrows
+
+    def _forward_parts(self, x, jacobian):
+        """The rows' state {name: (B, D)}, keypoints (B, 25, 3) and, with ``jacobian``,
+        their Jacobian in the stage's columns (B, 25, 3, P) (else None)."""
         st = self.state_of(x)
         sl = self.slices
         pose = np.concatenate([st['global_orient'], st['body_pose']], 1)
@@ -345,14 +388,12 @@ class Problem:
                 dkp[..., sl['transl']] = self.kin.transl_weight[:, None, None] * EYE3
             if 'betas' in sl:
                 dkp[..., sl['betas']] = out['d_betas']
-        rows, jrows = [], []
+        return st, kp, dkp
 
-        def add(r, j):
-            rows.append(r)
-            if jacobian:
-                jrows.append(j)
-
-        w = self.w
+    def _data_rows(self, st, kp, dkp):
+        """The data term's rows (B, m) and their Jacobian (B, m, P) (None without dkp): the
+        triangulated keypoints' (data3d), both views' or the real view's."""
+        b, p = self.rows, self.size
         if self.data3d:
             diff = (kp - self.x3d) * self.w3d[..., None]
             s = self.kp3d_sigma
@@ -361,15 +402,52 @@ class Problem:
             if dkp is not None:
                 g = (s ** 3 / (s2 * np.sqrt(s2))) * self.w3d[..., None]      # (B, 25, 3)
                 jd = (g[..., None] * dkp).reshape(b, 75, p)
-            add((diff * s / np.sqrt(s2)).reshape(b, -1), jd)
-        elif self.mirror_terms:  # both views' reprojections in one call: real, then mirror
-            add(*self._both_views(st, kp, dkp))
-            self._plane_terms(st, add, jacobian)
-        else:
-            add(*reprojection(kp, dkp, self.real, self.scale_real[:, None],
-                              w['data_sigma'], self.K))
-        self._priors(st, add, jacobian)
-        return np.concatenate(rows, 1), jrows
+            return (diff * s / np.sqrt(s2)).reshape(b, -1), jd
+        if self.mirror_terms:  # both views' reprojections in one call: real, then mirror
+            return self._both_views(st, kp, dkp)
+        return reprojection(kp, dkp, self.real, self.scale_real[:, None],
+                            self.w['data_sigma'], self.K)
+
+    def _extra_compiled(self, st, jacobian):
+        """The plane rows and priors by :func:`.priors_kernel.extra_rows`: residuals
+        (B, M'), the dense rows' residuals and Jacobian, and the diagonal rows' J^T J
+        diagonal and J^T r (see there)."""
+        c = self._compiled
+        if c is None:
+            c = self._compiled = self._compiled_constants()
+        b, nb = self.rows, self.kin.num_betas
+        plane = st['plane'] if self.mirror_terms else c['zeros4']
+        seq_plane = self.seq_plane if self.seq_plane is not None else c['zeros4']
+        prev = self.prev
+        return priors_kernel.extra_rows(
+            np.ascontiguousarray(plane), c['prior'], seq_plane, self.seq_w,
+            np.ascontiguousarray(st['body_pose']), self.lo, self.hi, self.neutral,
+            np.ascontiguousarray(st['betas']),
+            self.seq_betas if self.seq_betas is not None else np.zeros((b, nb)), self.beta_w,
+            c['height'], c['height_w'], float(self.stature0),
+            np.asarray(self.stature_dir, dtype=np.float64),
+            prev['body_pose'] if prev is not None else c['zeros69'],
+            np.ascontiguousarray(st['transl']),
+            prev['transl'] if prev is not None else c['zeros3'], c['weights'], c['flags'],
+            c['cols'], self.size, jacobian)
+
+    def _compiled_constants(self):
+        w, b, sl = self.w, self.rows, self.slices
+        zeros = {n: np.zeros((b, n)) for n in (3, 4, 69)}
+        return {
+            'zeros3': zeros[3], 'zeros4': zeros[4], 'zeros69': zeros[69],
+            'prior': self.normal_prior if self.normal_prior is not None else zeros[3],
+            'height': self.height if self.height is not None else np.zeros(b),
+            'height_w': self.height_w if self.height is not None else np.zeros(b),
+            'weights': np.sqrt([w['joint_limits'], w['pose_l2'], w.get('normal_prior', 0.0),
+                                w.get('smooth_pose', 0.0), w.get('smooth_transl', 0.0)]),
+            'flags': np.array([self.mirror_terms, self.normal_prior is not None,
+                               self.seq_plane is not None, self.seq_betas is not None,
+                               self.height is not None, self.prev is not None],
+                              dtype=np.int64),
+            'cols': np.array([sl[n].start if n in sl else -1
+                              for n in ('body_pose', 'transl', 'betas', 'plane')],
+                             dtype=np.int64)}
 
     def _both_views(self, st, kp, dkp):
         """The real keypoints' and their reflections' reprojection rows (B, 100) and their

@@ -137,3 +137,45 @@ def test_a_fit_is_the_numpy_paths_fit(fitter_and_obs, monkeypatch):
     plain = run()
     assert compiled.shape == (6, 25, 3)
     assert np.abs(compiled - plain).max() < 1e-6
+
+
+@pytest.fixture(scope='module')
+def stream(body_model):
+    """A fitter some frames into a stream with a stature: every prior and plane row (the
+    stream's beta and plane, the stature, the temporal terms) is in its problems."""
+    scene = make_scene(body_model, np.random.default_rng(1), frames=8, motion='squat')
+    obs = observations_from_scene(scene)
+    fitter = MirrorFitter(body_model, Camera(scene.K), 'reflect',
+                          normal_prior=scene.plane_normal, height=1.7)
+    fitter.fit_sequence(obs[:6], backward=False, shape_first=0)
+    return fitter, obs
+
+
+@pytest.mark.parametrize('stage,warm', [('warm', True), ('warm-shape', True),
+                                        ('root-plane', False), ('shape', False)])
+def test_normal_equations_equal_the_numpy_path(stream, stage, warm, monkeypatch):
+    fitter, obs = stream
+    group = 'reflect_warm' if stage == 'warm' else 'reflect_warm_shape' if warm else 'reflect'
+    st_dict = next(s for s in fitter.config['stages'][group] if s['name'] == stage)
+    state = fitter.previous_state
+    prev = {k: v.detach() for k, v in state.items()} if warm else None
+    names = fitter._stage_names(st_dict, state)
+    problems = [fast.Problem(fitter, fitter.form, st_dict, names, fast.state_row(state, 0),
+                             fitter._data(o), 0, prev) for o in obs[6:8]]
+    assert problems[0].seq_betas is not None and problems[0].height is not None
+    assert (problems[0].prev is not None) == warm
+    stacked = fast.Problem.stack(problems)
+    x = stacked.x0_rows() + np.random.default_rng(7).normal(scale=0.02, size=(2, stacked.size))
+
+    def both():
+        stacked._forward_key = None
+        out = stacked.normal_equations_rows(x)
+        stacked._forward_key = None
+        return out + (stacked.evaluate_rows(x),)
+    compiled = both()
+    monkeypatch.setattr(views_kernel, 'AVAILABLE', False)
+    plain = both()
+    for got, want in zip(compiled, plain):
+        assert got.shape == want.shape
+        assert np.abs(got - want).max() <= 1e-12 * max(np.abs(want).max(), 1.0)
+    assert np.abs(plain[0]).max() > 1.0 and np.abs(plain[2]).max() > 1.0
