@@ -37,6 +37,7 @@ from typing import Callable, Dict, List, Optional
 import numpy as np
 import torch
 
+from mirror_pose_ros.fitting import fast
 from mirror_pose_ros.fitting.batch import fit_frames
 from mirror_pose_ros.types import FitResult, Observation
 
@@ -76,7 +77,7 @@ def median_offset(offsets) -> float:
     """The scene's one mirror offset from the pairs' (metres, each at its own stature's
     scale): their median in log, so that a pair's scale error counts the same either way.
     Live (:meth:`SceneFitter._share_scale`) and offline (``offline.scene_statures``)."""
-    return float(np.exp(np.median(np.log(list(offsets)))))
+    return float(np.exp(fast.median(np.log(list(offsets)))))
 
 
 class SceneFitter:

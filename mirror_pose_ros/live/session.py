@@ -19,6 +19,7 @@ from typing import Any, List, Optional
 
 import numpy as np
 
+from mirror_pose_ros.fitting import fast
 from mirror_pose_ros.fitting.fitter import MirrorFitter
 from mirror_pose_ros.fitting.stages import load_config
 from mirror_pose_ros.io.observations import Entry
@@ -324,7 +325,7 @@ class LiveSession:
         late = t.late_frames(stamp, now)
         if late is None or len(self.frame_costs) < 3 or not t.period:
             return False  # (the cost not known yet, past the cold start: fitted)
-        cost = float(np.median(self.frame_costs)) / t.period
+        cost = float(fast.median(self.frame_costs)) / t.period
         left = max(self.p.catch_up_s - since, 0.0) / t.period
         # (on time at catch_up_s, not just within stale_frames: a frame's cost varies by
         # half in a slow hour, and a backlog left at 1 s is paid for by the frames after)

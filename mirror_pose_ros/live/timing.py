@@ -54,17 +54,23 @@ class StreamTiming:
         self.max_ahead_s, self.rewind_after = max_ahead_s, rewind_after
         self.last = None
         self.gaps = collections.deque(maxlen=period_window)
+        self._period = None
         self.lags = collections.deque(maxlen=60)
         self.backwards = 0
 
     @property
     def period(self):
         """The stream's frame interval (s), or None before two frames."""
-        return float(np.median(self.gaps)) if self.gaps else None
+        if not self.gaps:
+            return None
+        if self._period is None:  # (a median of up to period_window gaps, once per gap)
+            self._period = float(np.median(self.gaps))
+        return self._period
 
     def restart(self):
         """Forget the stream's timing (its period and lag); the order is kept."""
         self.gaps.clear()
+        self._period = None
         self.lags.clear()
 
     def admit(self, stamp, received, now):
@@ -92,6 +98,7 @@ class StreamTiming:
                 if period is not None and period > 0:
                     missing = max(int(round(gap / period)) - 1, 0)
                 self.gaps.append(gap)
+                self._period = None
         if reset:
             self.restart()
         self.last = stamp
