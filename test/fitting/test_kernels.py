@@ -179,3 +179,27 @@ def test_normal_equations_equal_the_numpy_path(stream, stage, warm, monkeypatch)
         assert got.shape == want.shape
         assert np.abs(got - want).max() <= 1e-12 * max(np.abs(want).max(), 1.0)
     assert np.abs(plain[0]).max() > 1.0 and np.abs(plain[2]).max() > 1.0
+
+
+def test_no_jit_runs_the_numpy_path():
+    """MIRROR_POSE_NO_JIT=1: no compiled loop (numba not even imported), and a fit runs."""
+    import os
+    import subprocess
+    import sys
+    code = ('import sys\n'
+            'from mirror_pose_ros.body import kinematics_kernel as k\n'
+            'from mirror_pose_ros.fitting import views_kernel as v\n'
+            'from mirror_pose_ros.fitting.fitter import MirrorFitter\n'
+            'from mirror_pose_ros.body.io import load_body_model\n'
+            'from mirror_pose_ros.types import Camera\n'
+            'import numpy as np\n'
+            'K = np.array([[1000.0, 0, 640], [0, 1000.0, 360], [0, 0, 1]])\n'
+            'f = MirrorFitter(load_body_model(), Camera(K), "reflect",\n'
+            '                 normal_prior=np.array([0.0, 0.0, 1.0]))\n'
+            'print(k.AVAILABLE, v.AVAILABLE, "numba" in sys.modules, f.warm_up() > 0,\n'
+            '      f.model64._kinematics.compiled is None)\n')
+    env = dict(os.environ, MIRROR_POSE_NO_JIT='1')
+    out = subprocess.run([sys.executable, '-c', code], env=env, capture_output=True,
+                         text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ['False', 'False', 'False', 'True', 'True']
