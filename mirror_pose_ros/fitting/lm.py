@@ -34,6 +34,7 @@ def damped_step(a, g, lam, diag):
                 ok[k] = False
         return step, ok
 
+
 def levenberg_marquardt(problem, x0, iters, lam=1e-3, rel_tol=1e-7, max_lam=1e8):
     """Minimize ||r(x)||^2 of a :class:`~.fast.Problem` (the steps and damping of
     :class:`~mirror_pose_ros.fitting.solver.LevenbergMarquardt`, with the analytic
