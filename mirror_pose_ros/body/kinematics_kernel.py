@@ -4,8 +4,9 @@ arrays of a few hundred numbers (where the numpy path's time was its calls' over
 
 Each function is the numpy path's arithmetic written as loops (the derivation is in
 :mod:`.kinematics`); a test compares them to 1e-12. Compiled once per install and cached
-on disk (numba ``cache=True``, in ``__pycache__``); ``MIRROR_POSE_NO_JIT=1``, or numba
-missing, leaves the numpy path.
+on disk (numba ``cache=True``, in ``__pycache__`` or the user's cache folder; where neither
+is writable, once per process); ``MIRROR_POSE_NO_JIT=1``, or numba missing, leaves the
+numpy path.
 
 Shapes: B rows; J joints (24); K keypoints; P pairs; S shape coefficients.
 """
@@ -24,8 +25,16 @@ except ImportError:  # (the numpy path)
 AVAILABLE = numba is not None
 
 
-def _jit(fn):
-    return numba.njit(cache=True, nogil=True)(fn) if numba is not None else fn
+def _jit(fn, **options):
+    """numba.njit with the disk cache, or without it where no cache folder is writable
+    (numba refuses ``cache=True`` there: a read-only install with no writable home; the
+    loops are then compiled once per process). Without numba: ``fn`` itself."""
+    if numba is None:
+        return fn
+    try:
+        return numba.njit(cache=True, nogil=True, **options)(fn)
+    except RuntimeError:  # ("cannot cache function ...: no locator available")
+        return numba.njit(nogil=True, **options)(fn)
 
 
 @_jit

@@ -18,9 +18,7 @@ _jit = kinematics_kernel._jit
 def _jit_fast(fn):
     """Compiled with reassociation allowed (fastmath: the Cholesky's dot products in SIMD
     lanes; a solve's rounding, not its arithmetic, changes)."""
-    numba = kinematics_kernel.numba
-    return numba.njit(cache=True, nogil=True, fastmath={'reassoc', 'contract'})(fn) \
-        if numba is not None else fn
+    return _jit(fn, fastmath={'reassoc', 'contract'})
 
 
 @_jit

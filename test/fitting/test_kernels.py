@@ -203,3 +203,21 @@ def test_no_jit_runs_the_numpy_path():
                          text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.split() == ['False', 'False', 'False', 'True', 'True']
+
+
+def test_no_writable_cache_compiles_without_it(monkeypatch):
+    """Numba refuses cache=True where no cache folder is writable (a read-only install, no
+    writable home): the loops are compiled without the disk cache, not an import error."""
+    numba = kinematics_kernel.numba
+    real = numba.njit
+    calls = []
+
+    def njit(**options):
+        calls.append(options)
+        if options.get('cache'):
+            raise RuntimeError('cannot cache function: no locator available for file')
+        return real(**options)
+    monkeypatch.setattr(numba, 'njit', njit)
+    double = kinematics_kernel._jit(lambda v: 2.0 * v)
+    assert double(1.5) == 3.0
+    assert [c.get('cache', False) for c in calls] == [True, False]
