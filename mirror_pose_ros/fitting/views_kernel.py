@@ -118,42 +118,41 @@ def damped_solve(a, g, lam, diag):
     """The Levenberg-Marquardt step h of (a + diag(lam * diag)) h = -g by Cholesky, for
     each row: a (B, P, P) symmetric positive semi-definite, g (B, P), lam (B,), diag
     (B, P). Returns h (B, P) and ok (B,) (False where the damped matrix is not positive
-    definite: no step). ~20 us for P = 79, against np.linalg.solve's ~55 (its LU and call
+    definite: no step). ~25 us for P = 79, against np.linalg.solve's ~60 (its LU and call
     overhead)."""
     nb, p = g.shape
     h = np.zeros((nb, p))
     ok = np.ones(nb, dtype=np.bool_)
     low = np.empty((p, p))
+    inv = np.empty(p)  # 1 / the factor's diagonal (a multiply, not a divide, per entry)
     y = np.empty(p)
     for b in range(nb):
-        for i in range(p):
-            for j in range(i + 1):
+        for i in range(p):  # row by row: L_ij = (a_ij - L_i. L_j.) / L_jj, then L_ii
+            for j in range(i):
                 s = a[b, i, j]
-                if i == j:
-                    s += lam[b] * diag[b, i]
                 for t in range(j):
                     s -= low[i, t] * low[j, t]
-                if i == j:
-                    if not s > 0.0:
-                        ok[b] = False
-                        break
-                    low[i, i] = np.sqrt(s)
-                else:
-                    low[i, j] = s / low[j, j]
-            if not ok[b]:
+                low[i, j] = s * inv[j]
+            s = a[b, i, i] + lam[b] * diag[b, i]
+            for t in range(i):
+                s -= low[i, t] * low[i, t]
+            if not s > 0.0:
+                ok[b] = False
                 break
+            low[i, i] = np.sqrt(s)
+            inv[i] = 1.0 / low[i, i]
         if not ok[b]:
             continue
         for i in range(p):
             s = -g[b, i]
             for t in range(i):
                 s -= low[i, t] * y[t]
-            y[i] = s / low[i, i]
+            y[i] = s * inv[i]
         for i in range(p - 1, -1, -1):
             s = y[i]
             for t in range(i + 1, p):
                 s -= low[t, i] * h[b, t]
-            h[b, i] = s / low[i, i]
+            h[b, i] = s * inv[i]
     return h, ok
 
 
