@@ -148,7 +148,11 @@ class KeypointKinematics:
     def _kernel_constants(self):
         """What :mod:`.kinematics_kernel` reads: the gather's nonzeros as (pair, keypoint,
         weight) entries, and the (k, i) rows of the pose Jacobian with their pair and
-        joint entries (the rows where either is nonzero)."""
+        joint entries (the rows where either is nonzero). None (the numpy path) for a tree
+        whose joints do not come after their parents: the loops compose it in index
+        order."""
+        if any(p >= j for j, p in enumerate(self.parents)):
+            return None
         k_idx, p_idx = np.nonzero(self.gather)
         order = np.argsort(p_idx, kind='stable')
         k_idx, p_idx = k_idx[order], p_idx[order]

@@ -221,3 +221,12 @@ def test_no_writable_cache_compiles_without_it(monkeypatch):
     double = kinematics_kernel._jit(lambda v: 2.0 * v)
     assert double(1.5) == 3.0
     assert [c.get('cache', False) for c in calls] == [True, False]
+
+
+def test_a_tree_out_of_order_keeps_the_numpy_path(body_model):
+    """The loops compose the tree in joint order: a model whose joints do not come after
+    their parents is left to the numpy path (its own breadth-first plan)."""
+    kin = KeypointKinematics(body_model)
+    assert kin.compiled is not None
+    kin.parents = [kin.parents[0], 2] + kin.parents[2:]   # (joint 1 under joint 2)
+    assert kin._kernel_constants() is None
