@@ -7,7 +7,8 @@ import math
 
 import numpy as np
 
-from mirror_pose_ros.fitting.fast import FLIP25, _skew3, cross3, reflected, reprojection
+from mirror_pose_ros.fitting import views_kernel
+from mirror_pose_ros.fitting.fast import EPS_Z, FLIP25, _skew3, cross3, reflected, reprojection
 
 
 class WindowProblem:
@@ -32,6 +33,11 @@ class WindowProblem:
         self.frames = len(real)
         self.nb = kin.num_betas
         self.size = self.nb + 4 + 6 * self.frames
+        # both views' detections and scales a frame, and the camera a frame: the compiled
+        # rows' inputs (views_kernel.both_views, one row per frame)
+        self.both_obs = np.ascontiguousarray(np.concatenate([real, mirror], 1), np.float64)
+        self.both_scale = np.repeat(np.stack([scale_real, scale_mirror], 1), 25, axis=1)
+        self.K_rows = np.ascontiguousarray(np.broadcast_to(K, (self.frames, 3, 3)), np.float64)
 
     def evaluate(self, x, jacobian=False):
         """R (M,) (and J (M, P)) at x (P,)."""
@@ -62,16 +68,28 @@ class WindowProblem:
             dkp[..., shared:shared + 3] = out['d_pose'][..., :3]
             dkp[..., shared + 3:] = self.kin.transl_weight[:, None, None] * eye
             dkp = dkp.reshape(wn * 25, 3, shared + 6)
-        kpm, dkpm = reflected(kp, dkp, v, d, nb)
-        kpm = kpm.reshape(wn, 25, 3)[:, FLIP25].reshape(-1, 3)
-        if dkpm is not None:
-            dkpm = dkpm.reshape(wn, 25, 3, -1)[:, FLIP25].reshape(wn * 25, 3, -1)
-        r1, j1 = reprojection(kp, dkp, self.real.reshape(-1, 3), sr, w['data_sigma'], self.K)
-        r2, j2 = reprojection(kpm, dkpm, self.mirror.reshape(-1, 3), sm, w['data_sigma'],
-                              self.K)
-        rows.append(np.concatenate([r1.reshape(wn, 50), r2.reshape(wn, 50)], 1).reshape(-1))
+        if views_kernel.AVAILABLE:  # (compiled: each frame's 100 rows in one call)
+            both, local = views_kernel.both_views(
+                kp.reshape(wn, 25, 3),
+                dkp.reshape(wn, 25, 3, -1) if jacobian else np.zeros((wn, 25, 3, 0)),
+                np.ascontiguousarray(np.broadcast_to(plane, (wn, 4))), nb if jacobian else -1,
+                FLIP25, self.both_obs, self.both_scale, float(w['data_sigma']), self.K_rows,
+                EPS_Z)
+            rows.append(both.reshape(-1))
+        else:
+            kpm, dkpm = reflected(kp, dkp, v, d, nb)
+            kpm = kpm.reshape(wn, 25, 3)[:, FLIP25].reshape(-1, 3)
+            if dkpm is not None:
+                dkpm = dkpm.reshape(wn, 25, 3, -1)[:, FLIP25].reshape(wn * 25, 3, -1)
+            r1, j1 = reprojection(kp, dkp, self.real.reshape(-1, 3), sr, w['data_sigma'],
+                                  self.K)
+            r2, j2 = reprojection(kpm, dkpm, self.mirror.reshape(-1, 3), sm, w['data_sigma'],
+                                  self.K)
+            rows.append(np.concatenate([r1.reshape(wn, 50), r2.reshape(wn, 50)], 1)
+                        .reshape(-1))
+            if jacobian:
+                local = np.concatenate([j1.reshape(wn, 50, -1), j2.reshape(wn, 50, -1)], 1)
         if jacobian:  # frame-major rows: frame i's 100, shared columns and its own six
-            local = np.concatenate([j1.reshape(wn, 50, -1), j2.reshape(wn, 50, -1)], 1)
             jac[:100 * wn, :shared] = local[..., :shared].reshape(100 * wn, shared)
             rr = np.arange(100 * wn)[:, None]
             cc = shared + 6 * (rr // 100) + np.arange(6)[None]

@@ -230,3 +230,20 @@ def test_a_tree_out_of_order_keeps_the_numpy_path(body_model):
     assert kin.compiled is not None
     kin.parents = [kin.parents[0], 2] + kin.parents[2:]   # (joint 1 under joint 2)
     assert kin._kernel_constants() is None
+
+
+def test_shape_window_rows_equal_the_numpy_path(stream, monkeypatch):
+    """The shape window's least squares (W frames, one beta and plane) through the compiled
+    two-view rows and through numpy: the same residuals and Jacobian."""
+    fitter, _ = stream
+    frames = list(fitter._shape_buf)[:4]
+    x0, residuals, jacobian = fitter._window_problem(frames, fitter.previous_state)
+    x = x0 + 0.01 * torch.as_tensor(np.random.default_rng(8).normal(size=x0.shape))
+    r1 = residuals(x[None])[0]
+    j1 = jacobian(x, r1)
+    monkeypatch.setattr(views_kernel, 'AVAILABLE', False)
+    r0 = residuals(x[None])[0]
+    j0 = jacobian(x, r0)
+    assert r1.shape == r0.shape and j1.shape == j0.shape and j0.shape[0] > 400
+    assert float((r1 - r0).abs().max()) < 1e-10 and float(r0.abs().max()) > 0.1
+    assert float((j1 - j0).abs().max()) < 1e-12 * float(j0.abs().max())
