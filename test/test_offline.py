@@ -143,8 +143,20 @@ def test_cli_exit_code_nonzero_only_when_nothing_fitted(tmp_path):
     assert proc.returncode == 1 and 'fitted 0 of 1' in proc.stdout
 
 
-def test_interrupt_and_resume_give_the_same_outputs(clip, tmp_path):
-    scene, annots = clip
+LONG_FRAMES = 90
+
+
+@pytest.fixture(scope='module')
+def long_clip(body_model, tmp_path_factory):
+    """A clip long enough to interrupt part-way: the 12-frame clip's whole fit (~0.2 s
+    since the compiled loops) ended before a signal sent at its 4th file landed."""
+    scene = make_scene(body_model, np.random.default_rng(8), frames=LONG_FRAMES,
+                       motion='squat')
+    return scene, write_scene(scene, tmp_path_factory.mktemp('long_clip'))
+
+
+def test_interrupt_and_resume_give_the_same_outputs(long_clip, tmp_path):
+    scene, annots = long_clip
     out_ref, out = tmp_path / 'uninterrupted', tmp_path / 'resumed'
     cmd = [sys.executable, '-m', 'mirror_pose_ros.cli', 'fit', str(annots), '--quiet', '--out']
     subprocess.run(cmd + [str(out_ref)], check=True, capture_output=True, timeout=300)
@@ -156,12 +168,12 @@ def test_interrupt_and_resume_give_the_same_outputs(clip, tmp_path):
     proc.send_signal(signal.SIGINT)
     proc.communicate(timeout=60)
     # Interrupted part-way (exit 130), in the forward or the reverse pass: the checkpoint
-    # holds fewer than the 2 x FRAMES fits of a whole run, and at least the 4 frames seen
+    # holds fewer than the 2 x LONG_FRAMES fits of a whole run, and at least the 4 frames seen
     # but the last (the signal may land between a frame's files and its checkpoint: the
     # resumed run fits that frame again).
     assert proc.returncode == 130, 'the run should have been interrupted part-way'
     saved = checkpoints.load(out / '.checkpoint.pt')
-    assert 3 <= len(saved['done']) + len(saved['done_back']) < 2 * FRAMES
+    assert 3 <= len(saved['done']) + len(saved['done_back']) < 2 * LONG_FRAMES
     assert not list(out.rglob('*.tmp'))  # no half-written file
     subprocess.run(cmd + ['--resume'], check=True, capture_output=True, timeout=300)
     for sub in ('smpl', 'keypoints3d'):
