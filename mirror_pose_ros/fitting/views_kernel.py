@@ -1,8 +1,10 @@
-"""The reflect objective's two-view reprojection rows as one compiled (numba) loop: the
-same residuals and Jacobian as :meth:`.fast.Problem._both_views` (:func:`.fast.reflected`
-then :func:`.fast.reprojection`), which spent ~150 us in numpy calls on (50, 3, P) arrays.
-A test compares the two to 1e-12; without numba (or with ``MIRROR_POSE_NO_JIT=1``) the
-numpy path runs (:data:`AVAILABLE`).
+"""Compiled (numba) loops of the solver: the reflect objective's two-view reprojection rows
+(:func:`both_views`: the same residuals and Jacobian as :meth:`.fast.Problem._both_views`'s
+numpy path, :func:`.fast.reflected` then :func:`.fast.reprojection`, which spent ~150 us
+in numpy calls on (50, 3, P) arrays; also the shape window's, a row per frame), and the
+damped Levenberg-Marquardt step by Cholesky (:func:`damped_solve`). A test compares them
+with numpy to 1e-12; without numba (or with ``MIRROR_POSE_NO_JIT=1``) the numpy path runs
+(:data:`AVAILABLE`). :func:`precompile` compiles every loop once (the install step).
 
 Shapes: B rows; P the stage's parameters.
 """
