@@ -190,7 +190,7 @@ class Problem:
         self.temporal_rows = 0 if prev is None else 69 + 3
         self.final_r = None  # (M,) (one row) or (B, M): the residuals at the solution
         self._forward_key = self._forward_x = self._forward_out = None
-        self._compiled = None  # (_extra_compiled's constants, made on first use)
+        self._compiled = None  # (priors_kernel.problem_rows' fixed inputs, made on first use)
         # what rows solved together must share: the parameters, the terms and the
         # scalars they read (the rest is stacked row by row)
         self.signature = (
@@ -267,7 +267,7 @@ class Problem:
         if not jacobian and views_kernel.AVAILABLE:
             st, kp, _ = self._forward_parts(x, False)
             r_data, _ = self._data_rows(st, kp, None)
-            return np.concatenate([r_data, self._extra_compiled(st, False)[0]], 1)
+            return np.concatenate([r_data, priors_kernel.problem_rows(self, st, False)[0]], 1)
         r, blocks = self._terms(x, jacobian)
         if not jacobian:
             return r
@@ -325,7 +325,7 @@ class Problem:
         of the data rows and the dense extra rows, the diagonal rows added."""
         st, kp, dkp = self._forward_parts(x, True)
         r_data, j_data = self._data_rows(st, kp, dkp)
-        r_x, rd, jd, dg, gg = self._extra_compiled(st, True)
+        r_x, rd, jd, dg, gg = priors_kernel.problem_rows(self, st, True)
         r = np.concatenate([r_data, r_x], 1)
         jac = np.concatenate([j_data, jd], 1)
         res = np.concatenate([r_data, rd], 1)
@@ -407,47 +407,6 @@ class Problem:
             return self._both_views(st, kp, dkp)
         return reprojection(kp, dkp, self.real, self.scale_real[:, None],
                             self.w['data_sigma'], self.K)
-
-    def _extra_compiled(self, st, jacobian):
-        """The plane rows and priors by :func:`.priors_kernel.extra_rows`: residuals
-        (B, M'), the dense rows' residuals and Jacobian, and the diagonal rows' J^T J
-        diagonal and J^T r (see there)."""
-        c = self._compiled
-        if c is None:
-            c = self._compiled = self._compiled_constants()
-        b, nb = self.rows, self.kin.num_betas
-        plane = st['plane'] if self.mirror_terms else c['zeros4']
-        seq_plane = self.seq_plane if self.seq_plane is not None else c['zeros4']
-        prev = self.prev
-        return priors_kernel.extra_rows(
-            np.ascontiguousarray(plane), c['prior'], seq_plane, self.seq_w,
-            np.ascontiguousarray(st['body_pose']), self.lo, self.hi, self.neutral,
-            np.ascontiguousarray(st['betas']),
-            self.seq_betas if self.seq_betas is not None else np.zeros((b, nb)), self.beta_w,
-            c['height'], c['height_w'], float(self.stature0),
-            np.asarray(self.stature_dir, dtype=np.float64),
-            prev['body_pose'] if prev is not None else c['zeros69'],
-            np.ascontiguousarray(st['transl']),
-            prev['transl'] if prev is not None else c['zeros3'], c['weights'], c['flags'],
-            c['cols'], self.size, jacobian)
-
-    def _compiled_constants(self):
-        w, b, sl = self.w, self.rows, self.slices
-        zeros = {n: np.zeros((b, n)) for n in (3, 4, 69)}
-        return {
-            'zeros3': zeros[3], 'zeros4': zeros[4], 'zeros69': zeros[69],
-            'prior': self.normal_prior if self.normal_prior is not None else zeros[3],
-            'height': self.height if self.height is not None else np.zeros(b),
-            'height_w': self.height_w if self.height is not None else np.zeros(b),
-            'weights': np.sqrt([w['joint_limits'], w['pose_l2'], w.get('normal_prior', 0.0),
-                                w.get('smooth_pose', 0.0), w.get('smooth_transl', 0.0)]),
-            'flags': np.array([self.mirror_terms, self.normal_prior is not None,
-                               self.seq_plane is not None, self.seq_betas is not None,
-                               self.height is not None, self.prev is not None],
-                              dtype=np.int64),
-            'cols': np.array([sl[n].start if n in sl else -1
-                              for n in ('body_pose', 'transl', 'betas', 'plane')],
-                             dtype=np.int64)}
 
     def _both_views(self, st, kp, dkp):
         """The real keypoints' and their reflections' reprojection rows (B, 100) and their

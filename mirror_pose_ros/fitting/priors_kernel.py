@@ -149,3 +149,49 @@ def extra_rows(plane, normal_prior, seq_plane, seq_w, pose, lo, hi, neutral, bet
             i = _diag_rows(transl[b], prev_transl[b], s_transl, c_transl, jacobian, rb, i, dgb,
                            ggb)
     return r, rd, jd, dg, gg
+
+
+def problem_rows(problem, st, jacobian):
+    """:func:`extra_rows` of a :class:`~.fast.Problem` at its rows' state ``st`` {name:
+    (B, D)}: (r, rd, jd, dg, gg) as there. The inputs that do not change with the state
+    (the stream's terms, the limits, the weights, the flags and columns) are gathered once
+    per problem (``problem._compiled``)."""
+    fixed = problem._compiled
+    if fixed is None:
+        fixed = problem._compiled = _fixed_inputs(problem)
+    plane = st['plane'] if problem.mirror_terms else fixed[1]
+    (prior, seq_plane, seq_w, lo, hi, neutral, seq_betas, beta_w, height, height_w,
+     stature0, stature_dir, prev_pose, prev_transl, weights, flags, cols) = fixed[0]
+    return extra_rows(np.ascontiguousarray(plane), prior, seq_plane, seq_w,
+                      np.ascontiguousarray(st['body_pose']), lo, hi, neutral,
+                      np.ascontiguousarray(st['betas']), seq_betas, beta_w, height, height_w,
+                      stature0, stature_dir, prev_pose, np.ascontiguousarray(st['transl']),
+                      prev_transl, weights, flags, cols, problem.size, jacobian)
+
+
+def _fixed_inputs(pb):
+    """(the state-independent arguments of :func:`extra_rows` in order, zeros (B, 4) for
+    an absent plane)."""
+    w, b, sl = pb.w, pb.rows, pb.slices
+
+    def zeros(n):
+        return np.zeros((b, n))
+    prev = pb.prev
+    args = (
+        pb.normal_prior if pb.normal_prior is not None else zeros(3),
+        pb.seq_plane if pb.seq_plane is not None else zeros(4), pb.seq_w,
+        pb.lo, pb.hi, pb.neutral,
+        pb.seq_betas if pb.seq_betas is not None else zeros(pb.kin.num_betas), pb.beta_w,
+        pb.height if pb.height is not None else np.zeros(b),
+        pb.height_w if pb.height is not None else np.zeros(b),
+        float(pb.stature0), np.asarray(pb.stature_dir, dtype=np.float64),
+        prev['body_pose'] if prev is not None else zeros(69),
+        prev['transl'] if prev is not None else zeros(3),
+        np.sqrt([w['joint_limits'], w['pose_l2'], w.get('normal_prior', 0.0),
+                 w.get('smooth_pose', 0.0), w.get('smooth_transl', 0.0)]),
+        np.array([pb.mirror_terms, pb.normal_prior is not None, pb.seq_plane is not None,
+                  pb.seq_betas is not None, pb.height is not None, prev is not None],
+                 dtype=np.int64),
+        np.array([sl[n].start if n in sl else -1
+                  for n in ('body_pose', 'transl', 'betas', 'plane')], dtype=np.int64))
+    return args, zeros(4)
