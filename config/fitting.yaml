@@ -70,6 +70,13 @@ shape_first: 15
 # frame: fewer switches between the passes (seeds 0-3, 5: 245 -> 89), so fewer seams.
 sequence_backward: true
 sequence_backward_window: 2
+# Offline clips (mirror-pose fit, the crowd bench's --offline rows): after the pass, each
+# track's frames refitted between both neighbours (fitting/smoother.py): `sweeps` passes
+# over the clip, `iters` steps a frame, the temporal terms at `weight` x the stream's,
+# the pose components whose keypoints one view or none saw held up to 1 + `hidden_gain`
+# x harder (sweeps: 0 turns it off). Crowd bench PA-MPJPE, seeds 0-5, 1 / 3 people: 14.6
+# / 19.9 -> 11.8 / 14.6 mm; held out (12-23) 20.3 / 34.5 -> 16.8 / 28.9 (docs/benchmarks.md).
+sequence_smooth: {sweeps: 4, iters: 4, weight: 2.0, hidden_gain: 3.0}
 
 # Reflect cold starts: the root hypotheses (torso / legs alignment) and which of them the
 # inverse-kinematics stage (reflect_init) runs from. closed-form (default): from the one

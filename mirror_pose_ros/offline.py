@@ -50,6 +50,7 @@ class FitOptions:
     auto_focal: bool = True
     image_size: Optional[tuple] = None   # (W, H) when the annotations do not say
     forward_only: bool = False   # sequences: skip the reverse pass (config sequence_backward)
+    smooth: bool = True          # sequences: the smoothing after the passes (sequence_smooth)
     scene_image: Optional[str] = None  # an image of the scene: its lines give the focal
     scene_frame: Optional[str] = None  # the annotation frame it shows (its people masked)
     focal_ignored: tuple = ()    # joints the auto focal leaves out (fitting.focal.IGNORED)
@@ -200,7 +201,7 @@ def fit_folder(input_dir, out_dir, model, opts: FitOptions, progress: bool = Tru
     run = SequenceRun(fitter, [Observation(real=by_name[fr.name][0], mirror=by_name[fr.name][1],
                                            image_size=size, frame=fr.name) for fr in order],
                       independent=opts.independent, backward=False if opts.forward_only
-                      else None, workers=opts.workers)
+                      else None, workers=opts.workers, smooth=None if opts.smooth else False)
     by_frame = {fr.name: fr for fr in order}
     per_frame, ckpt = {}, out / CHECKPOINT
     if opts.resume and ckpt.is_file():
@@ -265,7 +266,8 @@ def _fit_slot(out, model, camera, normal_prior, opts, slot, pairs, size, root_fo
     fitter = MirrorFitter(model, camera, MODES[opts.mode], normal_prior=normal_prior,
                           height=height, scene_height=scene_height)
     results = fitter.fit_sequence(obs, backward=False if opts.forward_only else None,
-                                  workers=opts.workers)
+                                  workers=opts.workers,
+                                  smooth=None if opts.smooth else False)
     done = 0
     for o, res in zip(obs, results):
         if res is None:
@@ -369,7 +371,8 @@ class _FrameWriter:
             'frame': name, 'reproj_px_real': res.reproj_px_real,
             'reproj_px_mirror': res.reproj_px_mirror,
             'quality': quality_score(res, *self.keypoints[name]), 'ms': res.time_ms,
-            'image': fr.image, 'cost': res.extras.get('cost'), 'pass': res.extras['pass']}
+            'image': fr.image, 'cost': res.extras.get('cost'), 'pass': res.extras['pass'],
+            'smoothed': bool(res.extras.get('smoothed', False))}
 
 
 def _write_run_files(out, summary, camera, size, fitter, cal, normal_prior):

@@ -66,6 +66,17 @@ def test_fit_reproduces_the_bench_sequence_accuracy(body_model, clip, run):
     assert metrics.normal_angle_deg(summary['mirror_normal'], scene.plane_normal) < 2.0
 
 
+def test_no_smooth_keeps_the_passes_fits(body_model, clip, run, tmp_path):
+    scene, annots = clip
+    out, summary = run
+    raw = fit_folder(annots, tmp_path, body_model, FitOptions(smooth=False), progress=False)
+    assert all(p['smoothed'] for p in summary['per_frame'])
+    assert not any(p['smoothed'] for p in raw['per_frame'])
+    assert [p['pass'] for p in raw['per_frame']] == [p['pass'] for p in summary['per_frame']]
+    smoothed, passes = (metrics.pa_mpjpe(_kp3d(d), scene.kp3d).mean() for d in (out, tmp_path))
+    assert smoothed < passes, (smoothed, passes)
+
+
 def test_smpl_files_load_back_and_reproject(body_model, clip, run):
     scene, _ = clip
     out, summary = run

@@ -15,6 +15,7 @@ rows "N solo" fit each as if alone in the room (the same noise draws, hidden by 
 else): the per-person reference without the crowd.
 
     python tools/bench_crowd.py --people 1 2 3 4 --frames 60 --alone --solo
+    python tools/bench_crowd.py --people 1 3 --offline   # tracks smoothed, as offline
     python tools/bench_crowd.py --people 2 3 4 --pairing-only --seeds 24 25 ... 35
 
 ``--rays 8`` also splits PA-MPJPE by person-frames whose reflection stands almost straight
@@ -57,6 +58,9 @@ def main(argv=None):
                    'also those hidden behind a nearer body (the crowds of before occlusion)')
     p.add_argument('--own-scale', action='store_true', help='each track at its own scale '
                    '(its stature estimate), not the scene\'s shared mirror offset')
+    p.add_argument('--offline', action='store_true', help='smooth every track after the '
+                   'pass, as mirror-pose fit does (fitting/smoother.py; every row, the '
+                   '1-person, alone and solo ones too); ms a frame stays the pass\'s')
     p.add_argument('--json', help='write the rows here')
     args = p.parse_args(argv)
 
@@ -78,7 +82,8 @@ def main(argv=None):
         for seed in args.seeds:
             crowd = make_crowd(model, np.random.default_rng(seed), people=people,
                                frames=args.frames, noise=noise)
-            pairings, fits, ms, _ = run_crowd(model, crowd, share_scale=not args.own_scale)
+            pairings, fits, ms, _ = run_crowd(model, crowd, share_scale=not args.own_scale,
+                                              offline=args.offline)
             answers = [[(q.real, q.mirror, q.real_track) for q in a] for a in pairings]
             row = {'people': people, 'seed': seed, **score_pairing(crowd, answers),
                    **score_crowd(crowd, pairings, fits),
@@ -96,7 +101,7 @@ def main(argv=None):
             for label, make in refs:  # the same people, each fitted on their own
                 for k in range(people):
                     one = make(crowd, k)
-                    pairings, fits, ms, _ = run_crowd(model, one)
+                    pairings, fits, ms, _ = run_crowd(model, one, offline=args.offline)
                     answers = [[(q.real, q.mirror, q.real_track) for q in a] for a in pairings]
                     rows.append({'people': f'{people} {label}', 'seed': seed, 'person': k,
                                  **score_pairing(one, answers),

@@ -14,7 +14,8 @@ import time
 import uuid
 from pathlib import Path
 
-OPTION_KEYS = ('mode', 'forward_only', 'independent', 'focal', 'height', 'auto_focal')
+OPTION_KEYS = ('mode', 'forward_only', 'independent', 'focal', 'height', 'auto_focal',
+               'smooth')
 RECORD = 'batch.json'  # in each clip folder: its input and the options it was fitted with
 
 
@@ -44,7 +45,7 @@ def fit_clip(source, clip_dir, options, threads=1):
             its annots/, scene.png and detect_summary.json land in the clip's folder) or
             a capture ``.mcap``.
         clip_dir: the clip's output folder (replaced when done).
-        options: {mode, forward_only, independent, focal, height, auto_focal}
+        options: {mode, forward_only, independent, focal, height, auto_focal, smooth}
             (:class:`~mirror_pose_ros.offline.FitOptions` fields).
         threads: torch threads of this worker (1: several workers share the cores).
     Returns:

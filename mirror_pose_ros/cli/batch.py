@@ -29,6 +29,8 @@ def add_arguments(p):
     p.add_argument('--mode', choices=['reflect', 'paper', 'single'], default='reflect')
     p.add_argument('--forward-only', action='store_true', help='skip the reverse pass')
     p.add_argument('--frames-independent', action='store_true')
+    p.add_argument('--no-smooth', action='store_true',
+                   help='keep the passes\' fits, not smoothed (see fit --help)')
     p.add_argument('--focal', type=float, default=None, help='known focal length (px)')
     p.add_argument('--height', type=float, default=None, help='subject stature (m)')
     p.add_argument('--export', metavar='FILE.npz', default=None,
@@ -48,7 +50,7 @@ def run(args):
         raise ValueError('--workers must be at least 1')
     options = {'mode': args.mode, 'forward_only': args.forward_only,
                'independent': args.frames_independent, 'focal': args.focal,
-               'height': args.height, 'model': args.model}
+               'height': args.height, 'model': args.model, 'smooth': not args.no_smooth}
     report = run_batch(args.inputs, args.out, options, workers=args.workers,
                        address=args.address, retries=args.retries, threads=args.threads,
                        progress=not args.quiet)

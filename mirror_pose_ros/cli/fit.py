@@ -33,6 +33,9 @@ def add_arguments(p):
     p.add_argument('--forward-only', action='store_true',
                    help='sequences: skip the reverse pass (half the time; a wrong start of '
                    'the clip then carries forward for longer)')
+    p.add_argument('--no-smooth', action='store_true',
+                   help='sequences: keep the passes\' fits, not smoothed between neighbouring '
+                   'frames (config sequence_smooth; smoothing costs ~4 ms a frame)')
     p.add_argument('--resume', action='store_true', help='continue an interrupted run')
     add_camera_args(p)
     p.add_argument('--height', type=float, default=None,
@@ -109,7 +112,8 @@ def run(args):
                       height=args.height, auto_focal=not args.no_auto_focal,
                       image_size=size, scene_image=scene[0], scene_frame=scene[1],
                       focal_ignored=ignored,
-                      forward_only=args.forward_only, workers=args.workers)
+                      forward_only=args.forward_only, workers=args.workers,
+                      smooth=not args.no_smooth)
     try:
         summary = fit_folder(source, args.out, model, opts, progress=not args.quiet)
     except KeyboardInterrupt:

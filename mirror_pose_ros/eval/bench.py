@@ -61,14 +61,17 @@ def _method_of(row):
     return 'reflect' if row.startswith('reflect') else row
 
 
-def run_method(model, scene, row, normal_prior):
-    """Fit one scene with one bench row. Returns (results, seconds)."""
+def run_method(model, scene, row, normal_prior, smooth=None):
+    """Fit one scene with one bench row. Returns (results, seconds). ``smooth``: the
+    sequence rows' smoothing (default: config ``sequence_smooth``; False: the passes'
+    fits)."""
     height = scene.stature if row == 'reflect-seq-height' else None
     fitter = MirrorFitter(model, Camera(scene.K), _method_of(row), normal_prior=normal_prior,
                           height=height)
     obs = observations_from_scene(scene)
     t0 = time.perf_counter()
-    results = fitter.fit_sequence(obs, independent=not row.startswith('reflect-seq'))
+    results = fitter.fit_sequence(obs, independent=not row.startswith('reflect-seq'),
+                                  smooth=smooth)
     return results, time.perf_counter() - t0
 
 

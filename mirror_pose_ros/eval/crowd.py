@@ -40,13 +40,16 @@ def scene_normal_prior(crowd, pairings, frames=30):
     return normal_from_vp(v0, crowd.scene.K)
 
 
-def run_crowd(model, crowd, config=None, fps=30.0, share_scale=True):
+def run_crowd(model, crowd, config=None, fps=30.0, share_scale=True, offline=False):
     """Pair and fit a crowd. Returns (pairings per frame, fits per frame {track:
     FitResult}, ms per frame, normal prior). ``share_scale``: SceneFitter's (False: each
-    track at its own scale)."""
+    track at its own scale). ``offline``: every track smoothed after the pass
+    (fitting/smoother.py, config ``sequence_smooth``), as ``mirror-pose fit`` does; its
+    time is not in the ms per frame."""
     from mirror_pose_ros.detect.pairing import RoleTracker
     from mirror_pose_ros.fitting.fitter import load_config, MirrorFitter
     from mirror_pose_ros.fitting.scene import SceneFitter
+    from mirror_pose_ros.fitting.smoother import SceneLog, smooth_options
 
     tracker = RoleTracker()
     pairings = [tracker.update(f) for f in crowd.frames]
@@ -56,7 +59,7 @@ def run_crowd(model, crowd, config=None, fps=30.0, share_scale=True):
     scene = SceneFitter(lambda: MirrorFitter(model, camera, 'reflect', normal_prior=prior,
                                              config=cfg), normal_prior=prior,
                          share_scale=share_scale)
-    fits, ms = [], []
+    fits, ms, log = [], [], SceneLog()
     for t, answer in enumerate(pairings):
         pairs = {p.real_track: Observation(real=crowd.frames[t][p.real], mirror=p.mirror_kp,
                                            image_size=crowd.scene.image_size, stamp=t / fps,
@@ -64,6 +67,10 @@ def run_crowd(model, crowd, config=None, fps=30.0, share_scale=True):
         t0 = time.perf_counter()
         fits.append(scene.fit(pairs, t / fps))
         ms.append(1000 * (time.perf_counter() - t0))
+        if offline:
+            log.record(scene, t, pairs, fits[-1])
+    if offline:
+        fits = log.smooth(scene, fits, **smooth_options(cfg))
     return pairings, fits, ms, prior
 
 

@@ -186,6 +186,9 @@ class Problem:
             self.height_w = np.array([math.sqrt(w['height'])])
         self.stature0, self.stature_dir = stature_of(f)
         self.prev = None if prev is None else {k: _row(v, 0)[None] for k, v in prev.items()}
+        if self.prev is not None:  # the pose term's per-component sqrt multipliers (1, 69)
+            pw = self.prev.pop('pose_weight', None)
+            self.prev['pose_sw'] = np.ones((1, 69)) if pw is None else np.sqrt(pw)
         # the temporal terms are the last rows (smooth_pose, smooth_transl)
         self.temporal_rows = 0 if prev is None else 69 + 3
         self.final_r = None  # (M,) (one row) or (B, M): the residuals at the solution
@@ -486,8 +489,9 @@ class Problem:
             add((sh * (self.stature0 + betas @ self.stature_dir - self.height))[:, None], jh)
         if self.prev is not None:
             s1, s2 = math.sqrt(w['smooth_pose']), math.sqrt(w['smooth_transl'])
-            add(s1 * (pose - self.prev['body_pose']),
-                self._identity('body_pose', s1) if jacobian else None)
+            sp = s1 * self.prev['pose_sw']
+            add(sp * (pose - self.prev['body_pose']),
+                self._identity('body_pose', sp) if jacobian else None)
             add(s2 * (st['transl'] - self.prev['transl']),
                 self._identity('transl', s2) if jacobian else None)
 

@@ -247,6 +247,8 @@ def prior_terms(f, state, prev, init_pose=None):
         res['height'] = math.sqrt(w['height']) * (f.stature(betas) - f.height)[:, None]
     if prev is not None:
         res['smooth_pose'] = R.l2(pose, prev['body_pose'].double(), w['smooth_pose'])
+        if 'pose_weight' in prev:  # (a smoother's per-component multipliers, smoother.py)
+            res['smooth_pose'] = res['smooth_pose'] * prev['pose_weight'].double().sqrt()
         res['smooth_transl'] = R.l2(state['transl'], prev['transl'].double(),
                                     w['smooth_transl'])
     return res

@@ -8,7 +8,8 @@ runs.
 Rows, in the order of the numpy path: with the plane rows (``plane_rows``) the unit norm
 (1), the normal prior (3, ``normal_prior``), the stream's plane (4, ``seq_plane``); then
 the joint limits (69), the pose prior (69), the stream's beta (S, ``seq_betas``), the
-betas' prior (S), the stature (1, ``height``) and the temporal terms (69 + 3, ``prev``).
+betas' prior (S), the stature (1, ``height``) and the temporal terms (69 + 3, ``prev``;
+the pose rows each with its own multiplier, 1 but in a smoother's refits).
 
 Shapes: B rows; P the stage's parameters; S shape coefficients.
 """
@@ -52,6 +53,18 @@ def _diag_rows(x, target, w, col, jacobian, r, i, dg, gg):
 
 
 @_jit
+def _weighted_rows(x, target, w, ws, col, jacobian, r, i, dg, gg):
+    """Rows w ws[k] (x[k] - target[k]) from r[i] on, as :func:`_diag_rows`. Returns the
+    next row."""
+    for k in range(x.shape[0]):
+        wk = w * ws[k]
+        r[i] = wk * (x[k] - target[k])
+        _diag_row(dg, gg, jacobian, wk, r[i], _col(col, k))
+        i += 1
+    return i
+
+
+@_jit
 def _plane_block(plane, prior, seq_plane, seq_w, has_prior, has_seq_plane, c_plane,
                  sw_normal, jacobian, r, rd, jd, dg, gg):
     """The plane rows of one row, from r[0] and rd[0] on. Returns (next row, next dense
@@ -85,19 +98,20 @@ def _plane_block(plane, prior, seq_plane, seq_w, has_prior, has_seq_plane, c_pla
 
 @_jit
 def extra_rows(plane, normal_prior, seq_plane, seq_w, pose, lo, hi, neutral, betas, seq_betas,
-               beta_w, height, height_w, stature0, stature_dir, prev_pose, transl,
-               prev_transl, weights, flags, cols, p, jacobian):
+               beta_w, height, height_w, stature0, stature_dir, prev_pose, prev_pose_sw,
+               transl, prev_transl, weights, flags, cols, p, jacobian):
     """The plane rows and priors of B rows.
 
     Args:
         plane (B, 4); normal_prior (B, 3); seq_plane (B, 4); seq_w (B,) the stream terms'
         sqrt weight; pose (B, 69) body pose; lo, hi, neutral (B, 69); betas, seq_betas
         (B, S); beta_w (B,); height, height_w (B,); stature0 the rest stature,
-        stature_dir (S,) its change per beta; prev_pose (B, 69), transl, prev_transl
-        (B, 3); weights (5,) sqrt of joint_limits, pose_l2, normal_prior, smooth_pose,
-        smooth_transl; flags (6,) plane_rows, normal_prior, seq_plane, seq_betas, height,
-        prev; cols (4,) where body_pose, transl, betas and plane start in the stage's
-        parameters (-1: not optimised); p the stage's parameter count; jacobian.
+        stature_dir (S,) its change per beta; prev_pose (B, 69) and its rows' sqrt
+        multipliers prev_pose_sw (B, 69), transl, prev_transl (B, 3); weights (5,) sqrt
+        of joint_limits, pose_l2, normal_prior, smooth_pose, smooth_transl; flags (6,)
+        plane_rows, normal_prior, seq_plane, seq_betas, height, prev; cols (4,) where
+        body_pose, transl, betas and plane start in the stage's parameters (-1: not
+        optimised); p the stage's parameter count; jacobian.
     Returns:
         r (B, M) the rows' residuals; for the normal equations (zeros without
         ``jacobian``): the dense rows' residuals rd (B, D) and Jacobian jd (B, D, p) (the
@@ -145,7 +159,8 @@ def extra_rows(plane, normal_prior, seq_plane, seq_w, pose, lo, hi, neutral, bet
                     jdb[d, c_betas + s] = height_w[b] * stature_dir[s]
             i += 1
         if has_prev:
-            i = _diag_rows(pose[b], prev_pose[b], s_pose, c_pose, jacobian, rb, i, dgb, ggb)
+            i = _weighted_rows(pose[b], prev_pose[b], s_pose, prev_pose_sw[b], c_pose,
+                               jacobian, rb, i, dgb, ggb)
             i = _diag_rows(transl[b], prev_transl[b], s_transl, c_transl, jacobian, rb, i, dgb,
                            ggb)
     return r, rd, jd, dg, gg
@@ -161,11 +176,13 @@ def problem_rows(problem, st, jacobian):
         fixed = problem._compiled = _fixed_inputs(problem)
     plane = st['plane'] if problem.mirror_terms else fixed[1]
     (prior, seq_plane, seq_w, lo, hi, neutral, seq_betas, beta_w, height, height_w,
-     stature0, stature_dir, prev_pose, prev_transl, weights, flags, cols) = fixed[0]
+     stature0, stature_dir, prev_pose, prev_pose_sw, prev_transl, weights, flags,
+     cols) = fixed[0]
     return extra_rows(np.ascontiguousarray(plane), prior, seq_plane, seq_w,
                       np.ascontiguousarray(st['body_pose']), lo, hi, neutral,
                       np.ascontiguousarray(st['betas']), seq_betas, beta_w, height, height_w,
-                      stature0, stature_dir, prev_pose, np.ascontiguousarray(st['transl']),
+                      stature0, stature_dir, prev_pose, prev_pose_sw,
+                      np.ascontiguousarray(st['transl']),
                       prev_transl, weights, flags, cols, problem.size, jacobian)
 
 
@@ -186,6 +203,7 @@ def _fixed_inputs(pb):
         pb.height_w if pb.height is not None else np.zeros(b),
         float(pb.stature0), np.asarray(pb.stature_dir, dtype=np.float64),
         prev['body_pose'] if prev is not None else zeros(69),
+        prev['pose_sw'] if prev is not None else np.ones((b, 69)),
         prev['transl'] if prev is not None else zeros(3),
         np.sqrt([w['joint_limits'], w['pose_l2'], w.get('normal_prior', 0.0),
                  w.get('smooth_pose', 0.0), w.get('smooth_transl', 0.0)]),

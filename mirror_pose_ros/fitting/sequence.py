@@ -7,7 +7,10 @@ import copy
 import logging
 from typing import Callable, List, Optional
 
+from mirror_pose_ros.fitting import fast
 from mirror_pose_ros.fitting.batch import fit_frames
+from mirror_pose_ros.fitting.smoother import TrackFrame, smooth_options, smooth_track, \
+    state_of
 from mirror_pose_ros.types import FitResult, Observation
 
 LOG = logging.getLogger('mirror_pose_ros.fitting.fitter')
@@ -26,6 +29,10 @@ class SequenceRun:
             the fitter learns beta, :meth:`ShapePolicy.learns_shape`).
         backward: the reverse pass (default: config ``sequence_backward``; clips of 3+
             frames), its choice over the frames within config ``sequence_backward_window``.
+        smooth: once the passes are over, the kept fits smoothed between both neighbours
+            (:mod:`~mirror_pose_ros.fitting.smoother`; default: config
+            ``sequence_smooth``, its sweeps > 0; analytic formulations, clips of 3+
+            frames) and kept again (``extras['smoothed']``).
 
     :meth:`run` calls ``keep(obs, result)`` for each frame's fit to keep
     (``result.extras['pass']`` says which; a reverse fit may replace a forward one),
@@ -35,7 +42,7 @@ class SequenceRun:
 
     def __init__(self, fitter, observations: List[Observation], independent: bool = False,
                  shape_first: Optional[int] = None, backward: Optional[bool] = None,
-                 workers: int = 1):
+                 workers: int = 1, smooth: Optional[bool] = None):
         cfg = fitter.config
         self.workers = max(int(workers), 1)
         self.fitter, self.obs, self.independent = fitter, list(observations), independent
@@ -45,6 +52,12 @@ class SequenceRun:
         back = bool(cfg.get('sequence_backward', False)) if backward is None else backward
         self.backward = seq and back and len(self.obs) > 2
         self.half = int(cfg.get('sequence_backward_window', 0))
+        opts = smooth_options(cfg)
+        on = int(opts.get('sweeps', 0)) > 0 if smooth is None else smooth
+        self.smooth = opts if seq and on and len(self.obs) > 2 and \
+            fast.supports(fitter.form) else None
+        self.kept = {}  # frame -> its kept fit's parameters (what the smoothing starts from)
+        self._extras = {}  # frame -> its kept fit's extras
         self.index = {o.frame: i for i, o in enumerate(self.obs)}
         if len(self.index) != len(self.obs):
             raise ValueError('SequenceRun: observations need distinct frame names')
@@ -72,7 +85,7 @@ class SequenceRun:
         return {'stream': self.fitter.stream_state(), 'phase': self.phase,
                 'betas': self.betas, 'done': sorted(self.done),
                 'done_back': sorted(self.done_back), 'cost': self.cost,
-                'pending': self.pending}
+                'pending': self.pending, 'kept': self.kept}
 
     def load_state_dict(self, saved):
         """Continue from :meth:`state_dict` (the fitter gets its stream state back)."""
@@ -83,6 +96,7 @@ class SequenceRun:
         self.done, self.done_back = set(saved['done']), set(saved.get('done_back', []))
         self.cost = saved.get('cost', self.cost)
         self.pending = saved.get('pending', {})
+        self.kept = dict(saved.get('kept', {}))
         self._resumed = True
 
     def run(self, keep: Callable[[Observation, FitResult], None],
@@ -93,10 +107,39 @@ class SequenceRun:
         checks = f.restart_checks
         if self.backward:  # (the reverse pass is what undoes a wrong start here)
             f.restart_checks = ()
+        def kept(obs, res):
+            self.kept[obs.frame] = _record(res)
+            self._extras[obs.frame] = res.extras  # (this run's only: not checkpointed)
+            keep(obs, res)
         try:
-            self._run(keep, skip, step)
+            if self.phase != 'done':
+                self._run(kept if self.smooth else keep, skip, step)
         finally:
             f.restart_checks = checks
+        if self.smooth and self.phase != 'done':
+            self._smooth(keep)
+            self.phase = 'done'
+            if step:
+                step()
+
+    def _smooth(self, keep):
+        """The kept fits smoothed (:func:`~.smoother.smooth_track`) and kept again."""
+        frames = [TrackFrame(i, o, state_of(_result_of(self.kept[o.frame])))
+                  for i, o in enumerate(self.obs) if o.frame in self.kept]
+        # the stream's running beta and plane over the kept fits, whichever pass (or
+        # process, ReversePass) fitted them: the same numbers in a resumed run
+        f = copy.copy(self.fitter)
+        f.reset()
+        for fr in frames:
+            f._update_sequence(fr.state)
+        for fr, res in zip(frames, smooth_track(f, frames, **self.smooth)):
+            if res is None:
+                continue
+            rec = self.kept[fr.obs.frame]
+            res.iterations, res.time_ms = rec['iterations'], rec['time_ms']
+            res.extras = {**self._extras.get(fr.obs.frame, {}), **res.extras,
+                          'cost': rec['cost'], 'pass': rec['pass'], 'smoothed': True}
+            keep(fr.obs, res)
 
     def _run(self, keep, skip, step):
         f = self.fitter
@@ -320,7 +363,8 @@ class Sequence:
                      progress: Optional[Callable[[], None]] = None,
                      shape_first: Optional[int] = None,
                      backward: Optional[bool] = None,
-                     workers: int = 1) -> List[Optional[FitResult]]:
+                     workers: int = 1,
+                     smooth: Optional[bool] = None) -> List[Optional[FitResult]]:
         """Fit frames in order; warm-started unless ``independent``. Returns FitResults
         (None for a frame that cannot be fitted: the warm start resets there).
 
@@ -338,11 +382,14 @@ class Sequence:
         the reverse pass starts from frames where the track has settled. Doubles the
         fitting time; ``extras['pass']`` says which pass a frame took. ``workers`` 2 fits
         the reverse pass in a second process (:class:`ReversePass`), with the same results.
+        ``smooth`` (default: config ``sequence_smooth``): then each frame refitted between
+        both neighbours (:mod:`~mirror_pose_ros.fitting.smoother`).
         """
         if len({o.frame for o in observations}) != len(observations) or \
                 not all(o.frame for o in observations):
             observations = [_named(o, i) for i, o in enumerate(observations)]
-        run = SequenceRun(self, observations, independent, shape_first, backward, workers)
+        run = SequenceRun(self, observations, independent, shape_first, backward, workers,
+                          smooth)
         results = [None] * len(observations)
         given = self.fixed_betas
 
@@ -355,6 +402,31 @@ class Sequence:
             if run.betas is not None:
                 self.set_shape(given)
         return results
+
+
+def _record(res: FitResult) -> dict:
+    """A kept fit's parameters and figures as plain numbers (checkpoints: a resumed run
+    smooths from the same numbers)."""
+    b = res.real
+    return {'betas': [float(v) for v in b.betas],
+            'global_orient': [float(v) for v in b.global_orient],
+            'body_pose': [float(v) for v in b.body_pose],
+            'transl': [float(v) for v in b.transl],
+            'plane': None if res.plane_normal is None else
+            [float(v) for v in res.plane_normal] + [float(res.plane_offset)],
+            'pass': res.extras.get('pass'), 'cost': res.extras.get('cost'),
+            'iterations': int(res.iterations), 'time_ms': float(res.time_ms)}
+
+
+def _result_of(rec: dict):
+    """What :func:`~.smoother.state_of` reads, from a :func:`_record`."""
+    from types import SimpleNamespace
+    plane = rec['plane']
+    return SimpleNamespace(
+        real=SimpleNamespace(**{k: rec[k] for k in ('betas', 'global_orient', 'body_pose',
+                                                   'transl')}),
+        plane_normal=None if plane is None else plane[:3],
+        plane_offset=None if plane is None else plane[3])
 
 
 def _named(obs, i):

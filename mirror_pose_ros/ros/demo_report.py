@@ -56,19 +56,26 @@ def refit_capture(mcap_path, out_dir, gt):
 def offline_reference(scene):
     """The bench's reflect-seq figures on one scene (vanishing-point normal prior), keys
     ``offline_mpjpe_mm``, ``offline_pa_mpjpe_mm``, ``offline_mrpe_mm``,
-    ``offline_mrpe_scaled_mm``."""
+    ``offline_mrpe_scaled_mm``; and ``offline_passes_mpjpe_mm``,
+    ``offline_passes_pa_mpjpe_mm``: its passes' fits before the smoothing (what a causal
+    stream can be held to: the smoothing looks ahead)."""
     from mirror_pose_ros.body.io import load_body_model
     from mirror_pose_ros.eval import bench, metrics
 
-    results, _ = bench.run_method(load_body_model(), scene, 'reflect-seq',
-                                  bench.normal_prior_for(scene, 'vp'))
-    ok = [i for i, r in enumerate(results) if r is not None]
-    pred = np.stack([results[i].keypoints for i in ok])
-    truth = scene.kp3d[ok]
-    return {'offline_mpjpe_mm': float(metrics.mpjpe(pred, truth).mean()),
-            'offline_pa_mpjpe_mm': float(metrics.pa_mpjpe(pred, truth).mean()),
-            'offline_mrpe_mm': float(metrics.mrpe(pred, truth).mean()),
-            'offline_mrpe_scaled_mm': float(metrics.scale_aligned_mrpe(pred, truth).mean())}
+    model, prior = load_body_model(), bench.normal_prior_for(scene, 'vp')
+    out = {}
+    for key, smooth in (('offline', None), ('offline_passes', False)):
+        results, _ = bench.run_method(model, scene, 'reflect-seq', prior, smooth=smooth)
+        ok = [i for i, r in enumerate(results) if r is not None]
+        pred = np.stack([results[i].keypoints for i in ok])
+        truth = scene.kp3d[ok]
+        out[f'{key}_mpjpe_mm'] = float(metrics.mpjpe(pred, truth).mean())
+        out[f'{key}_pa_mpjpe_mm'] = float(metrics.pa_mpjpe(pred, truth).mean())
+        if smooth is None:
+            out['offline_mrpe_mm'] = float(metrics.mrpe(pred, truth).mean())
+            out['offline_mrpe_scaled_mm'] = float(
+                metrics.scale_aligned_mrpe(pred, truth).mean())
+    return out
 
 
 def _rate(times):
@@ -135,7 +142,9 @@ def format_report(r):
         *([f'offline (the bench\'s reflect-seq on this clip): MPJPE '
            f'{f(r["offline_mpjpe_mm"], " mm")}, PA-MPJPE {f(r["offline_pa_mpjpe_mm"], " mm")}'
            f', MRPE {f(r.get("offline_mrpe_mm"), " mm")} (scale-aligned '
-           f'{f(r["offline_mrpe_scaled_mm"], " mm")})']
+           f'{f(r["offline_mrpe_scaled_mm"], " mm")}); before its smoothing MPJPE '
+           f'{f(r.get("offline_passes_mpjpe_mm"), " mm")}, PA-MPJPE '
+           f'{f(r.get("offline_passes_pa_mpjpe_mm"), " mm")}']
           if 'offline_mpjpe_mm' in r else []),
         *([f'refit of the capture (mirror-pose fit capture.mcap): MPJPE '
            f'{f(r["refit_mpjpe_mm"], " mm")}, PA-MPJPE {f(r["refit_pa_mpjpe_mm"], " mm")}, '

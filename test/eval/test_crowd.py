@@ -74,3 +74,22 @@ def test_layout_removes_one_scale_for_the_scene_not_one_per_person(body_model):
     assert whole['tracks'] == one['tracks'] == 2
     assert whole['layout_mm'] < 1e-6 and whole['mpjpe_mm'] > 10.0  # (bodies 20% too big)
     assert one['layout_mm'] > 100.0
+
+
+def test_offline_crowd_fits_are_smoothed_and_closer(body_model):
+    """run_crowd(offline=True): the same pairing, every track smoothed (fitting/smoother.py);
+    per-person PA-MPJPE lower than the live pass's on a 3-person crowd."""
+    from mirror_pose_ros.eval.crowd import run_crowd, score_crowd
+    from mirror_pose_ros.synth.crowd import make_crowd
+    crowd = make_crowd(body_model, np.random.default_rng(0), people=3, frames=30)
+    live = run_crowd(body_model, crowd)
+    offline = run_crowd(body_model, crowd, offline=True)
+    assert [[(p.real, p.mirror) for p in a] for a in live[0]] == \
+        [[(p.real, p.mirror) for p in a] for a in offline[0]]
+    assert all(set(a) == set(b) for a, b in zip(live[1], offline[1]))
+    # (a frame whose track has no neighbouring frame is left as fitted)
+    assert np.mean([r.extras.get('smoothed', False) for f in offline[1]
+                    for r in f.values()]) > 0.9
+    pa_live = score_crowd(crowd, live[0], live[1])['pa_mpjpe_mm']
+    pa_off = score_crowd(crowd, offline[0], offline[1])['pa_mpjpe_mm']
+    assert pa_off < 0.9 * pa_live, (pa_live, pa_off)

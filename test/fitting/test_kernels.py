@@ -152,18 +152,22 @@ def stream(body_model):
 
 
 @pytest.mark.parametrize('stage,warm', [('warm', True), ('warm-shape', True),
-                                        ('root-plane', False), ('shape', False)])
+                                        ('warm', 'weighted'), ('root-plane', False),
+                                        ('shape', False)])
 def test_normal_equations_equal_the_numpy_path(stream, stage, warm, monkeypatch):
     fitter, obs = stream
     group = 'reflect_warm' if stage == 'warm' else 'reflect_warm_shape' if warm else 'reflect'
     st_dict = next(s for s in fitter.config['stages'][group] if s['name'] == stage)
     state = fitter.previous_state
     prev = {k: v.detach() for k, v in state.items()} if warm else None
+    if warm == 'weighted':  # (a smoother's per-component temporal weights)
+        prev['pose_weight'] = torch.as_tensor(
+            np.random.default_rng(3).uniform(1.0, 4.0, size=(1, 69)))
     names = fitter._stage_names(st_dict, state)
     problems = [fast.Problem(fitter, fitter.form, st_dict, names, fast.state_row(state, 0),
                              fitter._data(o), 0, prev) for o in obs[6:8]]
     assert problems[0].seq_betas is not None and problems[0].height is not None
-    assert (problems[0].prev is not None) == warm
+    assert (problems[0].prev is not None) == bool(warm)
     stacked = fast.Problem.stack(problems)
     x = stacked.x0_rows() + np.random.default_rng(7).normal(scale=0.02, size=(2, stacked.size))
 

@@ -33,10 +33,13 @@ def test_pipeline_end_to_end_and_mcap_readback(demo):
     assert counts['/fit/joints3d'] == 30 and counts['/camera_info'] >= 1
     # The live path (focal from the mirror edges, normal from the incremental v0, each
     # frame warm-started from the last) within 10% (+1 mm) of the same clip fitted offline
-    # as the bench's reflect-seq row does (15.7 / 12.1 vs 15.8 / 12.1 mm when written).
-    assert report['offline_mpjpe_mm'] < 30.0
-    assert report['mpjpe_mm'] <= 1.1 * report['offline_mpjpe_mm'] + 1.0
-    assert report['pa_mpjpe_mm'] <= 1.1 * report['offline_pa_mpjpe_mm'] + 1.0
+    # as the bench's reflect-seq row's passes do (15.7 / 12.1 vs 15.8 / 12.1 mm when
+    # written); the offline smoothing after them, which looks ahead, lower still (17.4 /
+    # 12.0 live, 15.5 / 11.9 passes, 12.3 / 9.2 smoothed at 2026-12-24)
+    assert report['offline_passes_mpjpe_mm'] < 30.0
+    assert report['mpjpe_mm'] <= 1.1 * report['offline_passes_mpjpe_mm'] + 1.0
+    assert report['pa_mpjpe_mm'] <= 1.1 * report['offline_passes_pa_mpjpe_mm'] + 1.0
+    assert report['offline_mpjpe_mm'] < report['offline_passes_mpjpe_mm']
     assert report['normal_err_deg'] < 3.0 and report['focal_err_pct'] < 3.0
     # The capture refitted offline (mirror-pose fit capture.mcap, the live calibration's
     # camera): every frame, the offline fit's scale-free error, and one scale for the whole

@@ -1,0 +1,198 @@
+"""Offline smoothing of a fitted track: each frame refitted between both neighbours.
+
+A live stream's temporal terms can only look back: a frame is pulled towards the previous
+one, so a limb that one view loses (behind another person, out of the mirror) is held
+where it was and drifts in depth, the one view's ambiguity. Offline, the frames after are
+known too. :func:`smooth_track` minimises, over a track's run of consecutive frames,
+
+    sum_t data_t(theta_t) + weight * sum_t (w_pose |theta_t - theta_(t-1)|^2
+                                            + w_transl |T_t - T_(t-1)|^2)
+
+(data_t: the frame's own objective, both views, priors, its plane's pull to the stream's;
+w_pose, w_transl the config's ``smooth_pose`` and ``smooth_transl``) by block coordinate
+descent: sweeps over the frames, forwards then backwards, each frame's warm stage solved
+with the temporal target the mean of its neighbours (two terms of weight w are one of 2w
+towards their mean, up to a constant). Beta and the camera stay the fitter's. A frame's
+body-pose components whose keypoints one view or none saw can be held harder
+(``hidden_gain``; :func:`pose_weights`).
+
+Shapes: a track's states are the fitter's state dicts ({name: (1, D) tensor}); keypoint
+arrays (25, 3) BODY_25 (x, y, confidence).
+"""
+
+import copy
+from dataclasses import dataclass
+from typing import List, Optional
+
+import numpy as np
+import torch
+
+from mirror_pose_ros.body import keypoints as kpfmt
+from mirror_pose_ros.types import FitResult, Observation
+
+FLIP25 = kpfmt.FLIP['body25']
+
+
+@dataclass
+class TrackFrame:
+    """One fitted frame of a track: its index in the clip (consecutive indices are
+    neighbours), the observation it was fitted to, the fitter's state after it and its
+    result (whose extras the smoothed result keeps)."""
+
+    index: int
+    obs: Observation
+    state: dict
+    result: Optional[FitResult] = None
+
+
+def influence(model) -> np.ndarray:
+    """(69, 25) how far each body-pose component moves each keypoint at the rest pose, per
+    radian (metres), from finite differences of the model (cached on it): a joint's
+    rotation moves the keypoints below it in the tree."""
+    cached = getattr(model, '_pose_influence', None)
+    if cached is not None:
+        return cached
+    eps = 1e-3
+    pose = torch.zeros(70, 69, dtype=torch.float64)
+    pose[1:] = eps * torch.eye(69, dtype=torch.float64)
+    m = model
+    with torch.no_grad():
+        kp = m(betas=torch.zeros(70, m.num_betas, dtype=torch.float64), body_pose=pose,
+               global_orient=torch.zeros(70, 3, dtype=torch.float64),
+               transl=torch.zeros(70, 3, dtype=torch.float64)).keypoints.numpy()
+    out = np.linalg.norm(kp[1:] - kp[:1], axis=-1) / eps   # (69, 25)
+    model._pose_influence = out
+    return out
+
+
+def pose_weights(infl, real, mirror, gain):
+    """(69,) multipliers of a frame's pose temporal term: 1 + gain x the share of each
+    component's influence (``infl`` (69, 25)) on keypoints seen by fewer than two views
+    (real, mirror: (25, 3), the mirror as a detector labels it, or None)."""
+    seen = (real[:, 2] > 0).astype(float)
+    if mirror is not None:
+        seen = seen + (mirror[FLIP25, 2] > 0)
+    weak = (seen < 2).astype(float)                       # (25,)
+    total = infl.sum(1)
+    share = np.where(total > 0, infl @ weak / np.maximum(total, 1e-12), 0.0)
+    return 1.0 + gain * share
+
+
+def smooth_track(fitter, frames: List[TrackFrame], sweeps: int = 4, iters: int = 4,
+                 weight: float = 2.0, hidden_gain: float = 0.0) -> List[FitResult]:
+    """Smooth one track's fits (see the module).
+
+    Args:
+        fitter: the track's fitter after its pass (its beta, stream plane, camera and
+            config; left unchanged).
+        frames: the track's :class:`TrackFrame` in clip order.
+        sweeps: passes over the frames (alternately forwards and backwards); 0 returns
+            the results as they are.
+        iters: Levenberg-Marquardt steps of a frame's refit.
+        weight: the temporal terms' weight over the live stream's (its ``smooth_pose``,
+            ``smooth_transl``).
+        hidden_gain: see :func:`pose_weights` (0: every component alike).
+    Returns:
+        one FitResult per frame, in order (``extras['smoothed']`` True where refitted).
+    """
+    if sweeps <= 0 or not frames:
+        return [f.result for f in frames]
+    fam = fitter.form.family
+    stage = dict(fitter.config['stages'][fam + '_warm'][0])
+    stage['iters'] = int(iters)
+    stage.pop('broyden', None)  # (exact steps: a refit starts near its answer)
+    # a copy with its own weights: the fitter itself is not changed
+    f = copy.copy(fitter)
+    f._predicted = None
+    base = dict(fitter.w)
+    infl = influence(fitter.model64) if hidden_gain > 0 else None
+    states = [{k: v.detach().clone() for k, v in fr.state.items()} for fr in frames]
+    data, pw = [], []
+    for fr, st in zip(frames, states):
+        fixed, _ = f._correct_swaps(fr.obs, st)
+        data.append((fixed, f._data(fixed)))
+        pw.append(None if infl is None else torch.as_tensor(
+            pose_weights(infl, fixed.real, fixed.mirror, hidden_gain))[None])
+    neighbours = [[j for j in (i - 1, i + 1) if 0 <= j < len(frames)
+                   and abs(frames[j].index - frames[i].index) == 1]
+                  for i in range(len(frames))]
+    refitted = [False] * len(frames)
+    weights = {n: dict(base, smooth_pose=base['smooth_pose'] * n * weight,
+                       smooth_transl=base['smooth_transl'] * n * weight) for n in (1, 2)}
+    for sweep in range(sweeps):
+        order = range(len(frames)) if sweep % 2 == 0 else range(len(frames) - 1, -1, -1)
+        for i in order:
+            nb = neighbours[i]
+            if not nb:
+                continue
+            target = dict(states[i])
+            for k in ('body_pose', 'transl'):
+                target[k] = sum(states[j][k] for j in nb) / len(nb)
+            if pw[i] is not None:
+                target['pose_weight'] = pw[i]
+            f.w = weights[len(nb)]
+            st = {k: v.clone() for k, v in states[i].items()}
+            f._run_stage(st, data[i][1], stage, target)
+            states[i] = st
+            refitted[i] = True
+    f.w = base
+    out = []
+    for fr, st, (fixed, _), done in zip(frames, states, data, refitted):
+        if not done:
+            out.append(fr.result)
+            continue
+        res = f._result(st, fixed, fr.result.iterations if fr.result else 0,
+                        fr.result.time_ms if fr.result else 0.0)
+        if fr.result is not None:
+            res.extras.update(fr.result.extras)
+        res.extras['smoothed'] = True
+        out.append(res)
+    return out
+
+
+def state_of(result: FitResult) -> dict:
+    """A fitter state {name: (1, D) float64 tensor} from a result's parameters (the plane
+    as [n, d] where it has one)."""
+    b = result.real
+    state = {k: torch.as_tensor(np.asarray(getattr(b, k), dtype=np.float64))[None]
+             for k in ('betas', 'global_orient', 'body_pose', 'transl')}
+    if result.plane_normal is not None:
+        state['plane'] = torch.as_tensor(np.append(np.asarray(result.plane_normal, float),
+                                                   float(result.plane_offset)))[None]
+    return state
+
+
+def smooth_options(config) -> dict:
+    """The fitter config's ``sequence_smooth`` as :func:`smooth_track`'s keyword
+    arguments ({} where absent: its defaults)."""
+    opts = dict(config.get('sequence_smooth') or {})
+    unknown = set(opts) - {'sweeps', 'iters', 'weight', 'hidden_gain'}
+    if unknown:
+        raise ValueError(f'sequence_smooth: unknown keys {sorted(unknown)}')
+    return opts
+
+
+class SceneLog:
+    """A scene's fits as they are made, per track, for :meth:`smooth` after the clip:
+    :meth:`record` after each :meth:`~.scene.SceneFitter.fit` (its pairs and results)."""
+
+    def __init__(self):
+        self.frames = {}  # {track id: [TrackFrame]}
+
+    def record(self, scene, index: int, pairs: dict, results: dict) -> None:
+        """Frame ``index``'s {track id: Observation} pairs and {track id: FitResult}."""
+        for tid, res in results.items():
+            state = scene.tracks[tid].fitter.previous_state
+            if state is None or tid not in pairs:
+                continue
+            self.frames.setdefault(tid, []).append(TrackFrame(
+                index, pairs[tid], {k: v.detach().clone() for k, v in state.items()}, res))
+
+    def smooth(self, scene, fits: list, **opts) -> list:
+        """``fits`` (per frame {track id: FitResult}, as recorded) with every track
+        smoothed (:func:`smooth_track`, ``opts`` its keywords); a new list."""
+        out = [dict(f) for f in fits]
+        for tid, frames in self.frames.items():
+            for fr, res in zip(frames, smooth_track(scene.tracks[tid].fitter, frames, **opts)):
+                out[fr.index][tid] = res
+        return out
