@@ -63,6 +63,8 @@ pose_fitting:
                               # last frames' cost) would outlast catch_up_s
     max_ahead_s: 5.0          # refuse stamps this far ahead of the clock
     rewind_after: 5           # this many stamps before the latest in a row: a new timeline
+    smooth_lag: 0             # 1: each fit a frame late, refitted between both neighbours
+                              # (closer fits, a frame's latency more: docs/live_pipeline.md)
 mcap_recorder:
   ros__parameters:
     output: capture.mcap

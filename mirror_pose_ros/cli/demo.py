@@ -32,6 +32,9 @@ def add_arguments(p):
     p.add_argument('--people', type=int, default=1, help='N > 1: a crowd of N people (2-4) '
                    'before the mirror, ID-less detections on keypoints, every person paired '
                    'and fitted (humans/bodies/<id>/... topics); per-body figures')
+    p.add_argument('--smooth-lag', type=int, choices=(0, 1), default=0,
+                   help='1: the fitting node sends each fit a frame late, refitted between '
+                   'its two neighbours (node parameter smooth_lag)')
     p.add_argument('--json', metavar='PATH', help='write the figures as JSON')
 
 
@@ -50,7 +53,8 @@ def run(args):
                   file=sys.stderr)
             return 2
         report = run_crowd_demo(args.out, args.people, seed=args.seed, frames=args.frames,
-                                rate=args.rate, log=lambda m: print(m, flush=True))
+                                rate=args.rate, log=lambda m: print(m, flush=True),
+                                smooth_lag=args.smooth_lag)
         print(format_crowd(report))
         print(f'demo finished in {time.perf_counter() - t0:.0f} s')
         if args.json:
@@ -60,7 +64,7 @@ def run(args):
     report = run_demo(args.out, args.annots, seed=args.seed, frames=args.frames,
                       rate=args.rate, log=lambda m: print(m, flush=True),
                       offline=not args.no_offline, refit=not args.no_refit,
-                      pixels=args.pixels)
+                      pixels=args.pixels, smooth_lag=args.smooth_lag)
     print(format_report(report))
     print(f'demo finished in {time.perf_counter() - t0:.0f} s')
     if args.json:

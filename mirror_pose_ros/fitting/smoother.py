@@ -78,6 +78,66 @@ def pose_weights(infl, real, mirror, gain):
     return 1.0 + gain * share
 
 
+class Refit:
+    """A track's frame refitted between neighbouring states, with a copy of its fitter
+    (the fitter itself is not changed; make one per use: it holds the fitter's camera and
+    stream terms as they are now).
+
+    Args:
+        fitter: the track's fitter (its beta, stream plane, camera and config).
+        iters, weight, hidden_gain: as :func:`smooth_track`'s.
+    """
+
+    def __init__(self, fitter, iters: int = 4, weight: float = 2.0,
+                 hidden_gain: float = 0.0):
+        stage = dict(fitter.config['stages'][fitter.form.family + '_warm'][0])
+        stage['iters'] = int(iters)
+        stage.pop('broyden', None)  # (exact steps: a refit starts near its answer)
+        self.stage, self.weight, self.hidden_gain = stage, float(weight), float(hidden_gain)
+        self.f = copy.copy(fitter)  # (its own weights, below)
+        self.f._predicted = None
+        self.base = dict(fitter.w)
+        self.infl = influence(fitter.model64) if hidden_gain > 0 else None
+
+    def data(self, obs: Observation, state: dict):
+        """(the observation with left/right swaps undone against ``state``, its fitting
+        data, its pose weights (1, 69) or None) of a frame."""
+        fixed, _ = self.f._correct_swaps(obs, state)
+        pw = None if self.infl is None else torch.as_tensor(
+            pose_weights(self.infl, fixed.real, fixed.mirror, self.hidden_gain))[None]
+        return fixed, self.f._data(fixed), pw
+
+    def solve(self, state: dict, data, pw, neighbours: List[dict]) -> dict:
+        """The frame's state refitted from ``state`` with its temporal target the mean of
+        the ``neighbours``' states (1 or 2), their terms at ``weight`` x the stream's each:
+        a new state."""
+        n = len(neighbours)
+        target = dict(state)
+        for k in ('body_pose', 'transl'):
+            target[k] = sum(nb[k] for nb in neighbours) / n
+        if pw is not None:
+            target['pose_weight'] = pw
+        b = self.base
+        self.f.w = dict(b, smooth_pose=b['smooth_pose'] * n * self.weight,
+                        smooth_transl=b['smooth_transl'] * n * self.weight)
+        try:
+            st = {k: v.clone() for k, v in state.items()}
+            self.f._run_stage(st, data, self.stage, target)
+        finally:
+            self.f.w = b
+        return st
+
+    def result(self, state: dict, fixed: Observation, like: Optional[FitResult]):
+        """The refitted state's FitResult (``like``'s iterations, time and extras, and
+        ``extras['smoothed']``)."""
+        res = self.f._result(state, fixed, like.iterations if like else 0,
+                             like.time_ms if like else 0.0)
+        if like is not None:
+            res.extras.update(like.extras)
+        res.extras['smoothed'] = True
+        return res
+
+
 def smooth_track(fitter, frames: List[TrackFrame], sweeps: int = 4, iters: int = 4,
                  weight: float = 2.0, hidden_gain: float = 0.0) -> List[FitResult]:
     """Smooth one track's fits (see the module).
@@ -97,57 +157,22 @@ def smooth_track(fitter, frames: List[TrackFrame], sweeps: int = 4, iters: int =
     """
     if sweeps <= 0 or not frames:
         return [f.result for f in frames]
-    fam = fitter.form.family
-    stage = dict(fitter.config['stages'][fam + '_warm'][0])
-    stage['iters'] = int(iters)
-    stage.pop('broyden', None)  # (exact steps: a refit starts near its answer)
-    # a copy with its own weights: the fitter itself is not changed
-    f = copy.copy(fitter)
-    f._predicted = None
-    base = dict(fitter.w)
-    infl = influence(fitter.model64) if hidden_gain > 0 else None
+    refit = Refit(fitter, iters, weight, hidden_gain)
     states = [{k: v.detach().clone() for k, v in fr.state.items()} for fr in frames]
-    data, pw = [], []
-    for fr, st in zip(frames, states):
-        fixed, _ = f._correct_swaps(fr.obs, st)
-        data.append((fixed, f._data(fixed)))
-        pw.append(None if infl is None else torch.as_tensor(
-            pose_weights(infl, fixed.real, fixed.mirror, hidden_gain))[None])
+    data = [refit.data(fr.obs, st) for fr, st in zip(frames, states)]
     neighbours = [[j for j in (i - 1, i + 1) if 0 <= j < len(frames)
                    and abs(frames[j].index - frames[i].index) == 1]
                   for i in range(len(frames))]
     refitted = [False] * len(frames)
-    weights = {n: dict(base, smooth_pose=base['smooth_pose'] * n * weight,
-                       smooth_transl=base['smooth_transl'] * n * weight) for n in (1, 2)}
     for sweep in range(sweeps):
         order = range(len(frames)) if sweep % 2 == 0 else range(len(frames) - 1, -1, -1)
         for i in order:
-            nb = neighbours[i]
-            if not nb:
-                continue
-            target = dict(states[i])
-            for k in ('body_pose', 'transl'):
-                target[k] = sum(states[j][k] for j in nb) / len(nb)
-            if pw[i] is not None:
-                target['pose_weight'] = pw[i]
-            f.w = weights[len(nb)]
-            st = {k: v.clone() for k, v in states[i].items()}
-            f._run_stage(st, data[i][1], stage, target)
-            states[i] = st
-            refitted[i] = True
-    f.w = base
-    out = []
-    for fr, st, (fixed, _), done in zip(frames, states, data, refitted):
-        if not done:
-            out.append(fr.result)
-            continue
-        res = f._result(st, fixed, fr.result.iterations if fr.result else 0,
-                        fr.result.time_ms if fr.result else 0.0)
-        if fr.result is not None:
-            res.extras.update(fr.result.extras)
-        res.extras['smoothed'] = True
-        out.append(res)
-    return out
+            if neighbours[i]:
+                states[i] = refit.solve(states[i], data[i][1], data[i][2],
+                                        [states[j] for j in neighbours[i]])
+                refitted[i] = True
+    return [refit.result(st, fixed, fr.result) if done else fr.result
+            for fr, st, (fixed, _, _), done in zip(frames, states, data, refitted)]
 
 
 def state_of(result: FitResult) -> dict:

@@ -62,12 +62,16 @@ class SessionParams:
     shape_delay_s: float = 0.3
     max_waiting: int = 30             # observations held before the first camera
     big_focal_change: float = 0.05    # a larger relative change restarts the stream
+    smooth_lag: int = 0               # 1: every fit sent a frame late, refitted between
+    #                                   both neighbours (live/lag.py)
 
     def __post_init__(self):
         if self.shape not in SHAPE_POLICIES:
             raise ValueError(f'shape policy {self.shape!r}: one of {sorted(SHAPE_POLICIES)}')
         if self.shape in ('worker', 'windows') and self.shape_frames < 2:
             raise ValueError(f'shape_frames: at least 2 for the {self.shape!r} policy')
+        if self.smooth_lag not in (0, 1):
+            raise ValueError(f'smooth_lag: 0 or 1 frames, got {self.smooth_lag}')
 
 
 @dataclass
@@ -124,6 +128,14 @@ class LiveSession:
         self._deadline_skips = 0  # frames skipped in a row by the first second's deadline
         self.scene = None         # the other tracks' fitters (several people)
         self.startup = []         # events of the constructor (for the caller's log)
+        self.lag = None           # smooth_lag: the fits held a frame (live/lag.py)
+        if p.smooth_lag:
+            from mirror_pose_ros.fitting.smoother import smooth_options
+            from mirror_pose_ros.live.lag import LagSmoother
+            opts = smooth_options(load_config())
+            self.lag = LagSmoother(**{k: opts[k] for k in ('iters', 'weight', 'hidden_gain')
+                                      if k in opts})
+        self._fitted_by = ({}, {})  # the last frame's {track: fitter}, {track: Observation}
         # First calls (imports, caches, BLAS buffers) paid now, before any stream: one fit of
         # a synthetic frame through a default camera (MirrorFitter.warm_up); a stream's own
         # fitter then starts warm.
@@ -214,10 +226,14 @@ class LiveSession:
         return events
 
     def tick(self, now: float) -> List[Event]:
-        """Call now and then (the node's timer): fits the held observations once due."""
+        """Call now and then (the node's timer): fits the held observations once due, and
+        sends the fits ``smooth_lag`` held where no next frame came."""
+        events = []
         if self.flush_at is not None and now >= self.flush_at and self.fitter is not None:
-            return self._flush_waiting(now)
-        return []
+            events = self._flush_waiting(now)
+        if self.lag is not None:
+            events += self.lag.flush()
+        return events
 
     def _flush_waiting(self, now):
         self.flush_at = None
@@ -250,6 +266,14 @@ class LiveSession:
         return events + mine
 
     def _observe(self, people, stamp, received, now, tag, frame):
+        """One observation's events (with ``smooth_lag``, the fits the frame before's)."""
+        self._fitted_by = ({}, {})
+        events = self._observe_now(people, stamp, received, now, tag, frame)
+        if self.lag is None:
+            return events
+        return self.lag.process(events, *self._fitted_by)
+
+    def _observe_now(self, people, stamp, received, now, tag, frame):
         try:
             obs, primary, others, unpaired = self._observation(people, stamp, frame)
         except ValueError as exc:
@@ -293,6 +317,7 @@ class LiveSession:
         self._checks_left = int(on_time)
         self._frame_clock = (stamp, now, self.clock())
         fitter = self.fitter if primary == self.primary else None
+        self._note_fitting(primary, fitter, obs, others)
         if fitter is None:  # the primary track is briefly gone: the others only
             return events + self._fit_others({primary: obs, **others}, stamp, tag,
                                              unpaired)[1]
@@ -310,6 +335,15 @@ class LiveSession:
         if others or unpaired or self.scene is not None:
             values.update(track=primary, bodies=1 + len(others), unpaired=unpaired)
         return events + [Event('fitted', 'fitted', tag, values, result=res)] + bodies
+
+    def _note_fitting(self, primary, fitter, obs, others):
+        """What this frame's fits are of, for ``smooth_lag``: each pair's Observation and
+        the primary's fitter (the scene's tracks add theirs, :meth:`_fit_others`)."""
+        fitters, observations = self._fitted_by
+        observations.update(others)
+        observations[primary] = obs
+        if fitter is not None:
+            fitters[primary] = fitter
 
     def _backlog_outlasts(self, stamp, now, since):
         """Whether, fitting every frame from this late one on, the stream would still be
@@ -398,6 +432,9 @@ class LiveSession:
                                      normal_prior=self.normal, share_scale=not self.p.height)
         mine = {} if own is None else {own[0]: own[1:]}
         results = self.scene.fit(others, stamp, own=mine)
+        for tid in results:
+            if tid in self.scene.tracks:
+                self._fitted_by[0].setdefault(tid, self.scene.tracks[tid].fitter)
         res = None if own is None else results.pop(own[0], self.scene.errors.get(own[0]))
         n = len(results) + int(isinstance(res, FitResult))
         return res, [Event('fitted_body', 'fitted', tag, {
@@ -468,8 +505,10 @@ class LiveSession:
         self.dropped += int(counted)
         return Event('warn', text, tag, self._counts(), counted=counted, throttle=throttle)
 
-    def close(self):
-        """Stop the shape worker, if any."""
+    def close(self) -> List[Event]:
+        """Stop the shape worker, if any. Returns the fits ``smooth_lag`` still held."""
+        held = self.lag.flush(force=True) if self.lag is not None else []
         if self.worker is not None:
             self.worker.close()
             self.worker = None
+        return held

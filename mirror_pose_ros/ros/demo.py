@@ -76,7 +76,8 @@ def _first_frame(video, out):
 
 
 def run_demo(out_dir=None, annots=None, seed=0, frames=300, rate=30.0, log=print,
-             queue_depth=30, skip_stale=True, offline=True, refit=True, pixels=False):
+             queue_depth=30, skip_stale=True, offline=True, refit=True, pixels=False,
+             smooth_lag=0):
     """Run the demo; returns the report dict. ``queue_depth``: observations the fitting node
     queues; ``skip_stale``: it skips those 1.5 frame intervals late (live catch-up after a
     slow fit; False fits every queued frame, as replays do). ``offline``: on a synthetic
@@ -86,7 +87,8 @@ def run_demo(out_dir=None, annots=None, seed=0, frames=300, rate=30.0, log=print
     offline sequence fit of what the live stream saw, its calibration included).
     ``pixels``: the synthetic clip rendered to video and streamed as a camera would
     (video_publisher, JPEG) through keypoint_detector instead of as keypoints
-    (``detector`` key: its frames in/out, dropped, ms)."""
+    (``detector`` key: its frames in/out, dropped, ms). ``smooth_lag``: the fitting
+    node's (1: fits a frame late, refitted between both neighbours)."""
     import rclpy
 
     from mirror_pose_ros.ros.demo_probe import matched_readers, OutputProbe
@@ -104,7 +106,8 @@ def run_demo(out_dir=None, annots=None, seed=0, frames=300, rate=30.0, log=print
     mcap_path = out / 'capture.mcap'
     params = {
         'mcap_recorder': {'output': str(mcap_path)},
-        'pose_fitting': {'queue_depth': queue_depth, 'skip_stale': skip_stale},
+        'pose_fitting': {'queue_depth': queue_depth, 'skip_stale': skip_stale,
+                         'smooth_lag': int(smooth_lag)},
         'mirror_calibration': {'image_width': size[0], 'image_height': size[1],
                                **({'edges_file': str(edges)} if edges else {})},
         'keypoint_ingestion': {'source': 'folder', 'folder': str(annots), 'rate': rate,

@@ -23,10 +23,10 @@ NODES = ('mcap_recorder', 'pose_fitting', 'mirror_calibration', 'keypoint_ingest
 
 
 def run_crowd_demo(out_dir=None, people=3, seed=0, frames=300, rate=30.0, log=print,
-                   noise=None):
+                   noise=None, smooth_lag=0):
     """Stream a crowd through the nodes; returns the report dict (:func:`format_crowd`).
     ``noise``: the detections' :class:`~mirror_pose_ros.synth.scene.NoiseConfig` (default:
-    the bench's, with occlusion)."""
+    the bench's, with occlusion); ``smooth_lag``: the fitting node's."""
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import PolygonStamped, PoseArray
@@ -53,7 +53,7 @@ def run_crowd_demo(out_dir=None, people=3, seed=0, frames=300, rate=30.0, log=pr
         f'{scene.K[0, 0]:.0f} px')
     params = {
         'mcap_recorder': {'output': str(out / 'capture.mcap')},
-        'pose_fitting': {'shape': 'windows'},
+        'pose_fitting': {'shape': 'windows', 'smooth_lag': int(smooth_lag)},
         'mirror_calibration': {'image_width': scene.image_size[0],
                                'image_height': scene.image_size[1],
                                **({'edges_file': str(edges)} if edges else {})},

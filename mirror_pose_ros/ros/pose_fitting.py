@@ -60,6 +60,9 @@ PARAMS = {
                      common.positive),
     'max_ahead_s': (5.0, 'observations stamped more than this ahead of the node\'s clock '
                     'are refused (they would block every later frame)', common.positive),
+    'smooth_lag': (0, 'frames each fit is held to be refitted between its two neighbours '
+                   '(0 or 1; 1: a frame\'s latency more, closer fits: live/lag.py)',
+                   common.one_of(0, 1)),
     'rewind_after': (5, 'this many observations in a row stamped before the latest start a '
                      'new timeline (the stream resets) instead of being refused',
                      common.positive),
@@ -77,7 +80,8 @@ class PoseFitting(Node):
         torch.set_num_threads(1)
         keys = ('method', 'height', 'reset_gap_s', 'calibration_delay_s', 'skip_stale',
                 'catch_up_s', 'catch_up_max_s', 'catch_up_deadline', 'stale_frames',
-                'max_ahead_s', 'rewind_after', 'shape', 'shape_frames', 'shape_delay_s')
+                'max_ahead_s', 'rewind_after', 'shape', 'shape_frames', 'shape_delay_s',
+                'smooth_lag')
         params = SessionParams(**{k: self.p[k] for k in keys})
         worker = error = None
         if params.shape == 'worker' and params.method == 'reflect':

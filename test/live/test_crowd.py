@@ -175,3 +175,50 @@ def test_the_tracks_share_the_mirror_offset(body_model, crowd):
     assert spreads[False] > 0.10 and spreads[True] < 0.03, spreads
     assert scores[True]['layout_mm'] < 0.7 * scores[False]['layout_mm'], scores
     assert scores[True]['pa_mpjpe_mm'] < 1.1 * scores[False]['pa_mpjpe_mm'], scores
+
+
+def _stream_fits(body_model, crowd, lag):
+    """{(tag, track): FitResult} of a session over the crowd, and per call the tags of
+    the fits it returned; the person each (tag, track) follows."""
+    session = LiveSession(body_model, SessionParams(shape='windows', skip_stale=False,
+                                                    smooth_lag=lag))
+    session.on_camera(Camera(crowd.scene.K), crowd.scene.image_size, 0.0, 0.0)
+    tracker, fits, tags, who = RoleTracker(), {}, {}, {}
+    for t, dets in enumerate(crowd.frames):
+        pairs = tracker.update(dets)
+        for p in pairs:
+            who[(t, p.real_track)] = crowd.truth[t][p.real][0]
+        entries = [Entry(p.real_track, 'pair', dets[p.real], p.mirror_kp) for p in pairs]
+        if not entries:
+            continue
+        events = session.on_observation(entries, t / 30, t / 30, t / 30, tag=t)
+        tags[t] = [e.tag for e in events if e.kind in ('fitted', 'fitted_body')]
+        fits.update({(e.tag, e.result.extras['track']): e.result for e in events
+                     if e.kind in ('fitted', 'fitted_body')})
+    held = [e for e in session.close() if e.kind in ('fitted', 'fitted_body')]
+    fits.update({(e.tag, e.result.extras['track']): e.result for e in held})
+    return fits, tags, who, session
+
+
+def test_smooth_lag_sends_every_fit_a_frame_late_and_closer(body_model, crowd):
+    live, _, who, _ = _stream_fits(body_model, crowd, 0)
+    lagged, tags, _, session = _stream_fits(body_model, crowd, 1)
+    assert set(lagged) == set(live)  # nothing lost (the last frame's on close)
+    # each call answers with the frame before's fits (none with its own)
+    assert all(all(tag < t for tag in got) for t, got in tags.items())
+    assert sum(t - 1 in got for t, got in tags.items()) >= 0.9 * len(tags)
+    assert session.lag.refits >= 0.8 * len(lagged)
+
+    def pa(fits):
+        return np.mean([metrics.pa_mpjpe(r.keypoints[None], crowd.kp3d[who[k], k[0]][None])
+                        for k, r in fits.items()])
+    assert pa(lagged) < 0.93 * pa(live), (pa(live), pa(lagged))
+    # the stream's own fits are unchanged (the refits never reach its fitters): each
+    # track's last frame, sent as fitted on close, is the lag-free session's to the digit
+    last = {}
+    for tag, track in lagged:
+        last[track] = max(last.get(track, tag), tag)
+    for track, tag in last.items():
+        assert not lagged[(tag, track)].extras.get('smoothed')
+        assert np.allclose(lagged[(tag, track)].keypoints, live[(tag, track)].keypoints,
+                           atol=1e-9)

@@ -315,3 +315,25 @@ def test_an_early_track_check_counts_how_late_its_frame_already_is(body_model, s
         s.on_observation([o.real, o.mirror], t, t + 0.005, t + 0.005 + late * P, tag=i)
         s.fitter.cold_ms = 60.0  # (what a crowd's check took, not measured in the test)
     assert len(ran) == checks, ran
+
+
+def test_smooth_lag_holds_a_frame_and_ticks_it_out_when_none_follows(body_model, scene):
+    s = ready_session(body_model, scene, skip_stale=False, smooth_lag=1)
+    clock = [0.0]
+    s.lag.clock = lambda: clock[0]
+    out = stream(s, scene, 6)
+    fitted = [[e.tag for e in ev if e.kind == 'fitted'] for ev in out]
+    assert fitted == [[], [0], [1], [2], [3], [4]]  # each frame's answer: the one before
+    # refitted between both neighbours, but where the next frame changed beta (this
+    # policy refines it every shape_every = 5 frames: frame 5's fit, so frame 4 goes out
+    # as fitted)
+    smoothed = {e.tag: bool(e.result.extras.get('smoothed')) for ev in out for e in ev
+                if e.kind == 'fitted'}
+    assert smoothed == {0: True, 1: True, 2: True, 3: True, 4: False}
+    assert s.tick(200.0) == []               # frame 5 held: not flush_s old yet
+    clock[0] += 0.2
+    late = [e for e in s.tick(200.0) if e.kind == 'fitted']
+    assert [e.tag for e in late] == [5] and not late[0].result.extras.get('smoothed')
+    assert s.close() == []                   # nothing left
+    with pytest.raises(ValueError, match='smooth_lag'):
+        SessionParams(smooth_lag=2)
