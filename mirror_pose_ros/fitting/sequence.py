@@ -10,7 +10,7 @@ from typing import Callable, List, Optional
 from mirror_pose_ros.fitting import fast
 from mirror_pose_ros.fitting.batch import fit_frames
 from mirror_pose_ros.fitting.smoother import TrackFrame, smooth_options, smooth_track, \
-    state_of
+    state_from
 from mirror_pose_ros.types import FitResult, Observation
 
 LOG = logging.getLogger('mirror_pose_ros.fitting.fitter')
@@ -107,6 +107,7 @@ class SequenceRun:
         checks = f.restart_checks
         if self.backward:  # (the reverse pass is what undoes a wrong start here)
             f.restart_checks = ()
+
         def kept(obs, res):
             self.kept[obs.frame] = _record(res)
             self._extras[obs.frame] = res.extras  # (this run's only: not checkpointed)
@@ -124,10 +125,11 @@ class SequenceRun:
 
     def _smooth(self, keep):
         """The kept fits smoothed (:func:`~.smoother.smooth_track`) and kept again."""
-        frames = [TrackFrame(i, o, state_of(_result_of(self.kept[o.frame])))
+        frames = [TrackFrame(i, o, state_from(*(self.kept[o.frame][k] for k in _PARAMS)))
                   for i, o in enumerate(self.obs) if o.frame in self.kept]
         # the stream's running beta and plane over the kept fits, whichever pass (or
         # process, ReversePass) fitted them: the same numbers in a resumed run
+        LOG.info('smoothing %d fitted frames between their neighbours', len(frames))
         f = copy.copy(self.fitter)
         f.reset()
         for fr in frames:
@@ -418,15 +420,7 @@ def _record(res: FitResult) -> dict:
             'iterations': int(res.iterations), 'time_ms': float(res.time_ms)}
 
 
-def _result_of(rec: dict):
-    """What :func:`~.smoother.state_of` reads, from a :func:`_record`."""
-    from types import SimpleNamespace
-    plane = rec['plane']
-    return SimpleNamespace(
-        real=SimpleNamespace(**{k: rec[k] for k in ('betas', 'global_orient', 'body_pose',
-                                                   'transl')}),
-        plane_normal=None if plane is None else plane[:3],
-        plane_offset=None if plane is None else plane[3])
+_PARAMS = ('betas', 'global_orient', 'body_pose', 'transl', 'plane')  # a record's, in order
 
 
 def _named(obs, i):

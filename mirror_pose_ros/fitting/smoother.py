@@ -89,7 +89,7 @@ class Refit:
     """
 
     def __init__(self, fitter, iters: int = 4, weight: float = 2.0,
-                 hidden_gain: float = 0.0):
+                 hidden_gain: float = 3.0):
         stage = dict(fitter.config['stages'][fitter.form.family + '_warm'][0])
         stage['iters'] = int(iters)
         stage.pop('broyden', None)  # (exact steps: a refit starts near its answer)
@@ -139,7 +139,7 @@ class Refit:
 
 
 def smooth_track(fitter, frames: List[TrackFrame], sweeps: int = 4, iters: int = 4,
-                 weight: float = 2.0, hidden_gain: float = 0.0) -> List[FitResult]:
+                 weight: float = 2.0, hidden_gain: float = 3.0) -> List[FitResult]:
     """Smooth one track's fits (see the module).
 
     Args:
@@ -151,7 +151,8 @@ def smooth_track(fitter, frames: List[TrackFrame], sweeps: int = 4, iters: int =
         iters: Levenberg-Marquardt steps of a frame's refit.
         weight: the temporal terms' weight over the live stream's (its ``smooth_pose``,
             ``smooth_transl``).
-        hidden_gain: see :func:`pose_weights` (0: every component alike).
+        hidden_gain: see :func:`pose_weights` (0: every component alike). (The defaults
+            are config ``sequence_smooth``'s.)
     Returns:
         one FitResult per frame, in order (``extras['smoothed']`` True where refitted).
     """
@@ -179,11 +180,19 @@ def state_of(result: FitResult) -> dict:
     """A fitter state {name: (1, D) float64 tensor} from a result's parameters (the plane
     as [n, d] where it has one)."""
     b = result.real
-    state = {k: torch.as_tensor(np.asarray(getattr(b, k), dtype=np.float64))[None]
-             for k in ('betas', 'global_orient', 'body_pose', 'transl')}
-    if result.plane_normal is not None:
-        state['plane'] = torch.as_tensor(np.append(np.asarray(result.plane_normal, float),
-                                                   float(result.plane_offset)))[None]
+    plane = None if result.plane_normal is None else \
+        np.append(np.asarray(result.plane_normal, float), float(result.plane_offset))
+    return state_from(b.betas, b.global_orient, b.body_pose, b.transl, plane)
+
+
+def state_from(betas, global_orient, body_pose, transl, plane=None) -> dict:
+    """A fitter state {name: (1, D) float64 tensor} from its parameters (sequences of
+    numbers; ``plane`` (4,) [n, d] or None)."""
+    state = {k: torch.as_tensor(np.asarray(v, dtype=np.float64))[None] for k, v in (
+        ('betas', betas), ('global_orient', global_orient), ('body_pose', body_pose),
+        ('transl', transl))}
+    if plane is not None:
+        state['plane'] = torch.as_tensor(np.asarray(plane, dtype=np.float64))[None]
     return state
 
 
