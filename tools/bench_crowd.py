@@ -61,6 +61,9 @@ def main(argv=None):
     p.add_argument('--offline', action='store_true', help='smooth every track after the '
                    'pass, as mirror-pose fit does (fitting/smoother.py; every row, the '
                    '1-person, alone and solo ones too); ms a frame stays the pass\'s')
+    p.add_argument('--noise-corr', type=float, default=0.0, metavar='RHO',
+                   help='the keypoint jitter correlated from frame to frame (AR(1), the same '
+                   'spread; 0: drawn afresh each frame, the default noise)')
     p.add_argument('--json', help='write the rows here')
     args = p.parse_args(argv)
 
@@ -74,7 +77,8 @@ def main(argv=None):
 
     torch.set_num_threads(1)
     model = load_body_model()
-    noise = NoiseConfig(hidden_drop=0.0) if args.no_occlusion else NoiseConfig()
+    noise = NoiseConfig(hidden_drop=0.0 if args.no_occlusion else 0.85,
+                        corr=args.noise_corr)
     if args.pairing_only:
         return pairing_only(args, model, noise)
     rows = []

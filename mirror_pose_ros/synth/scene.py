@@ -39,11 +39,14 @@ class NoiseConfig:
     swap: float = 0.03           # probability per person per frame of a left/right swap
     hidden_drop: float = 0.85    # crowds: a keypoint hidden behind a nearer body is missed
                                  # (else guessed, at half its confidence); 0: no occlusion
+    corr: float = 0.0            # the jitter's correlation from frame to frame (AR(1), the
+                                 # same spread): a detector's errors hold over frames (0:
+                                 # drawn afresh each frame; the same draws, filtered)
 
     def scaled(self, factor):
         """This noise with the jitter's spread times ``factor``."""
         return NoiseConfig(self.sigma_px * factor, self.drop, self.occluded_drop,
-                           self.outliers, self.swap, self.hidden_drop)
+                           self.outliers, self.swap, self.hidden_drop, self.corr)
 
 
 @dataclass
@@ -152,7 +155,12 @@ def detector_keypoints(clean, depth_offset, rng, noise, bbox_height):
     """
     t, k = clean.shape[:2]
     sigma = noise.sigma_px * (bbox_height / 540.0)[:, None]  # (T, 1)
-    err = rng.normal(size=(t, k, 2)) * sigma[..., None]
+    white = rng.normal(size=(t, k, 2))
+    if noise.corr > 0:  # (the same draws, filtered: every later draw unchanged)
+        rho = float(noise.corr)
+        for i in range(1, t):
+            white[i] = rho * white[i - 1] + np.sqrt(1.0 - rho * rho) * white[i]
+    err = white * sigma[..., None]
     kp = clean + err
     # Confidence falls with the error (in units of sigma), plus jitter.
     conf = np.clip(0.95 - 0.12 * np.linalg.norm(err, axis=-1) / np.maximum(sigma, 1e-9) +

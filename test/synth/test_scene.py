@@ -70,3 +70,20 @@ def test_every_seed_places_its_scenes(body_model):
     for seed in (2, 5):
         scenes = make_scenes(body_model, seed=seed, sequences=4, frames=4)
         assert len(scenes) == 4
+
+
+def test_correlated_jitter_holds_over_frames_with_the_same_spread(body_model):
+    quiet = dict(outliers=0.0, swap=0.0, drop=0.0, occluded_drop=0.0)
+    white, held = (make_scene(body_model, np.random.default_rng(5), frames=200,
+                              noise=NoiseConfig(corr=c, **quiet)) for c in (0.0, 0.9))
+    e0, e1 = (s.kp2d[..., :2] - s.clean2d for s in (white, held))   # (T, 25, 2)
+    # the same placement and draws: only the jitter's order in time differs
+    assert np.allclose(white.clean2d, held.clean2d)
+    assert np.allclose(e0[0], e1[0])
+
+    def lag1(e):  # frame-to-frame correlation of each keypoint's x error, averaged
+        x = e[..., 0]
+        z = (x - x.mean(0)) / x.std(0)
+        return float(np.mean((z[1:] * z[:-1]).mean(0)))
+    assert abs(lag1(e0)) < 0.1 and lag1(e1) == pytest.approx(0.9, abs=0.06)
+    assert e1.std() == pytest.approx(e0.std(), rel=0.2)
