@@ -187,8 +187,7 @@ class Problem:
         self.stature0, self.stature_dir = stature_of(f)
         self.prev = None if prev is None else {k: _row(v, 0)[None] for k, v in prev.items()}
         if self.prev is not None:  # the pose term's per-component sqrt multipliers (1, 69)
-            pw = self.prev.pop('pose_weight', None)
-            self.prev['pose_sw'] = np.ones((1, 69)) if pw is None else np.sqrt(pw)
+            self.prev['pose_sw'] = np.sqrt(self.prev.pop('pose_weight', np.ones((1, 69))))
         # the temporal terms are the last rows (smooth_pose, smooth_transl)
         self.temporal_rows = 0 if prev is None else 69 + 3
         self.final_r = None  # (M,) (one row) or (B, M): the residuals at the solution

@@ -55,9 +55,8 @@ def influence(model) -> np.ndarray:
     eps = 1e-3
     pose = torch.zeros(70, 69, dtype=torch.float64)
     pose[1:] = eps * torch.eye(69, dtype=torch.float64)
-    m = model
     with torch.no_grad():
-        kp = m(betas=torch.zeros(70, m.num_betas, dtype=torch.float64), body_pose=pose,
+        kp = model(betas=torch.zeros(70, model.num_betas, dtype=torch.float64), body_pose=pose,
                global_orient=torch.zeros(70, 3, dtype=torch.float64),
                transl=torch.zeros(70, 3, dtype=torch.float64)).keypoints.numpy()
     out = np.linalg.norm(kp[1:] - kp[:1], axis=-1) / eps   # (69, 25)
