@@ -280,6 +280,41 @@ def test_resume_inside_the_reverse_pass_gives_the_same_outputs(body_model, clip,
             assert json.load(open(out / sub / path.name)) == json.load(open(path)), path.name
 
 
+def test_ctrl_c_inside_the_smoothing_stops_at_the_next_frame_and_resumes(
+        body_model, clip, run, tmp_path, monkeypatch):
+    """A Ctrl-C while the smoothing runs stops it at the end of the frame being refitted
+    (not after all its sweeps); the checkpoint then holds the passes' fits, and a resumed
+    run smooths them again: the uninterrupted run's files."""
+    from mirror_pose_ros.fitting import smoother
+    _, annots = clip
+    out_ref, _ = run
+    real_solve = smoother.Refit.solve
+    calls = {'n': 0, 'signal': None}
+
+    def solve(self, *args):
+        calls['n'] += 1
+        if calls['n'] == 5:  # inside the first sweep (12 frames, 4 sweeps)
+            calls['signal'] = calls['n']
+            os.kill(os.getpid(), signal.SIGINT)
+        return real_solve(self, *args)
+    monkeypatch.setattr(smoother.Refit, 'solve', solve)
+    out = tmp_path / 'smoothing'
+    with pytest.raises(KeyboardInterrupt):
+        fit_folder(annots, out, body_model, FitOptions(checkpoint_period_s=1e6),
+                   progress=False)
+    assert calls['n'] == calls['signal']  # the frame refitted, then stopped
+    saved = checkpoints.load(out / '.checkpoint.pt')
+    assert saved['phase'] == 'backward' and len(saved['kept']) == FRAMES
+    monkeypatch.setattr(smoother.Refit, 'solve', real_solve)
+    summary = fit_folder(annots, out, body_model, FitOptions(resume=True), progress=False)
+    assert summary['fps'] is None  # (no frame fitted again: the passes were done)
+    assert summary['frames_fitted'] == FRAMES and all(p['smoothed']
+                                                      for p in summary['per_frame'])
+    for sub in ('smpl', 'keypoints3d'):
+        for path in sorted((out_ref / sub).glob('*.json')):
+            assert json.load(open(out / sub / path.name)) == json.load(open(path)), path.name
+
+
 def test_checkpoints_are_throttled_and_a_crash_resumes_from_the_last(body_model, clip, run,
                                                                      tmp_path, monkeypatch):
     """With the default period the checkpoint (which holds every fit so far) is written

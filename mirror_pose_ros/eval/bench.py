@@ -61,17 +61,17 @@ def _method_of(row):
     return 'reflect' if row.startswith('reflect') else row
 
 
-def run_method(model, scene, row, normal_prior, smooth=None):
+def run_method(model, scene, row, normal_prior, smooth=None, passes=None):
     """Fit one scene with one bench row. Returns (results, seconds). ``smooth``: the
     sequence rows' smoothing (default: config ``sequence_smooth``; False: the passes'
-    fits)."""
+    fits); ``passes``: a list filled with the fits before the smoothing (fit_sequence's)."""
     height = scene.stature if row == 'reflect-seq-height' else None
     fitter = MirrorFitter(model, Camera(scene.K), _method_of(row), normal_prior=normal_prior,
                           height=height)
     obs = observations_from_scene(scene)
     t0 = time.perf_counter()
     results = fitter.fit_sequence(obs, independent=not row.startswith('reflect-seq'),
-                                  smooth=smooth)
+                                  smooth=smooth, passes=passes)
     return results, time.perf_counter() - t0
 
 

@@ -69,16 +69,20 @@ class SequenceRun:
         self._forward_now = set()
         self._resumed = False  # load_state_dict: continue, do not reset the fitter
         self._lockstep_back = 0  # reverse frames fitted in lockstep, not yet decided
+        self._smoothed = 0  # the smoothing's progress, in frames of the clip
 
     @property
     def steps_total(self):
-        """Frames of both passes (the progress bar's total)."""
-        return len(self.obs) * (2 if self.backward else 1)
+        """Frames of both passes, and of the smoothing (the progress bar's total)."""
+        return len(self.obs) * ((2 if self.backward else 1) + (1 if self.smooth else 0))
 
     @property
     def steps_done(self):
-        """Frames of both passes done so far."""
-        return len(self.done) + len(self.done_back) + self._lockstep_back
+        """Frames of both passes and of the smoothing (its sweeps' share) done so far."""
+        if self.phase == 'done':
+            return self.steps_total
+        return len(self.done) + len(self.done_back) + self._lockstep_back + \
+            self._smoothed
 
     def state_dict(self):
         """Everything needed to continue (with the fitter's stream state)."""
@@ -118,15 +122,23 @@ class SequenceRun:
         finally:
             f.restart_checks = checks
         if self.smooth and self.phase != 'done':
-            self._smooth(keep)
+            self._smooth(keep, step)
             self.phase = 'done'
             if step:
                 step()
 
-    def _smooth(self, keep):
-        """The kept fits smoothed (:func:`~.smoother.smooth_track`) and kept again."""
+    def _smooth(self, keep, step=None):
+        """The kept fits smoothed (:func:`~.smoother.smooth_track`) and kept again;
+        ``step()`` after each frame of each sweep (nothing is kept before the end: a run
+        stopped there resumes from the passes' fits)."""
         frames = [TrackFrame(i, o, state_from(*(self.kept[o.frame][k] for k in _PARAMS)))
                   for i, o in enumerate(self.obs) if o.frame in self.kept]
+        self._smoothed = 0
+
+        def progress(done, total):
+            self._smoothed = done * len(self.obs) // total
+            if step:
+                step()
         # the stream's running beta and plane over the kept fits, whichever pass (or
         # process, ReversePass) fitted them: the same numbers in a resumed run
         LOG.info('smoothing %d fitted frames between their neighbours', len(frames))
@@ -134,7 +146,7 @@ class SequenceRun:
         f.reset()
         for fr in frames:
             f._update_sequence(fr.state)
-        for fr, res in zip(frames, smooth_track(f, frames, **self.smooth)):
+        for fr, res in zip(frames, smooth_track(f, frames, **self.smooth, progress=progress)):
             if res is None:
                 continue
             rec = self.kept[fr.obs.frame]
@@ -366,7 +378,8 @@ class Sequence:
                      shape_first: Optional[int] = None,
                      backward: Optional[bool] = None,
                      workers: int = 1,
-                     smooth: Optional[bool] = None) -> List[Optional[FitResult]]:
+                     smooth: Optional[bool] = None,
+                     passes: Optional[list] = None) -> List[Optional[FitResult]]:
         """Fit frames in order; warm-started unless ``independent``. Returns FitResults
         (None for a frame that cannot be fitted: the warm start resets there).
 
@@ -385,7 +398,9 @@ class Sequence:
         fitting time; ``extras['pass']`` says which pass a frame took. ``workers`` 2 fits
         the reverse pass in a second process (:class:`ReversePass`), with the same results.
         ``smooth`` (default: config ``sequence_smooth``): then each frame refitted between
-        both neighbours (:mod:`~mirror_pose_ros.fitting.smoother`).
+        both neighbours (:mod:`~mirror_pose_ros.fitting.smoother`). ``passes``: a list
+        filled with the fits as the passes left them, before the smoothing (None for a
+        frame not fitted; the returned fits where nothing was smoothed).
         """
         if len({o.frame for o in observations}) != len(observations) or \
                 not all(o.frame for o in observations):
@@ -397,6 +412,10 @@ class Sequence:
 
         def keep(obs, res):
             results[run.index[obs.frame]] = res
+            if passes is not None and not res.extras.get('smoothed'):
+                passes[run.index[obs.frame]] = res
+        if passes is not None:
+            passes[:] = [None] * len(observations)
         try:
             run.run(keep, step=None if progress is None else
                     lambda: run.phase == 'forward' and progress())  # forward frames only

@@ -22,7 +22,7 @@ arrays (25, 3) BODY_25 (x, y, confidence).
 
 import copy
 from dataclasses import dataclass
-from typing import List, Optional
+from typing import Callable, List, Optional
 
 import numpy as np
 import torch
@@ -138,7 +138,8 @@ class Refit:
 
 
 def smooth_track(fitter, frames: List[TrackFrame], sweeps: int = 4, iters: int = 4,
-                 weight: float = 2.0, hidden_gain: float = 3.0) -> List[FitResult]:
+                 weight: float = 2.0, hidden_gain: float = 3.0,
+                 progress: Optional[Callable[[int, int], None]] = None) -> List[FitResult]:
     """Smooth one track's fits (see the module).
 
     Args:
@@ -152,6 +153,8 @@ def smooth_track(fitter, frames: List[TrackFrame], sweeps: int = 4, iters: int =
             ``smooth_transl``).
         hidden_gain: see :func:`pose_weights` (0: every component alike). (The defaults
             are config ``sequence_smooth``'s.)
+        progress: ``progress(done, total)`` after each frame of each sweep (total: sweeps x
+            frames); an exception it raises (a deferred Ctrl-C) stops the smoothing there.
     Returns:
         one FitResult per frame, in order (``extras['smoothed']`` True where refitted).
     """
@@ -164,6 +167,7 @@ def smooth_track(fitter, frames: List[TrackFrame], sweeps: int = 4, iters: int =
                    and abs(frames[j].index - frames[i].index) == 1]
                   for i in range(len(frames))]
     refitted = [False] * len(frames)
+    done, total = 0, sweeps * len(frames)
     for sweep in range(sweeps):
         order = range(len(frames)) if sweep % 2 == 0 else range(len(frames) - 1, -1, -1)
         for i in order:
@@ -171,6 +175,9 @@ def smooth_track(fitter, frames: List[TrackFrame], sweeps: int = 4, iters: int =
                 states[i] = refit.solve(states[i], data[i][1], data[i][2],
                                         [states[j] for j in neighbours[i]])
                 refitted[i] = True
+            done += 1
+            if progress is not None:
+                progress(done, total)
     return [refit.result(st, fixed, fr.result) if done else fr.result
             for fr, st, (fixed, _, _), done in zip(frames, states, data, refitted)]
 

@@ -63,15 +63,15 @@ def offline_reference(scene):
     from mirror_pose_ros.eval import bench, metrics
 
     model, prior = load_body_model(), bench.normal_prior_for(scene, 'vp')
-    out = {}
-    for key, smooth in (('offline', None), ('offline_passes', False)):
-        results, _ = bench.run_method(model, scene, 'reflect-seq', prior, smooth=smooth)
+    out, passes = {}, []
+    smoothed, _ = bench.run_method(model, scene, 'reflect-seq', prior, passes=passes)
+    for key, results in (('offline', smoothed), ('offline_passes', passes)):
         ok = [i for i, r in enumerate(results) if r is not None]
         pred = np.stack([results[i].keypoints for i in ok])
         truth = scene.kp3d[ok]
         out[f'{key}_mpjpe_mm'] = float(metrics.mpjpe(pred, truth).mean())
         out[f'{key}_pa_mpjpe_mm'] = float(metrics.pa_mpjpe(pred, truth).mean())
-        if smooth is None:
+        if key == 'offline':
             out['offline_mrpe_mm'] = float(metrics.mrpe(pred, truth).mean())
             out['offline_mrpe_scaled_mm'] = float(
                 metrics.scale_aligned_mrpe(pred, truth).mean())

@@ -118,3 +118,24 @@ def test_sequence_run_keeps_the_smoothed_fits(body_model, clip):
     # the smoothing started from the forward fits: their figures, kept as plain numbers
     assert run.kept[obs[3].frame]['body_pose'] == pytest.approx(
         [float(v) for v in results[3].real.body_pose])
+
+
+def test_fit_sequence_gives_the_passes_fits_and_the_smoothings_progress(body_model, clip):
+    """``passes`` holds the forward pass's fits (a smooth=False run's, to the digit) beside
+    the smoothed ones; the run's steps reach their total through the smoothing."""
+    scene, obs, _, results = clip
+    fitter = MirrorFitter(body_model, Camera(scene.K), 'reflect',
+                          normal_prior=scene.plane_normal)
+    passes = []
+    smoothed = fitter.fit_sequence(obs, backward=False, passes=passes)
+    assert len(passes) == len(obs) and all(s.extras['smoothed'] for s in smoothed)
+    assert all(not p.extras.get('smoothed') for p in passes)
+    assert np.array_equal(np.stack([p.keypoints for p in passes]),
+                          np.stack([r.keypoints for r in results]))
+    run = SequenceRun(MirrorFitter(body_model, Camera(scene.K), 'reflect',
+                                   normal_prior=scene.plane_normal), obs, backward=False)
+    seen = []
+    run.run(lambda o, r: None, step=lambda: seen.append((run.phase, run.steps_done)))
+    assert run.steps_total == 2 * len(obs) and seen[-1] == ('done', 2 * len(obs))
+    during = [d for p, d in seen if p != 'done' and d > len(obs)]  # inside the smoothing
+    assert len(during) >= 3 and during == sorted(during) and during[-1] <= 2 * len(obs)
