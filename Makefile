@@ -14,7 +14,8 @@ export ANNY_CACHE_DIR ?= $(abspath $(VENV))/anny_cache
 all: test
 
 $(STAMP): requirements.txt requirements-dev.txt requirements-build.txt requirements-nodeps.txt \
-		setup.py pyproject.toml
+		requirements-ros-build.txt setup.py pyproject.toml tools/build_interfaces.sh \
+		$(wildcard ros_interfaces/*/*.* ros_interfaces/*/msg/*.msg)
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PIP) install -q --upgrade pip
 	# torch first and alone: the CPU build on local disk (any other spec pulls CUDA).
@@ -23,6 +24,9 @@ $(STAMP): requirements.txt requirements-dev.txt requirements-build.txt requireme
 	$(PIP) install -q --no-deps -r requirements-build.txt
 	$(PIP) install -q --no-deps -r requirements-nodeps.txt
 	$(PIP) install -q --no-deps -e .
+	# tf2_msgs (no Kilted wheel) generated and compiled into the venv: pose_fitting's /tf
+	$(PIP) install -q -r requirements-ros-build.txt
+	tools/build_interfaces.sh $(VENV)
 	# the fitter's compiled loops, compiled once here (numba's disk cache), not in a test
 	$(PY) -m mirror_pose_ros.fitting.views_kernel
 	touch $@

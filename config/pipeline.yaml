@@ -65,11 +65,12 @@ pose_fitting:
     rewind_after: 5           # this many stamps before the latest in a row: a new timeline
     smooth_lag: 0             # 1: each fit a frame late, refitted between both neighbours
                               # (closer fits, a frame's latency more: docs/live_pipeline.md)
+    tf: body                  # /tf frames body_<id>: body | joints (also its 24 joints) | off
 mcap_recorder:
   ros__parameters:
     output: capture.mcap
     topics: [observation, camera_info, mirror/plane, fit/smpl, fit/joints3d,
-             fit/mirror_joints3d, fit/mirror_plane, diagnostics]
+             fit/mirror_joints3d, fit/mirror_plane, diagnostics, /tf]
 mcap_player:
   ros__parameters:
     input: capture.mcap

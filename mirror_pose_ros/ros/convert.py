@@ -15,7 +15,7 @@ Conventions (see msg_docs/):
 import numpy as np
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Point, Point32, Polygon, PolygonStamped, Pose, PoseArray, \
-    PoseStamped, Quaternion
+    PoseStamped, Quaternion, Transform, TransformStamped, Vector3
 from sensor_msgs.msg import CameraInfo, JointState
 from std_msgs.msg import Header
 
@@ -238,6 +238,18 @@ def points_to_pose_array(points, stamp, frame_id='camera_optical'):
     return PoseArray(header=Header(stamp=stamp, frame_id=frame_id),
                      poses=[Pose(position=Point(x=float(x), y=float(y), z=float(z)),
                                  orientation=Quaternion(w=1.0)) for x, y, z in points])
+
+
+def frames_to_tf(frames, stamp, parent='camera_optical'):
+    """A tf2_msgs/TFMessage of [(child frame, position (3,), quaternion (4,) x y z w)]
+    (body/frames.py), each relative to ``parent``."""
+    from tf2_msgs.msg import TFMessage  # (built at install: tools/build_interfaces.sh)
+    header = Header(stamp=stamp, frame_id=parent)
+    return TFMessage(transforms=[TransformStamped(
+        header=header, child_frame_id=name, transform=Transform(
+            translation=Vector3(x=float(t[0]), y=float(t[1]), z=float(t[2])),
+            rotation=Quaternion(x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3]))))
+        for name, t, q in frames])
 
 
 def _sequence_layout(data, key, size):

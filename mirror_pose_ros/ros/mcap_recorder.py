@@ -19,7 +19,7 @@ from mirror_pose_ros.ros import common
 from mirror_pose_ros.ros.msgdefs import import_message, message_definition
 
 DEFAULT_TOPICS = ['observation', 'camera_info', 'mirror/plane', 'fit/smpl', 'fit/joints3d',
-                  'fit/mirror_joints3d', 'fit/mirror_plane', 'diagnostics']
+                  'fit/mirror_joints3d', 'fit/mirror_plane', 'diagnostics', '/tf']
 
 
 class McapRecorder(Node):

@@ -13,6 +13,7 @@ from sensor_msgs.msg import CameraInfo, JointState
 from std_msgs.msg import Header
 from visualization_msgs.msg import MarkerArray
 
+from mirror_pose_ros.body import frames
 from mirror_pose_ros.body.io import load_body_model
 from mirror_pose_ros.live.session import LiveSession, SessionParams, SHAPE_POLICIES
 from mirror_pose_ros.ros import common, convert, markers
@@ -66,10 +67,13 @@ PARAMS = {
     'rewind_after': (5, 'this many observations in a row stamped before the latest start a '
                      'new timeline (the stream resets) instead of being refused',
                      common.positive),
+    'tf': ('body', 'TF frames on /tf for every fitted body: body (its root, body_<id>), '
+           'joints (also its 24 joints, body_<id>_<joint>) or off (needs tf2_msgs, built at '
+           'install: msg_docs/humans_bodies.md)', common.one_of('body', 'joints', 'off')),
 }
 # Applied when set (ros2 param set); every other parameter is read-only after start-up.
 LIVE = ('reset_gap_s', 'stale_frames', 'skip_stale', 'max_ahead_s', 'rewind_after',
-        'calibration_delay_s', 'mesh_every', 'frame_id')
+        'calibration_delay_s', 'mesh_every', 'frame_id', 'tf')
 
 
 class PoseFitting(Node):
@@ -108,6 +112,7 @@ class PoseFitting(Node):
             # stock type: a JointState of names only
             'tracked': self.create_publisher(JointState, 'humans/bodies/tracked',
                                              common.KEPT),
+            'tf': self._tf_publisher(),
         }
         self._camera_sub = self.create_subscription(CameraInfo, 'camera_info', self.on_camera,
                                                     common.LATCHED)
@@ -122,6 +127,18 @@ class PoseFitting(Node):
         self._worker, self._since = worker, time.monotonic()
         self._subscribe = self.create_timer(0.02, self._subscribe_observations)
         self.create_timer(0.1, lambda: self._handle(self.session.tick(self._now())))
+
+    def _tf_publisher(self):
+        """/tf's publisher (tf2's QoS: reliable, volatile, depth 100), or None without
+        tf2_msgs (a tree installed without tools/build_interfaces.sh)."""
+        try:
+            from tf2_msgs.msg import TFMessage
+        except ImportError:
+            if self.p['tf'] != 'off':
+                self.get_logger().warning('no TF frames: tf2_msgs is not installed (make '
+                                          'builds it: tools/build_interfaces.sh)')
+            return None
+        return self.create_publisher(TFMessage, '/tf', 100)
 
     def _subscribe_observations(self):
         """Timer until it subscribes: the observation subscription, once the node spins,
@@ -197,7 +214,7 @@ class PoseFitting(Node):
     def _handle(self, events, t0=None):
         """Publish the session's answers: fits, diagnostics, log lines. ``t0``: when the
         callback started (perf_counter), for ``callback_ms``."""
-        bodies = []
+        bodies, fits = [], []
         # (the other bodies' fit times ride on the frame's diagnostics: track:ms, ...)
         body_ms = ','.join(f'{ev.values["track"]}:{ev.values["fit_ms"]}' for ev in events
                            if ev.kind == 'fitted_body' and 'fit_ms' in ev.values)
@@ -210,6 +227,8 @@ class PoseFitting(Node):
             if 'track' in values and ev.kind in ('fitted', 'fitted_body'):
                 self._publish_body(values['track'], ev.tag, ev.result)
                 bodies.append(values['track'])
+            if ev.kind in ('fitted', 'fitted_body') and ev.result is not None:
+                fits.append((ev.result.extras.get('track', values.get('track', 0)), ev))
             if ev.kind == 'fitted_body':
                 continue  # (its figures ride on the frame's diagnostics below)
             if ev.kind == 'fitted':
@@ -234,6 +253,14 @@ class PoseFitting(Node):
             self.pub['tracked'].publish(JointState(
                 header=Header(stamp=tag, frame_id=self.p['frame_id']),
                 name=[body_id(t) for t in sorted(bodies)]))
+        tf = self.pub['tf'] if fits else None
+        if tf is not None and self.p['tf'] != 'off' and tf.get_subscription_count():
+            # (0.4 ms a frame of 3 bodies, 2 ms with their joints: only when someone listens)
+            tf.publish(convert.frames_to_tf(
+                [f for track, ev in fits for f in frames.body_frames(
+                    f'body_{body_id(track)}', ev.result.real.global_orient,
+                    ev.result.real.body_pose, ev.result.joints, self.p['tf'] == 'joints')],
+                fits[0][1].tag, self.p['frame_id']))
 
     def close(self):
         """Stop the session (its shape worker)."""

@@ -161,3 +161,20 @@ def test_stamp_rounding_carries_into_the_seconds():
     assert (stamp.sec, stamp.nanosec) == (3, 250000000)
     assert convert.stamp_to_sec(convert.sec_to_stamp(1797404682.123456789)) == \
         pytest.approx(1797404682.123456789, abs=1e-6)
+
+
+def test_body_frames_ride_in_one_tf_message():
+    from mirror_pose_ros.body.frames import body_frames
+    joints = np.arange(72, dtype=float).reshape(24, 3) / 10
+    frames = body_frames('body_b1', np.array([0.0, 0.5, 0.0]), np.zeros(69), joints,
+                         with_joints=True)
+    msg = convert.frames_to_tf(frames, convert.sec_to_stamp(12.5), 'cam')
+    assert len(msg.transforms) == 25
+    first, knee = msg.transforms[0], msg.transforms[1 + 4]
+    assert first.child_frame_id == 'body_b1' and knee.child_frame_id == 'body_b1_left_knee'
+    assert first.header.frame_id == 'cam' and first.header.stamp.sec == 12
+    assert first.header.stamp.nanosec == 500_000_000
+    t = knee.transform.translation
+    assert (t.x, t.y, t.z) == (1.2, 1.3, 1.4)
+    q = first.transform.rotation
+    assert np.allclose([q.x, q.y, q.z, q.w], frames[0][2])

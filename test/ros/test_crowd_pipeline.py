@@ -37,6 +37,33 @@ def test_three_people_each_fitted_under_their_own_body_id(tmp_path):
         others = dict(item.split(':') for item in kv['bodies_ms'].split(','))
         assert kv['track'] not in others and len(others) == int(kv['bodies']) - 1
         assert all(float(ms) > 0 for ms in others.values())
+    # /tf: one message a fitted frame, a frame body_<id> per body fitted in it, at its
+    # pelvis (a few cm from the BODY_25 mid-hip its joints3d give), the z of REP-103's
+    # body frame (up) along the body's spine
+    import numpy as np
+    tf, _ = _decoded_messages(tmp_path / 'capture.mcap', ['/tf'])
+    assert len(tf) >= 35
+    names = {t.child_frame_id for _, msg in tf for t in msg.transforms}
+    assert names == {f'body_{b}' for b in bodies}
+    assert all(t.header.frame_id == 'camera_optical' for _, msg in tf for t in msg.transforms)
+    assert sum(len(m.transforms) for _, m in tf) >= sum(b['frames'] for b in bodies.values())
+    by_stamp = {(m.transforms[0].header.stamp.sec, m.transforms[0].header.stamp.nanosec):
+                m.transforms for _, m in tf}
+    joints, _ = _decoded_messages(tmp_path / 'capture.mcap', ['/fit/joints3d'])
+    near, up = [], []
+    for _, m in joints:  # the primary body's keypoints: which frame of that stamp is it?
+        kp = np.array([(p.position.x, p.position.y, p.position.z) for p in m.poses])
+        found = by_stamp[(m.header.stamp.sec, m.header.stamp.nanosec)]
+        pos = np.array([(t.transform.translation.x, t.transform.translation.y,
+                         t.transform.translation.z) for t in found])
+        k = int(np.linalg.norm(pos - kp[8], axis=1).argmin())
+        x, y, z, w = (getattr(found[k].transform.rotation, a) for a in 'xyzw')
+        z_axis = np.array([2 * (x * z + y * w), 2 * (y * z - x * w), 1 - 2 * (x * x + y * y)])
+        spine = (kp[1] - kp[8]) / np.linalg.norm(kp[1] - kp[8])
+        near.append(np.linalg.norm(pos[k] - kp[8]))
+        up.append(z_axis @ spine)
+    assert len(near) >= 35
+    assert np.median(near) < 0.08 and np.median(up) > 0.9, (np.median(near), np.median(up))
 
 
 @pytest.mark.parametrize('args, message', [

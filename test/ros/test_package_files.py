@@ -35,3 +35,20 @@ def test_package_xml_is_format_3_with_the_message_dependencies():
     assert {'rclpy', 'std_msgs', 'sensor_msgs', 'geometry_msgs', 'visualization_msgs',
             'diagnostic_msgs'} <= deps
     assert root.find('export/build_type').text == 'ament_python'
+
+
+def test_the_tf2_msgs_built_at_install_is_the_ros_type():
+    """tools/build_interfaces.sh built tf2_msgs into this environment: its TFMessage has
+    the type hash of ros2/geometry2's (RIHS01_e369d0f0..., the one published type hash of
+    Jazzy and Kilted), so a stock /tf subscriber (RViz, tf2) matches its publisher."""
+    import json
+    import sys
+
+    from tf2_msgs.msg import TFMessage
+    from geometry_msgs.msg import TransformStamped
+    assert TFMessage(transforms=[TransformStamped()]).transforms[0].child_frame_id == ''
+    desc = json.loads((Path(sys.prefix) / 'share' / 'tf2_msgs' / 'msg' /
+                       'TFMessage.json').read_text())
+    hashes = {h['type_name']: h['hash_string'] for h in desc['type_hashes']}
+    assert hashes['tf2_msgs/msg/TFMessage'] == \
+        'RIHS01_e369d0f05a23ae52508854b66f6aa0437f3449d652e8cbf22d5abe85d020f087'

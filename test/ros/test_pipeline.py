@@ -31,6 +31,7 @@ def test_pipeline_end_to_end_and_mcap_readback(demo):
     counts = report['mcap_messages']
     assert counts['/observation'] == 30 and counts['/fit/smpl'] == 30
     assert counts['/fit/joints3d'] == 30 and counts['/camera_info'] >= 1
+    assert counts['/tf'] == 30  # one pair's body frame too (body_b0, msg_docs/humans_bodies.md)
     # The live path (focal from the mirror edges, normal from the incremental v0, each
     # frame warm-started from the last) within 10% (+1 mm) of the same clip fitted offline
     # as the bench's reflect-seq row's passes do (15.7 / 12.1 vs 15.8 / 12.1 mm when
