@@ -120,6 +120,7 @@ def crowd_report(crowd, stamps, tracked, bodies, out):
     """Frames out (all, and from 1 s in), latency of each frame's last body, and per body:
     frames, the person it follows (most frames nearest), MPJPE and PA-MPJPE."""
     from mirror_pose_ros.eval import metrics
+    from mirror_pose_ros.ros.demo_report import mcap_counts
     # (stamps compared to the microsecond: they come back through nanosecond integers)
     stamps = [round(s, 6) for s in stamps]
     index = {s: i for i, s in enumerate(stamps)}
@@ -133,7 +134,8 @@ def crowd_report(crowd, stamps, tracked, bodies, out):
          'latency_p50_ms': _pct(list(lat.values()), 50),
          'latency_p99_ms': _pct(list(lat.values()), 99),
          'latency_p99_ms_steady': _pct([v for s, v in lat.items() if s >= start], 99),
-         'bodies': {}, 'out': str(out)}
+         'bodies': {}, 'out': str(out),
+         'tf_messages': mcap_counts(Path(out) / 'capture.mcap').get('/tf', 0)}
     for name, frames in sorted(bodies.items()):
         items = [(index[round(s, 6)], kp) for s, kp in frames.items()
                  if round(s, 6) in index and len(kp) == 25]
@@ -168,5 +170,8 @@ def format_crowd(r):
     for name, b in r['bodies'].items():
         lines.append(f'  body {name}: {b["frames"]} frames, follows person {b["person"]}, '
                      f'MPJPE {b["mpjpe_mm"]:.1f} mm, PA-MPJPE {b["pa_mpjpe_mm"]:.1f} mm')
+    if r['bodies']:
+        lines.append(f'TF: frames {", ".join("body_" + n for n in r["bodies"])} on /tf '
+                     f'({r.get("tf_messages", 0)} messages in the capture; RViz shows them)')
     lines.append(f'logs and capture: {r["out"]}')
     return '\n'.join(lines)

@@ -42,7 +42,9 @@ def test_three_people_each_fitted_under_their_own_body_id(tmp_path):
     # body frame (up) along the body's spine
     import numpy as np
     tf, _ = _decoded_messages(tmp_path / 'capture.mcap', ['/tf'])
-    assert len(tf) >= 35
+    assert len(tf) >= 35 and report['tf_messages'] == len(tf)
+    from mirror_pose_ros.ros.demo_crowd import format_crowd
+    assert f'TF: frames body_{min(bodies)}, ' in format_crowd(report)
     names = {t.child_frame_id for _, msg in tf for t in msg.transforms}
     assert names == {f'body_{b}' for b in bodies}
     assert all(t.header.frame_id == 'camera_optical' for _, msg in tf for t in msg.transforms)
