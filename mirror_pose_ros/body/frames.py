@@ -32,10 +32,13 @@ def global_rotations(global_orient, body_pose, parents: Sequence[int] = SMPL24_P
     out = np.empty_like(local)
     done = np.zeros(len(local), bool)
     while not done.all():  # (parents first, whatever the tree's joint order)
+        before = done.sum()
         for j, p in enumerate(parents):
             if not done[j] and (p < 0 or done[p]):
                 out[j] = local[j] if p < 0 else out[p] @ local[j]
                 done[j] = True
+        if done.sum() == before:
+            raise ValueError(f'global_rotations: parents {list(parents)} are not a tree')
     return out
 
 

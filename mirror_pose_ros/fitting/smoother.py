@@ -167,7 +167,7 @@ def smooth_track(fitter, frames: List[TrackFrame], sweeps: int = 4, iters: int =
                    and abs(frames[j].index - frames[i].index) == 1]
                   for i in range(len(frames))]
     refitted = [False] * len(frames)
-    done, total = 0, sweeps * len(frames)
+    visited, total = 0, sweeps * len(frames)
     for sweep in range(sweeps):
         order = range(len(frames)) if sweep % 2 == 0 else range(len(frames) - 1, -1, -1)
         for i in order:
@@ -175,9 +175,9 @@ def smooth_track(fitter, frames: List[TrackFrame], sweeps: int = 4, iters: int =
                 states[i] = refit.solve(states[i], data[i][1], data[i][2],
                                         [states[j] for j in neighbours[i]])
                 refitted[i] = True
-            done += 1
+            visited += 1
             if progress is not None:
-                progress(done, total)
+                progress(visited, total)
     return [refit.result(st, fixed, fr.result) if done else fr.result
             for fr, st, (fixed, _, _), done in zip(frames, states, data, refitted)]
 

@@ -253,14 +253,24 @@ class PoseFitting(Node):
             self.pub['tracked'].publish(JointState(
                 header=Header(stamp=tag, frame_id=self.p['frame_id']),
                 name=[body_id(t) for t in sorted(bodies)]))
-        tf = self.pub['tf'] if fits else None
-        if tf is not None and self.p['tf'] != 'off' and tf.get_subscription_count():
-            # (0.4 ms a frame of 3 bodies, 2 ms with their joints: only when someone listens)
+        if fits:
+            self._publish_tf(fits)
+
+    def _publish_tf(self, fits):
+        """/tf: one TFMessage per stamp of the fitted [(track, event)] (a frame's bodies;
+        with smooth_lag a held frame's too), a frame body_<id> each (and its joints)."""
+        tf = self.pub['tf']
+        if tf is None or self.p['tf'] == 'off' or not tf.get_subscription_count():
+            return  # (0.4 ms a frame of 3 bodies, 2 ms with joints: only for a listener)
+        by_stamp = {}
+        for track, ev in fits:
+            by_stamp.setdefault((ev.tag.sec, ev.tag.nanosec), []).append((track, ev))
+        for group in by_stamp.values():
             tf.publish(convert.frames_to_tf(
-                [f for track, ev in fits for f in frames.body_frames(
+                [f for track, ev in group for f in frames.body_frames(
                     f'body_{body_id(track)}', ev.result.real.global_orient,
                     ev.result.real.body_pose, ev.result.joints, self.p['tf'] == 'joints')],
-                fits[0][1].tag, self.p['frame_id']))
+                group[0][1].tag, self.p['frame_id']))
 
     def close(self):
         """Stop the session (its shape worker)."""

@@ -1,6 +1,7 @@
 """Body frames for TF (body/frames.py): quaternions, the REP-103 axes, the kinematic tree."""
 
 import numpy as np
+import pytest
 import torch
 
 from mirror_pose_ros.body.frames import body_frames, global_rotations, quaternion, REP103
@@ -77,3 +78,5 @@ def test_joint_frames_follow_the_kinematic_tree(body_model):
     local = np.concatenate([orient, pose]).reshape(24, 3)[order]
     G2 = global_rotations(local[0], local[1:].reshape(-1), parents)
     assert np.allclose(G2, G[order], atol=1e-12)
+    with pytest.raises(ValueError, match='not a tree'):
+        global_rotations(orient, pose, [-1, 2, 1] + SMPL24_PARENTS[3:])  # 1 <-> 2: a loop
