@@ -65,7 +65,7 @@ pose_fitting:
     rewind_after: 5           # this many stamps before the latest in a row: a new timeline
     smooth_lag: 0             # 1: each fit a frame late, refitted between both neighbours
                               # (closer fits, a frame's latency more: docs/live_pipeline.md)
-    tf: body                  # /tf frames body_<id>: body | joints (also its 24 joints) | off
+    tf: body                  # /tf frames body_<id>: body | joints (its skeleton too) | off
 mcap_recorder:
   ros__parameters:
     output: capture.mcap

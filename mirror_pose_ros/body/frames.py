@@ -1,6 +1,7 @@
 """Coordinate frames of a fitted body, for TF: its root and, on request, every joint.
 
-Each frame is a position and an orientation in the camera frame. Its axes are those
+Each frame is a position and an orientation (the root's in the camera frame, a joint's in
+its parent joint's frame). Its axes are those
 REP-103 gives a body (x forward, y left, z up), not SMPL's model axes (x left, y up,
 z forward): a joint's frame is ``G_j @ REP103``, with ``G_j`` the joint's global rotation
 (the product of the rotations from the root down the kinematic tree, ``global_orient``
@@ -64,15 +65,24 @@ def quaternion(R) -> np.ndarray:
 
 def body_frames(name: str, global_orient, body_pose, joints, with_joints: bool = False,
                 parents: Optional[Sequence[int]] = None
-                ) -> List[Tuple[str, np.ndarray, np.ndarray]]:
-    """A body's frames: ``name`` at its root (the pelvis joint) and, ``with_joints``,
-    ``<name>_<joint>`` at each of the 24 SMPL joints (pelvis included), as [(frame name,
-    position (3,), quaternion (4,))], every one relative to the camera frame."""
+                ) -> List[Tuple[str, Optional[str], np.ndarray, np.ndarray]]:
+    """A body's frames as [(frame, parent frame, position (3,), quaternion (4,))]: ``name``
+    at its root (the pelvis joint), its parent None (the camera frame) and, ``with_joints``,
+    ``<name>_<joint>`` at each other SMPL joint (23), the child of its parent joint's frame
+    (the pelvis's is ``name``) and given relative to it, so TF holds the skeleton as a tree
+    (RViz draws each bone as the link from a joint to its parent)."""
     joints = np.asarray(joints, float)
     if not with_joints:  # (the root's rotation is the global orientation)
-        return [(name, joints[0], quaternion(rodrigues(
+        return [(name, None, joints[0], quaternion(rodrigues(
             np.asarray(global_orient, float).reshape(3)) @ REP103))]
-    quat = quaternion(global_rotations(global_orient, body_pose,
-                                       SMPL24_PARENTS if parents is None else parents) @ REP103)
-    return [(name, joints[0], quat[0])] + [(f'{name}_{j}', joints[i], quat[i])
-                                           for i, j in enumerate(SMPL24)]
+    parents = SMPL24_PARENTS if parents is None else parents
+    rot = global_rotations(global_orient, body_pose, parents) @ REP103   # (24, 3, 3)
+    names = [name] + [f'{name}_{j}' for j in SMPL24[1:]]
+    par = np.maximum(np.asarray(parents), 0)
+    # each joint in its parent's frame: R_p^T (x_j - x_p), R_p^T R_j (the root: as it is)
+    back = np.swapaxes(rot[par], -1, -2)
+    t = np.einsum('nij,nj->ni', back, joints - joints[par])
+    quat = quaternion(back @ rot)
+    t[0], quat[0] = joints[0], quaternion(rot[0])
+    return [(names[j], None if j == 0 else names[parents[j]], t[j], quat[j])
+            for j in range(len(joints))]

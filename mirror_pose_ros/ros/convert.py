@@ -240,16 +240,16 @@ def points_to_pose_array(points, stamp, frame_id='camera_optical'):
                                  orientation=Quaternion(w=1.0)) for x, y, z in points])
 
 
-def frames_to_tf(frames, stamp, parent='camera_optical'):
-    """A tf2_msgs/TFMessage of [(child frame, position (3,), quaternion (4,) x y z w)]
-    (body/frames.py), each relative to ``parent``."""
+def frames_to_tf(frames, stamp, camera_frame='camera_optical'):
+    """A tf2_msgs/TFMessage of [(child frame, parent frame or None: ``camera_frame``,
+    position (3,), quaternion (4,) x y z w)] (body/frames.py)."""
     from tf2_msgs.msg import TFMessage  # (built at install: tools/build_interfaces.sh)
-    header = Header(stamp=stamp, frame_id=parent)
     return TFMessage(transforms=[TransformStamped(
-        header=header, child_frame_id=name, transform=Transform(
+        header=Header(stamp=stamp, frame_id=parent or camera_frame), child_frame_id=name,
+        transform=Transform(
             translation=Vector3(x=float(t[0]), y=float(t[1]), z=float(t[2])),
             rotation=Quaternion(x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3]))))
-        for name, t, q in frames])
+        for name, parent, t, q in frames])
 
 
 def _sequence_layout(data, key, size):

@@ -68,8 +68,9 @@ PARAMS = {
                      'new timeline (the stream resets) instead of being refused',
                      common.positive),
     'tf': ('body', 'TF frames on /tf for every fitted body: body (its root, body_<id>), '
-           'joints (also its 24 joints, body_<id>_<joint>) or off (needs tf2_msgs, built at '
-           'install: msg_docs/humans_bodies.md)', common.one_of('body', 'joints', 'off')),
+           'joints (also its skeleton, body_<id>_<joint>, each the child of its parent joint) '
+           'or off (needs tf2_msgs, built at install: msg_docs/humans_bodies.md)',
+           common.one_of('body', 'joints', 'off')),
 }
 # Applied when set (ros2 param set); every other parameter is read-only after start-up.
 LIVE = ('reset_gap_s', 'stale_frames', 'skip_stale', 'max_ahead_s', 'rewind_after',
@@ -261,7 +262,7 @@ class PoseFitting(Node):
         with smooth_lag a held frame's too), a frame body_<id> each (and its joints)."""
         tf = self.pub['tf']
         if tf is None or self.p['tf'] == 'off' or not tf.get_subscription_count():
-            return  # (0.4 ms a frame of 3 bodies, 2 ms with joints: only for a listener)
+            return  # (0.5 ms a frame of 3 bodies, 2.5 ms with joints: only for a listener)
         by_stamp = {}
         for track, ev in fits:
             by_stamp.setdefault((ev.tag.sec, ev.tag.nanosec), []).append((track, ev))

@@ -37,13 +37,13 @@ def test_a_body_at_rest_faces_the_cameras_z_with_rep103_axes():
     joints = np.zeros((24, 3))
     joints[0] = [0.1, 0.2, 3.0]
     out = body_frames('body_b2', np.zeros(3), np.zeros(69), joints)
-    assert [f[0] for f in out] == ['body_b2'] and np.allclose(out[0][1], joints[0])
-    R = _matrix(out[0][2])
+    assert [f[:2] for f in out] == [('body_b2', None)] and np.allclose(out[0][2], joints[0])
+    R = _matrix(out[0][3])
     assert np.allclose(R @ [1, 0, 0], [0, 0, 1])  # forward: the body's +z (model frame)
     assert np.allclose(R @ [0, 1, 0], [1, 0, 0])  # left: the model's +x
     assert np.allclose(R @ [0, 0, 1], [0, 1, 0])  # up: the model's +y
     # a half turn about the camera's y: the body faces the camera (forward -z)
-    turned = body_frames('b', np.array([0, np.pi, 0]), np.zeros(69), joints)[0][2]
+    turned = body_frames('b', np.array([0, np.pi, 0]), np.zeros(69), joints)[0][3]
     assert np.allclose(_matrix(turned) @ [1, 0, 0], [0, 0, -1])
 
 
@@ -67,10 +67,21 @@ def test_joint_frames_follow_the_kinematic_tree(body_model):
         p = SMPL24_PARENTS[j]
         assert np.allclose(posed[j] - posed[p], G[p] @ (rest[j] - rest[p]), atol=2e-5), j
     out = body_frames('body_b0', orient, pose, posed, with_joints=True)
-    assert [f[0] for f in out] == ['body_b0'] + [f'body_b0_{n}' for n in SMPL24]
-    for i in range(24):
-        assert np.allclose(out[1 + i][1], posed[i])
-        assert np.allclose(_matrix(out[1 + i][2]), G[i] @ REP103, atol=1e-12)
+    names = ['body_b0'] + [f'body_b0_{n}' for n in SMPL24[1:]]
+    assert [f[0] for f in out] == names
+    assert [f[1] for f in out] == [None] + [names[SMPL24_PARENTS[j]] for j in range(1, 24)]
+    assert out[4][:2] == ('body_b0_left_knee', 'body_b0_left_hip')
+    # composed down the tree (as TF does), each frame is the joint's, in the camera frame
+    pose_of = {}
+    for name, parent, t, q in out:
+        R, x = _matrix(q), np.asarray(t)
+        if parent is not None:
+            Rp, xp = pose_of[parent]
+            R, x = Rp @ R, xp + Rp @ x
+        pose_of[name] = (R, x)
+    for i, name in enumerate(names):
+        assert np.allclose(pose_of[name][1], posed[i], atol=1e-9)
+        assert np.allclose(pose_of[name][0], G[i] @ REP103, atol=1e-12)
     # a tree listed out of order gives the same rotations
     order = np.r_[0, np.arange(23, 0, -1)]
     back = {int(o): k for k, o in enumerate(order)}

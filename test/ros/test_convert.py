@@ -169,12 +169,15 @@ def test_body_frames_ride_in_one_tf_message():
     frames = body_frames('body_b1', np.array([0.0, 0.5, 0.0]), np.zeros(69), joints,
                          with_joints=True)
     msg = convert.frames_to_tf(frames, convert.sec_to_stamp(12.5), 'cam')
-    assert len(msg.transforms) == 25
-    first, knee = msg.transforms[0], msg.transforms[1 + 4]
-    assert first.child_frame_id == 'body_b1' and knee.child_frame_id == 'body_b1_left_knee'
-    assert first.header.frame_id == 'cam' and first.header.stamp.sec == 12
-    assert first.header.stamp.nanosec == 500_000_000
+    assert len(msg.transforms) == 24
+    root, knee = msg.transforms[0], msg.transforms[4]
+    assert root.child_frame_id == 'body_b1' and root.header.frame_id == 'cam'
+    assert knee.child_frame_id == 'body_b1_left_knee'
+    assert knee.header.frame_id == 'body_b1_left_hip'
+    assert root.header.stamp.sec == 12 and root.header.stamp.nanosec == 500_000_000
+    t = root.transform.translation
+    assert (t.x, t.y, t.z) == (0.0, 0.1, 0.2)
     t = knee.transform.translation
-    assert (t.x, t.y, t.z) == (1.2, 1.3, 1.4)
-    q = first.transform.rotation
-    assert np.allclose([q.x, q.y, q.z, q.w], frames[0][2])
+    assert np.allclose([t.x, t.y, t.z], frames[4][2])
+    q = root.transform.rotation
+    assert np.allclose([q.x, q.y, q.z, q.w], frames[0][3])

@@ -1,6 +1,8 @@
 """pose_fitting against hostile and odd inputs, in this process (no DDS traffic): each
 case once stopped the stream, crashed the node or was fitted silently."""
 
+import time
+
 import numpy as np
 import pytest
 
@@ -53,6 +55,7 @@ class Stream:
 
     def __init__(self, node, scene):
         self.node, self.obs, self.i = node, observations_from_scene(scene), 0
+        self.interval, self.last = 0.0, None  # interval: pace the sends (s; 0: at once)
 
     def clock(self):
         return self.node.get_clock().now().nanoseconds * 1e-9
@@ -62,6 +65,9 @@ class Stream:
 
         o = self.obs[self.i % len(self.obs)]
         self.i += 1
+        if self.interval and self.last is not None:
+            time.sleep(max(self.last + self.interval - time.perf_counter(), 0.0))
+        self.last = time.perf_counter()
         stamp = self.clock() - 0.010 if stamp is None else stamp
         real, mirror = (o.real, o.mirror) if kp is None else kp
         msg = convert.people_to_polygon([real, mirror], convert.sec_to_stamp(stamp))
@@ -96,6 +102,10 @@ def test_one_far_future_stamp_does_not_stop_the_stream(node):
 
 
 def test_a_1ms_duplicate_does_not_make_every_frame_stale(node):
+    # At 30 fps: a stream stamped as fast as it is fitted (~7 ms a frame) holds its
+    # frames' cost at ~0.9 of their interval, and a slow moment on a loaded machine made
+    # the first second's deadline skip frames (1 run in 2 of the whole suite).
+    node.stream.interval = 1 / 30
     assert node.stream.fitted(3) == 3
     t = node.stream.clock() - 0.010
     node.stream.send(stamp=t - 0.001)
@@ -220,3 +230,27 @@ def test_observations_are_subscribed_once_a_camera_info_publisher_is_matched():
         for n in nodes:
             n.destroy_node()
         rclpy.try_shutdown(context=context)
+
+
+def test_tf_frames_follow_the_parameter_and_only_for_a_listener(node):
+    """/tf: nothing without a subscriber; tf:=body one frame, tf:=joints the skeleton's
+    tree (24 frames), tf:=off none; set while running."""
+    from rclpy.parameter import Parameter
+
+    sent = []
+    tf = node.pub['tf']
+    tf.publish = sent.append
+    assert node.stream.fitted(2) == 2 and sent == []  # (no subscriber yet)
+    tf.get_subscription_count = lambda: 1
+    assert node.stream.fitted(1) == 1
+    assert [t.child_frame_id for t in sent[-1].transforms] == ['body_b0']
+    assert sent[-1].transforms[0].header.frame_id == 'camera_optical'
+    node.set_parameters([Parameter('tf', value='joints')])
+    assert node.stream.fitted(1) == 1
+    transforms = sent[-1].transforms
+    assert len(transforms) == 24 and len(sent) == 2
+    by_child = {t.child_frame_id: t.header.frame_id for t in transforms}
+    assert by_child['body_b0_left_knee'] == 'body_b0_left_hip'
+    assert by_child['body_b0_left_hip'] == 'body_b0'
+    node.set_parameters([Parameter('tf', value='off')])
+    assert node.stream.fitted(1) == 1 and len(sent) == 2
