@@ -63,8 +63,7 @@ def quaternion(R) -> np.ndarray:
     return (q / np.linalg.norm(q, axis=-1, keepdims=True)).reshape(R.shape[:-2] + (4,))
 
 
-def body_frames(name: str, global_orient, body_pose, joints, with_joints: bool = False,
-                parents: Optional[Sequence[int]] = None
+def body_frames(name: str, global_orient, body_pose, joints, with_joints: bool = False
                 ) -> List[Tuple[str, Optional[str], np.ndarray, np.ndarray]]:
     """A body's frames as [(frame, parent frame, position (3,), quaternion (4,))]: ``name``
     at its root (the pelvis joint), its parent None (the camera frame) and, ``with_joints``,
@@ -75,7 +74,7 @@ def body_frames(name: str, global_orient, body_pose, joints, with_joints: bool =
     if not with_joints:  # (the root's rotation is the global orientation)
         return [(name, None, joints[0], quaternion(rodrigues(
             np.asarray(global_orient, float).reshape(3)) @ REP103))]
-    parents = SMPL24_PARENTS if parents is None else parents
+    parents = SMPL24_PARENTS  # (the SMPL joints' tree, as their names)
     rot = global_rotations(global_orient, body_pose, parents) @ REP103   # (24, 3, 3)
     names = [name] + [f'{name}_{j}' for j in SMPL24[1:]]
     par = np.maximum(np.asarray(parents), 0)

@@ -229,7 +229,8 @@ class PoseFitting(Node):
                 self._publish_body(values['track'], ev.tag, ev.result)
                 bodies.append(values['track'])
             if ev.kind in ('fitted', 'fitted_body') and ev.result is not None:
-                fits.append((ev.result.extras.get('track', values.get('track', 0)), ev))
+                fits.append((values['track'] if 'track' in values else
+                             ev.result.extras['track'], ev))
             if ev.kind == 'fitted_body':
                 continue  # (its figures ride on the frame's diagnostics below)
             if ev.kind == 'fitted':
