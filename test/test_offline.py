@@ -56,6 +56,7 @@ def test_fit_reproduces_the_bench_sequence_accuracy(body_model, clip, run):
     fit_mpjpe = metrics.mpjpe(_kp3d(out), scene.kp3d).mean()
     results, _ = run_method(body_model, scene, 'reflect-seq', normal_prior_for(scene, 'vp'))
     bench_mpjpe = metrics.mpjpe(np.stack([r.keypoints for r in results]), scene.kp3d).mean()
+    assert fit_mpjpe < 55.0  # (40.6 mm when written: this clip's given focal, no shape pass)
     assert abs(fit_mpjpe - bench_mpjpe) <= 0.05 * bench_mpjpe + 0.5
     for key in ('frames_total', 'frames_fitted', 'frames_skipped', 'skipped',
                 'reproj_px_median_real', 'reproj_px_median_mirror', 'focal_px',
@@ -462,8 +463,12 @@ torch.randn(512, 512) @ torch.randn(512, 512)  # (the parent's OpenMP pool now r
 model = load_body_model()
 scene = make_scene(model, np.random.default_rng(5), frames=8, motion='squat')
 f = MirrorFitter(model, Camera(scene.K), 'reflect', normal_prior=scene.plane_normal)
-res = f.fit_sequence(observations_from_scene(scene), workers=2)
-print(sum(r.extras['pass'] == 'backward' for r in res))
+obs = observations_from_scene(scene)
+two = f.fit_sequence(obs, workers=2)
+one = f.fit_sequence(obs, workers=1)
+print(' '.join(r.extras['pass'] for r in two))
+print(' '.join(r.extras['pass'] for r in one))
+print(max(float(np.abs(a.joints - b.joints).max()) for a, b in zip(two, one)))
 """
 
 
@@ -482,7 +487,10 @@ def test_the_reverse_worker_runs_after_the_parent_used_torch_threads():
         proc.communicate()
         pytest.fail('fit_sequence(workers=2) did not finish in 120 s')
     assert proc.returncode == 0, stderr[-2000:]
-    assert 0 <= int(stdout.split()[-1]) <= 8
+    passes_two, passes_one, gap = stdout.strip().splitlines()[-3:]
+    # the worker's reverse pass is the one-worker run's: the same frames kept, the same bodies
+    assert passes_two == passes_one and len(passes_two.split()) == 8
+    assert float(gap) < 1e-6
 
 
 def test_several_people_each_pair_fitted_under_its_own_ids(body_model, tmp_path):

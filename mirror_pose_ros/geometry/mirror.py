@@ -27,8 +27,13 @@ class MirrorPlane:
         n = np.asarray(self.normal, dtype=np.float64).reshape(-1)
         if n.shape != (3,) or not np.all(np.isfinite(n)) or np.linalg.norm(n) < 1e-9:
             raise ValueError(f'mirror normal must be a finite non-zero (3,) vector, got {n}')
-        self.normal = n / np.linalg.norm(n)
-        self.offset = float(self.offset)
+        d = float(self.offset)
+        if not np.isfinite(d):
+            raise ValueError(f'mirror offset must be finite, got {d!r}')
+        # n . x = d holds for the same points after dividing both sides by |n|.
+        norm = np.linalg.norm(n)
+        self.normal = n / norm
+        self.offset = d / norm
 
     def reflect(self, points):
         """Reflect points (..., 3) across the plane."""

@@ -112,10 +112,18 @@ def test_inputs_names_manifests_and_refusals(clips, tmp_path):
 
 
 def test_a_video_in_a_batch_is_detected_then_fitted(rendered, tmp_path):
-    _, _, clip = rendered
+    from mirror_pose_ros.eval import metrics
+    scene, _, clip = rendered
     report = run_batch([clip], tmp_path / 'out', workers=1, progress=False)
     assert report['done'] == 1, report['rows']
     folder = tmp_path / 'out' / clip.stem
     assert len(list((folder / 'annots').glob('*.json'))) == 12
     summary = json.loads((folder / 'summary.json').read_text())
     assert summary['frames_fitted'] == 12 and summary['focal_source'] == 'scene lines'
+    # the bodies it wrote, against the truth (through pixels: ~30 mm PA-MPJPE on such
+    # clips; a swapped or empty fit is far off)
+    kp3d = np.stack([np.array(json.loads(p.read_text())[0]['keypoints3d'])[:, :3]
+                     for p in sorted((folder / 'keypoints3d').glob('*.json'))])
+    pa = metrics.pa_mpjpe(kp3d, scene.kp3d)
+    print(f'batch: PA-MPJPE {pa.mean():.1f} mm')
+    assert len(kp3d) == 12 and pa.mean() < 60.0

@@ -1,5 +1,6 @@
 """The SMPL loader, checked against the smplx package on files the test writes itself."""
 
+import importlib.util
 import pickle
 import sys
 import types
@@ -10,7 +11,9 @@ import torch
 
 from mirror_pose_ros.body.io import load_body_model, ModelFileError, read_smpl_file
 
-smplx = pytest.importorskip('smplx')
+# (only the comparisons with smplx need it; the loader's own checks run without it)
+needs_smplx = pytest.mark.skipif(importlib.util.find_spec('smplx') is None,
+                                 reason='smplx not installed')
 V = 6890
 
 
@@ -94,6 +97,7 @@ def _params(batch=3):
 
 
 def _smplx_reference(path, p):
+    import smplx
     ref = smplx.SMPL(model_path=str(path), num_betas=10, batch_size=p['betas'].shape[0])
     with torch.no_grad():
         out = ref(betas=p['betas'], body_pose=p['body_pose'],
@@ -101,6 +105,7 @@ def _smplx_reference(path, p):
     return out.vertices, out.joints[:, :24]
 
 
+@needs_smplx
 @pytest.mark.parametrize('kind', ['npz', 'official-pkl'])
 def test_loader_matches_smplx(tmp_path, arrays, kind, monkeypatch):
     plain = tmp_path / 'SMPL_NEUTRAL_plain.pkl'  # what smplx reads (plain numpy)
@@ -154,6 +159,7 @@ def test_loader_errors_name_the_problem(tmp_path, arrays):
         load_body_model(empty)
 
 
+@needs_smplx
 def test_embedded_model_loads_in_smplx_unchanged(tmp_path, body_model):
     """The embedded file is SMPL's layout: smplx poses it like we do (zero correctives)."""
     with np.load(body_model.source) as z:

@@ -3,6 +3,7 @@
 import json
 
 import cv2
+import numpy as np
 import pytest
 
 from mirror_pose_ros.cli import main
@@ -15,13 +16,22 @@ def test_detect_writes_paired_annotations_and_a_summary(rendered, tmp_path, caps
     assert '12 frames: 2+ people in 12 (100.0%), paired 12 (100.0%' in line
     files = sorted((tmp_path / 'annots').glob('*.json'))
     assert len(files) == 12
-    for f in files:
+    errors = []  # per frame and view: median pixel error of the confident keypoints
+    for t, f in enumerate(files):
         data = json.loads(f.read_text())
         assert (data['width'], data['height']) == scene.image_size
         assert sorted(a['personID'] for a in data['annots']) == [0, 1]
+        for a in data['annots']:  # personID 0: the person, 1: the reflection
+            kp = np.array(a['keypoints'])
+            truth = (scene.clean2d, scene.mirror_clean2d)[a['personID']][t]
+            seen = kp[:, 2] > 0.5
+            errors.append(np.median(np.linalg.norm(kp[seen, :2] - truth[seen, :2], axis=1)))
+    # Each view's keypoints on its own body (a swapped pair is hundreds of pixels off; the
+    # landmarks are not the model's joints, so a few to ~15 px at this size)
+    assert max(errors) < 30.0, errors
     summary = json.loads((tmp_path / 'detect_summary.json').read_text())
     assert summary['frames'] == 12 and summary['frames_paired'] == 12
-    assert summary['fps'] > 0
+    print(f'detect: median keypoint error {np.median(errors):.1f} px, max {max(errors):.1f}')
 
 
 def test_detect_an_image_folder(rendered, tmp_path, capsys):

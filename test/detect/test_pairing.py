@@ -58,7 +58,7 @@ def test_live_tracker_with_the_detectors_track_ids(body_model):
     ids = [[0, 1] if real[t] == 0 else [1, 0] for t in range(len(frames))]  # true tracks
     out = [tracker(f, i) for f, i in zip(frames, ids)]
     assert all(p is not None and p.real == real[t] for t, p in enumerate(out) if t >= 1)
-    assert out[0] is not None  # the first frame's geometry is enough to start
+    assert out[0] is not None and out[0].real == real[0]  # the first frame's geometry starts it
 
 
 def test_a_wrong_start_is_voted_out(body_model):

@@ -11,6 +11,13 @@ def test_focal_sweep_rows_and_plot(body_model, tmp_path):
     rows = run_focal_sweep(body_model, scenes, scales=(0.8, 1.0, 1.25))
     assert [r['focal_scale'] for r in rows] == [0.8, 1.0, 1.25]
     assert all(r['frames'] == 6 and np.isfinite(r['mpjpe_mm']) for r in rows)
+    # The true focal fits best: the least pose error and a body placed at its depth (a
+    # focal 20-25% off puts the body 0.5-1.2 m away and costs ~2x the N-MPJPE; written with
+    # 19 / 37-38 mm N-MPJPE and 0.2 / 0.5-1.1 m MRPE here, seed 5 alike).
+    low, true, high = rows
+    assert true['n_mpjpe_mm'] < 30.0
+    assert true['n_mpjpe_mm'] < min(low['n_mpjpe_mm'], high['n_mpjpe_mm'])
+    assert true['mrpe_mm'] < min(low['mrpe_mm'], high['mrpe_mm'])
     text = format_focal_sweep(rows)
     assert '0.0%' in text.splitlines()[3]  # the 1.0 row is the reference
     png = plot_focal_sweep(rows, tmp_path / 'sweep.png')

@@ -691,7 +691,8 @@ def test_a_reflection_seen_by_its_head_and_shoulders_tries_the_upright_facings(
     res = f.fit_frame(obs)
     assert len(kept) == 1 and kept[0] >= 1          # an upright facing, not the line's
     assert res.reproj_px_real < 10
-    assert metrics.pa_mpjpe(res.keypoints[None], crowd.kp3d[0, 21][None])[0] < 120
+    # (the kept facing 92 mm; the wrong basin 106 mm, which this bound tells apart)
+    assert metrics.pa_mpjpe(res.keypoints[None], crowd.kp3d[0, 21][None])[0] < 99
 
 
 @pytest.mark.parametrize('budget', [False, True])

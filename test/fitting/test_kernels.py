@@ -16,7 +16,8 @@ from mirror_pose_ros.fitting.fitter import MirrorFitter, observations_from_scene
 from mirror_pose_ros.synth.scene import make_scene
 from mirror_pose_ros.types import Camera
 
-pytestmark = pytest.mark.skipif(not kinematics_kernel.AVAILABLE, reason='numba not installed')
+# (each test that runs the loops; the no-JIT test needs no numba and runs without it)
+needs_numba = pytest.mark.skipif(not kinematics_kernel.AVAILABLE, reason='numba not installed')
 
 
 def _numpy_twin(kin):
@@ -42,6 +43,7 @@ def _assert_same(kin, rows, jacobian=True):
     return a
 
 
+@needs_numba
 def test_keypoints_and_jacobians_equal_the_numpy_path(body_model):
     kin = KeypointKinematics(body_model)
     out = _assert_same(kin, _rows(kin))
@@ -50,6 +52,7 @@ def test_keypoints_and_jacobians_equal_the_numpy_path(body_model):
     assert root['d_pose'].shape == (3, 25, 3, 3)
 
 
+@needs_numba
 def test_pose_correctives_and_joint_terms_equal_the_numpy_path(body_model):
     """SMPL files have pose correctives (posedirs) and may regress keypoints from joints
     (jw): the embedded model has neither, so both are made up here."""
@@ -75,6 +78,7 @@ def fitter_and_obs(body_model):
     return fitter, observations_from_scene(scene)
 
 
+@needs_numba
 @pytest.mark.parametrize('stage', ['root-plane', 'pose', 'shape'])
 def test_two_view_rows_equal_the_numpy_path(fitter_and_obs, stage, monkeypatch):
     fitter, obs = fitter_and_obs
@@ -102,6 +106,7 @@ def test_two_view_rows_equal_the_numpy_path(fitter_and_obs, stage, monkeypatch):
     assert plane is not None and np.abs(j0[0, 50:, plane]).max() > 1.0  # (the plane columns)
 
 
+@needs_numba
 def test_damped_step_is_the_linear_solve_and_refuses_an_indefinite_matrix():
     rng = np.random.default_rng(6)
     jac = rng.normal(size=(3, 120, 40))
@@ -117,6 +122,7 @@ def test_damped_step_is_the_linear_solve_and_refuses_an_indefinite_matrix():
     assert not ok[0] and not h.any()
 
 
+@needs_numba
 def test_a_fit_is_the_numpy_paths_fit(fitter_and_obs, monkeypatch):
     """A cold start and warm frames through the compiled loops and through numpy: the same
     bodies (the solver's decisions the same; rounding apart)."""
@@ -154,6 +160,7 @@ def stream(body_model):
 @pytest.mark.parametrize('stage,warm', [('warm', True), ('warm-shape', True),
                                         ('warm', 'weighted'), ('root-plane', False),
                                         ('shape', False)])
+@needs_numba
 def test_normal_equations_equal_the_numpy_path(stream, stage, warm, monkeypatch):
     fitter, obs = stream
     group = 'reflect_warm' if stage == 'warm' else 'reflect_warm_shape' if warm else 'reflect'
@@ -209,6 +216,7 @@ def test_no_jit_runs_the_numpy_path():
     assert out.stdout.split() == ['False', 'False', 'False', 'True', 'True']
 
 
+@needs_numba
 def test_no_writable_cache_compiles_without_it(monkeypatch):
     """Numba refuses cache=True where no cache folder is writable (a read-only install, no
     writable home): the loops are compiled without the disk cache, not an import error."""
@@ -227,6 +235,7 @@ def test_no_writable_cache_compiles_without_it(monkeypatch):
     assert [c.get('cache', False) for c in calls] == [True, False]
 
 
+@needs_numba
 def test_a_tree_out_of_order_keeps_the_numpy_path(body_model):
     """The loops compose the tree in joint order: a model whose joints do not come after
     their parents is left to the numpy path (its own breadth-first plan)."""
@@ -236,6 +245,7 @@ def test_a_tree_out_of_order_keeps_the_numpy_path(body_model):
     assert kin._kernel_constants() is None
 
 
+@needs_numba
 def test_shape_window_rows_equal_the_numpy_path(stream, monkeypatch):
     """The shape window's least squares (W frames, one beta and plane) through the compiled
     two-view rows and through numpy: the same residuals and Jacobian."""

@@ -66,7 +66,7 @@ def test_degenerate_inputs_give_clear_errors_not_nan(tmp_path, body_model):
     cal = calibrate(frames, (1920, 1080))
     assert cal.v0 is None and cal.method == 'failed'
     assert 'at least 2 usable segments' in cal.errors[-1]['reason']
-    json.dumps(cal.to_json())  # serializable, no NaN objects
+    json.dumps(cal.to_json(), allow_nan=False)  # serializable: no NaN, no inf
 
 
 def test_edges_file_formats(tmp_path):
@@ -136,4 +136,5 @@ def test_every_pair_of_a_several_people_folder_calibrates(body_model):
     assert every.correspondences > 2.5 * one.correspondences
     err_one = metrics.normal_angle_deg(one.normal, crowd.scene.plane_normal)
     err_every = metrics.normal_angle_deg(every.normal, crowd.scene.plane_normal)
-    assert err_every <= err_one, (err_every, err_one)
+    # (0.12 deg from one pair, 0.03 from every pair when written)
+    assert err_every <= err_one and err_every < 0.5, (err_every, err_one)

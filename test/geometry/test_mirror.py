@@ -29,7 +29,12 @@ def test_reflection_is_an_involution_torch(batch):
 def test_householder_is_a_reflection():
     n = np.array([0.0, 0.6, 0.8])
     h = householder(n)
-    assert np.allclose(h @ n, -n) and np.isclose(np.linalg.det(h), -1.0)
+    assert np.allclose(h @ n, -n)
+    # Vectors in the plane are kept (-I also flips n, but not these), and H is an involution.
+    for v in ([1.0, 0.0, 0.0], [0.0, 0.8, -0.6]):
+        assert np.allclose(h @ np.array(v), v)
+    assert np.allclose(h @ h, np.eye(3))
+    assert np.isclose(np.linalg.det(h), -1.0)
 
 
 @pytest.mark.parametrize('angle', [0.0, 1e-5, 0.5, 2.0, math.pi - 1e-4, math.pi])
@@ -41,8 +46,12 @@ def test_matrix_to_axis_angle_inverts_rodrigues(angle):
 
 
 def test_mirror_plane_validates_and_normalizes():
-    plane = MirrorPlane([0.0, 0.0, -2.0], -3.0)
+    plane = MirrorPlane([0.0, 0.0, -2.0], -3.0)  # -2 z = -3: the plane z = 1.5
     assert np.allclose(plane.normal, [0, 0, -1])
+    assert np.isclose(plane.offset, -1.5)
+    assert np.allclose(plane.reflect([[0.0, 0.0, 0.0]]), [[0.0, 0.0, 3.0]])
+    with pytest.raises(ValueError, match='offset'):
+        MirrorPlane([0.0, 0.0, 1.0], np.inf)
     with pytest.raises(ValueError, match='non-zero'):
         MirrorPlane([0.0, 0.0, 0.0], 1.0)
     with pytest.raises(ValueError, match='finite'):

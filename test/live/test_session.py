@@ -45,8 +45,9 @@ def test_observations_before_the_camera_are_held_then_fitted(body_model, scene):
     s = LiveSession(body_model, SessionParams(shape='per_frame'))
     held = stream(s, scene, 3)
     assert [kinds(e) for e in held] == [['queued']] * 3
-    assert s.on_camera(Camera(scene.K), scene.image_size, now=100.2, stamp=100.0) == [] or \
-        s.waiting  # no plane yet: still held, fitted 0.5 s later (tick) or with the plane
+    # no plane yet: nothing fitted, all held (fitted 0.5 s later by tick, or with a plane)
+    assert kinds(s.on_camera(Camera(scene.K), scene.image_size, now=100.2, stamp=100.0)) == []
+    assert len(s.waiting) == 3
     assert s.tick(100.3) == [] and len(s.waiting) == 3
     flushed = s.tick(100.8)
     assert [e.tag for e in flushed if e.kind in ('fitted', 'warn')] == [0, 1, 2]
@@ -268,6 +269,9 @@ def test_early_track_checks_run_on_time_and_where_a_cold_start_fits(body_model, 
                                                                     period, late_until,
                                                                     checks):
     s = ready_session(body_model, scene)
+    # A fit takes no time on the session's clock: the lateness is the stream's alone (the
+    # real clock made a warm fit over ~17 ms on a busy machine skip the check under test).
+    s.clock = lambda: 0.0
     s.fitter.restart_checks = (3, 10)  # (the gate under test, not the config's schedule)
     s.fitter.cold_ms = 50.0  # (what a cold start takes here, not measured in the test)
     ran = []
@@ -299,6 +303,9 @@ def test_an_early_track_check_counts_how_late_its_frame_already_is(body_model, s
     """A cold start of 60 ms fits 30 fps's budget (67 ms) from a frame that is on time, not
     from one already 0.4 frame intervals late (the 3-person demo lost a frame so)."""
     s = ready_session(body_model, scene)
+    # A fit takes no time on the session's clock: the lateness is the stream's alone (the
+    # real clock made a warm fit over ~17 ms on a busy machine skip the check under test).
+    s.clock = lambda: 0.0
     s.fitter.restart_checks = (3, 10)  # (the gate under test, not the config's schedule)
     s.clock = lambda: 0.0  # (the fit's own time left out: only the stamps' lateness)
     ran = []

@@ -60,4 +60,6 @@ def test_every_pair_goes_into_the_vanishing_point(crowd):
     n_all, count_all = _calibrate(crowd, 3)
     assert count_all > 2.5 * count_one
     truth = crowd.scene.plane_normal
-    assert metrics.normal_angle_deg(n_all, truth) <= metrics.normal_angle_deg(n_one, truth)
+    err_all = metrics.normal_angle_deg(n_all, truth)
+    # (0.04 deg from every pair, 0.09 from the first alone when written)
+    assert err_all <= metrics.normal_angle_deg(n_one, truth) and err_all < 0.5

@@ -15,6 +15,7 @@ def test_observation_roundtrip():
     assert len(msg.polygon.points) == 50
     back = convert.msg_to_observation(msg, (640, 480))
     assert np.allclose(back.real, obs.real, atol=1e-4) and back.stamp == pytest.approx(12.25)
+    assert np.allclose(back.mirror, obs.mirror, atol=1e-4)
 
 
 def test_bad_keypoint_messages_are_refused_with_a_reason():
@@ -49,6 +50,8 @@ def test_several_people_ride_in_51_point_blocks_and_one_pair_keeps_50():
     for a, b in zip(entries, back):
         assert np.allclose(a.real, b.real, atol=1e-4)
         assert (a.mirror is None) == (b.mirror is None)
+        if a.mirror is not None:
+            assert np.allclose(a.mirror, b.mirror, atol=1e-4)
     # a single-pair consumer takes the pair of the lowest track id
     obs = convert.msg_to_observation(msg, (640, 480))
     assert np.allclose(obs.real, entries[1].real, atol=1e-4) and obs.stamp == 2.5

@@ -63,21 +63,29 @@ def test_rendered_frame_as_image_and_as_jpeg(make_node, rendered_frame):
 
 
 def test_newest_frame_only_while_the_detector_is_busy(make_node):
-    from mirror_pose_ros.ros import convert
+    """Frames that arrive while the detector works on one: only the newest waits. Gated by
+    events, not sleeps: the nine arrive while the first is held in the detector."""
+    import threading
 
-    class Slow:
-        name = 'slow'
+    from mirror_pose_ros.ros import convert
+    busy, release = threading.Event(), threading.Event()
+
+    class Gated:
+        name = 'gated'
 
         def __call__(self, rgb):
-            time.sleep(0.3)
+            busy.set()
+            assert release.wait(10)
             return []
-    node = make_node(Slow())
+    node = make_node(Gated())
     img = np.zeros((8, 8, 3), np.uint8)
-    for i in range(10):  # ten frames in 0.1 s: the detector takes one per 0.3 s
+    node._receive(convert.rgb_to_image(img, convert.sec_to_stamp(100)))
+    assert busy.wait(10)  # the first frame is in the detector
+    for i in range(1, 10):
         node._receive(convert.rgb_to_image(img, convert.sec_to_stamp(100 + i)))
-        time.sleep(0.01)
-    _wait(lambda: node.stats.processed >= 2 and node.mailbox.take(0) is None, 5)
-    time.sleep(0.4)
+    release.set()
+    _wait(lambda: node.stats.processed >= 2, 10)
+    _wait(lambda: False, 0.3)  # (a third frame, were one wrongly kept, would come now)
     stamps = [convert.stamp_to_sec(m.header.stamp) for m in node.sent]
     # The first frame, then only the newest (the last one): the eight between are dropped.
     assert stamps == [100.0, 109.0]

@@ -1,8 +1,6 @@
 """pose_fitting against hostile and odd inputs, in this process (no DDS traffic): each
 case once stopped the stream, crashed the node or was fitted silently."""
 
-import time
-
 import numpy as np
 import pytest
 
@@ -41,6 +39,10 @@ def node(scene):
     node.pub['diag'].publish = lambda m: node.diags.extend(
         (s.level, s.message) for s in m.status)
     node.stream = Stream(node, scene)
+    # The node's clock is the stream's (the wall clock on a loaded machine made frames
+    # stale at random): time moves by one frame interval a send, a fit takes none.
+    node._now = node.stream.clock
+    node.session.clock = node.stream.clock
     stamp = convert.sec_to_stamp(node.stream.clock())
     node.on_camera(convert.camera_to_msg(Camera(scene.K), SIZE, stamp))
     node.on_plane(convert.plane_to_msg(scene.plane_normal, 0.0, stamp))
@@ -51,24 +53,23 @@ def node(scene):
 
 class Stream:
     """Observations of the scene stamped as a live camera would: 10 ms before they are
-    handed to the node, received 2 ms after the stamp."""
+    handed to the node, received 2 ms after the stamp, on a clock of its own that moves
+    one frame interval a send (``interval``; the node reads the same clock)."""
 
     def __init__(self, node, scene):
         self.node, self.obs, self.i = node, observations_from_scene(scene), 0
-        self.interval, self.last = 0.0, None  # interval: pace the sends (s; 0: at once)
+        self.interval, self.t = 1 / 30, 1000.0
 
     def clock(self):
-        return self.node.get_clock().now().nanoseconds * 1e-9
+        return self.t
 
     def send(self, stamp=None, kp=None):
         from mirror_pose_ros.ros import convert
 
         o = self.obs[self.i % len(self.obs)]
         self.i += 1
-        if self.interval and self.last is not None:
-            time.sleep(max(self.last + self.interval - time.perf_counter(), 0.0))
-        self.last = time.perf_counter()
-        stamp = self.clock() - 0.010 if stamp is None else stamp
+        self.t += self.interval
+        stamp = self.t - 0.010 if stamp is None else stamp
         real, mirror = (o.real, o.mirror) if kp is None else kp
         msg = convert.people_to_polygon([real, mirror], convert.sec_to_stamp(stamp))
         before = len(self.node.diags)
@@ -102,12 +103,10 @@ def test_one_far_future_stamp_does_not_stop_the_stream(node):
 
 
 def test_a_1ms_duplicate_does_not_make_every_frame_stale(node):
-    # At 30 fps: a stream stamped as fast as it is fitted (~7 ms a frame) holds its
-    # frames' cost at ~0.9 of their interval, and a slow moment on a loaded machine made
-    # the first second's deadline skip frames (1 run in 2 of the whole suite).
-    node.stream.interval = 1 / 30
+    # At 30 fps, two frames stamped 1 ms apart: the interval is not taken from them, so
+    # the frames after them are on time, not stale.
     assert node.stream.fitted(3) == 3
-    t = node.stream.clock() - 0.010
+    t = node.stream.clock() + node.stream.interval - 0.010
     node.stream.send(stamp=t - 0.001)
     node.stream.send(stamp=t)
     assert node.stream.fitted(4) == 4

@@ -27,7 +27,6 @@ def test_pipeline_end_to_end_and_mcap_readback(demo):
     assert report['frames_in'] == 30 and report['frames_out'] == 30
     # Steady state = frames stamped 1 s or more after the first: 20 of the 30 at 10 fps.
     assert report['frames_out_steady'] == 20
-    assert report['latency_p99_ms_steady'] > 0  # (rates are measured by the benchmarks)
     counts = report['mcap_messages']
     assert counts['/observation'] == 30 and counts['/fit/smpl'] == 30
     assert counts['/fit/joints3d'] == 30 and counts['/camera_info'] >= 1
@@ -437,8 +436,8 @@ def test_composed_pipeline_fits_the_stream(tmp_path, body_model):
     from mirror_pose_ros.synth.scene import make_scene
     from mirror_pose_ros.synth.write import write_scene
 
-    annots = write_scene(make_scene(body_model, np.random.default_rng(1), frames=30),
-                         tmp_path / 'clip')
+    scene = make_scene(body_model, np.random.default_rng(1), frames=30)
+    annots = write_scene(scene, tmp_path / 'clip')
     mcap = tmp_path / 'composed.mcap'
     log = tmp_path / 'pipeline.log'
     with open(log, 'w') as fh:
@@ -457,3 +456,13 @@ def test_composed_pipeline_fits_the_stream(tmp_path, body_model):
     counts = mcap_counts(mcap)
     assert counts['/observation'] == 30, log.read_text()[-2000:]
     assert counts.get('/fit/joints3d', 0) >= 20, log.read_text()[-2000:]
+    # The fitted bodies against the truth: the i-th recorded observation is frame i.
+    from mirror_pose_ros.eval import metrics
+    from mirror_pose_ros.ros.demo_report import observation_stamps
+    frame_of = {round(t, 6): i for i, t in enumerate(observation_stamps(mcap))}
+    fits = _joints_by_stamp(mcap)
+    stamps = sorted(fits)
+    assert all(t in frame_of for t in stamps)
+    pa = metrics.pa_mpjpe(np.stack([fits[t] for t in stamps]),
+                          scene.kp3d[[frame_of[t] for t in stamps]])
+    assert pa.mean() < 30.0, pa  # (keypoints in: ~12 mm, the demo's)

@@ -37,10 +37,12 @@ def test_image_topic_to_fitted_bodies(body_model, tmp_path):
     context = rclpy.Context()
     rclpy.init(context=context)
     probe = rclpy.create_node('video_probe', context=context)
-    fitted, detector, ingestion = [], {}, {}
+    fitted, detector, ingestion, joints = [], {}, {}, {}
 
     def on_fit(msg):
         fitted.append((convert.stamp_to_sec(msg.header.stamp), time.time()))
+        joints[fitted[-1][0]] = np.array([(p.position.x, p.position.y, p.position.z)
+                                          for p in msg.poses])
 
     def on_diag(msg):
         for s in msg.status:
@@ -73,9 +75,10 @@ def test_image_topic_to_fitted_bodies(body_model, tmp_path):
         _spin_until(ex, lambda: int(detector.get('subscribers', 0)) >= 2 and
                     int(ingestion.get('subscribers', 0)) >= 3 and
                     probe.count_subscribers('image/compressed') >= 1, 120)
+        first = round(time.time() + 2.0, 3)  # frame i stamped first + i / RATE
         procs['video_publisher'] = start_node('video_publisher', {
-            'source': str(clip), 'rate': RATE, 'wait_for_subscribers': 1, 'compressed': True},
-            logs['video_publisher'])
+            'source': str(clip), 'rate': RATE, 'wait_for_subscribers': 1, 'compressed': True,
+            'first_stamp': first}, logs['video_publisher'])
         _spin_until(ex, lambda: procs['video_publisher'].poll() is not None, 60)
         # Until the detector has said what it did, and everything it found is fitted.
         _spin_until(ex, lambda: detector.get('frames_in') == str(FRAMES) and
@@ -101,3 +104,20 @@ def test_image_topic_to_fitted_bodies(body_model, tmp_path):
     # Every detected frame paired (both bodies in view throughout) and fitted.
     assert len(seen['observation']) == len(seen['keypoints'])
     assert sorted(s for s, _ in fitted) == seen['observation']
+    # The bodies sit on the truth: each fit scored against its own frame's keypoints
+    # (through pixels, BlazePose's landmarks: ~30 mm PA-MPJPE on such clips, docs/benchmarks;
+    # a swapped or mis-stamped fit is hundreds of mm off).
+    from mirror_pose_ros.eval import metrics
+    stamps = sorted(joints)
+    idx = np.array([int(round((t - first) * RATE)) for t in stamps])
+    assert idx.min() >= 0 and idx.max() < FRAMES and len(set(idx)) == len(idx)
+    pred = np.stack([joints[t] for t in stamps])
+    pa = metrics.pa_mpjpe(pred, scene.kp3d[idx])
+    # (the person's place, up to the unobservable scale: a fit of the swapped views sits
+    # where the reflection is, and a near-symmetric pose's PA-MPJPE cannot tell)
+    place = metrics.scale_aligned_mrpe(pred, scene.kp3d[idx])
+    print(f'video pipeline: PA-MPJPE {pa.mean():.1f} mm (median {np.median(pa):.1f}), '
+          f'scale-aligned root error median {np.median(place):.0f} mm')
+    assert np.median(pa) < 75.0  # (48 mm median, 53 mean when written)
+    # (449 mm when written, the swapped views 1937 mm with a PA-MPJPE of 47 mm)
+    assert np.median(place) < 900.0
