@@ -24,7 +24,7 @@ from mirror_pose_ros.fitting.scene import median_offset
 from mirror_pose_ros.fitting.sequence import SequenceRun
 from mirror_pose_ros.geometry import intrinsics as intr
 from mirror_pose_ros.geometry.calibration import calibrate, pairs_from_frames, slot_pairs
-from mirror_pose_ros.io.annotations import atomic_write_json, read_folder
+from mirror_pose_ros.io.annotations import atomic_write_json, folder_repairs, read_folder
 from mirror_pose_ros.io.results import write_frame_results
 from mirror_pose_ros.types import Camera, Observation
 
@@ -132,7 +132,10 @@ def _clip(input_dir, opts):
     frames, read_errors = read_folder(input_dir)
     skipped = [{'frame': e['frame'], 'reason': e['reason']} for e in read_errors]
     for e in read_errors:
-        LOG.warning('skipped %s: %s', e['file'], e['reason'])
+        LOG.warning('skipped %s', e['reason'])  # (the reason names the file)
+    repairs = folder_repairs(frames)
+    if repairs:
+        LOG.warning('input repaired: %s', repairs.line())
     if not frames:
         return frames, read_errors, None, {}, {}, skipped, []
     sizes = [fr.image_size for fr in frames if fr.image_size]
@@ -407,6 +410,7 @@ def _summary(frames, read_errors, per_frame, skipped, camera, fitter, cal, fitte
         'frames_fitted': len(per_frame),
         'frames_skipped': len(skipped),
         'skipped': skipped,
+        'input_repairs': folder_repairs(frames).to_json(),
         'reproj_px_median_real': float(np.median(rr)) if rr else None,
         'reproj_px_median_mirror': float(np.median(rm)) if rm else None,
         'focal_px': camera.focal,

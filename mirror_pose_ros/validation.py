@@ -80,19 +80,81 @@ def normal_from_quaternion(q, field='orientation'):
     return np.array([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)])
 
 
-def check_keypoints(kp, image_size=None, field='keypoints'):
-    """kp: (..., 3) pixel x, y, confidence. Finite; confidences in [0, 1]; visible points
-    (confidence > 0) within KEYPOINT_MARGIN of the image (or MAX_ABS_PIXEL without a size).
+class Repairs:
+    """Values repaired at the boundary, counted by kind, with the first example of each.
+
+    Real tools write confidences a little above 1 (1.01-1.06: OpenPose, annotators) and -1
+    for a point not labelled; these are clamped into [0, 1] (negative: 0, "not seen")
+    rather than losing the frame. ``counts``: {kind: number of values}; ``examples``:
+    {kind: the first one, unrounded, with where it was}.
+    """
+
+    KINDS = {'confidence > 1': 'clamped to 1', 'confidence < 0': 'set to 0 (not seen)'}
+
+    def __init__(self):
+        self.counts, self.examples = {}, {}
+
+    def note(self, kind, n, example):
+        """Count ``n`` repairs of ``kind``; ``example`` kept if it is the first."""
+        if n:
+            self.counts[kind] = self.counts.get(kind, 0) + int(n)
+            self.examples.setdefault(kind, example)
+
+    def merge(self, other):
+        """Add another Repairs' counts (and first examples); returns self."""
+        for kind, n in other.counts.items():
+            self.note(kind, n, other.examples[kind])
+        return self
+
+    def __bool__(self):
+        return bool(self.counts)
+
+    def to_json(self):
+        """{kind: {values, repair, first}} for summary.json."""
+        return {kind: {'values': n, 'repair': self.KINDS[kind], 'first': self.examples[kind]}
+                for kind, n in sorted(self.counts.items())}
+
+    def line(self):
+        """One line for a log: what was repaired, how often, the first of each."""
+        return '; '.join(f'{n} {kind} {self.KINDS[kind]} (first: {self.examples[kind]})'
+                         for kind, n in sorted(self.counts.items()))
+
+
+def repair_confidences(kp, repairs=None, where=''):
+    """Keypoints (..., 3) float64 with their confidences clamped into [0, 1] (a copy where any
+    changed); each repair counted in ``repairs`` (a :class:`Repairs`), its first example
+    named by ``where`` and the joint (index along the second-to-last axis)."""
+    conf = kp[..., 2]
+    high, low = conf > 1.0, conf < 0.0
+    if not (high.any() or low.any()):
+        return kp
+    if repairs is not None:
+        for kind, mask in (('confidence > 1', high), ('confidence < 0', low)):
+            if mask.any():
+                idx = np.argwhere(mask)[0]
+                at = f' at joint {int(idx[-1])}' if kp.ndim >= 2 else ''
+                repairs.note(kind, mask.sum(), f'confidence {conf[tuple(idx)]:.4f}{at}'
+                             f'{" in " + where if where else ""}')
+    kp = kp.copy()
+    kp[..., 2] = np.clip(conf, 0.0, 1.0)
+    return kp
+
+
+def check_keypoints(kp, image_size=None, field='keypoints', repairs=None, where=''):
+    """kp: (..., 3) pixel x, y, confidence. Finite; confidences clamped into [0, 1]
+    (:func:`repair_confidences`, counted in ``repairs``); visible points (confidence > 0)
+    within KEYPOINT_MARGIN of the image (or MAX_ABS_PIXEL without a size).
     Returns kp as float64."""
     kp = np.asarray(kp, dtype=np.float64)
     if kp.ndim < 1 or kp.shape[-1] != 3:
         raise InputError(field, f'expected (..., 3) x, y, confidence, got shape {kp.shape}')
     if not np.all(np.isfinite(kp)):
-        raise InputError(field, 'contains NaN or inf')
+        bad = np.argwhere(~np.isfinite(kp))[0]
+        raise InputError(field, f'contains NaN or inf ({kp[tuple(bad)]} at '
+                         f'{"joint " + str(int(bad[-2])) + ", " if kp.ndim >= 2 else ""}'
+                         f'{"xyc"[int(bad[-1])]})')
+    kp = repair_confidences(kp, repairs, where)
     conf = kp[..., 2]
-    if conf.size and (conf.min() < 0.0 or conf.max() > 1.0):
-        raise InputError(f'{field} confidence', f'values in [{conf.min():.3g}, '
-                         f'{conf.max():.3g}], expected [0, 1]')
     xy = kp[..., :2][conf > 0]
     if not len(xy):
         return kp

@@ -538,3 +538,24 @@ def test_several_people_each_pair_fitted_under_its_own_ids(body_model, tmp_path)
     assert 1000 * np.linalg.norm(scale * p - g, axis=1).mean() < 100.0
     smpl = json.load(open(out / 'smpl' / '000012.json'))
     assert sorted(e['id'] for e in smpl) == [0, 1, 2, 3, 4, 5]
+
+
+def test_confidences_as_annotators_write_them_are_fitted_and_counted(body_model, clip,
+                                                                      tmp_path):
+    """Three files with confidences of 1.06 and -1 (not labelled) among good ones: every
+    frame fitted, the repairs counted in summary.json (these files were once skipped)."""
+    _, annots = clip
+    src = tmp_path / 'annots'
+    shutil.copytree(annots, src)
+    for path in sorted(src.glob('*.json'))[:3]:
+        data = json.loads(path.read_text())
+        data['annots'][0]['keypoints'][11][2] = 1.06
+        data['annots'][1]['keypoints'][4][2] = -1
+        path.write_text(json.dumps(data))
+    summary = fit_folder(src, tmp_path / 'out', body_model, FitOptions(), progress=False)
+    assert summary['frames_fitted'] == FRAMES and summary['frames_skipped'] == 0
+    repairs = summary['input_repairs']
+    assert repairs['confidence > 1']['values'] == 3 and repairs['confidence < 0']['values'] == 3
+    assert repairs['confidence > 1']['first'].startswith('confidence 1.0600 at joint 11 in ')
+    on_disk = json.loads((tmp_path / 'out' / 'summary.json').read_text())
+    assert on_disk['input_repairs'] == repairs

@@ -36,11 +36,14 @@ def run(args):
     import numpy as np
 
     from mirror_pose_ros.geometry.calibration import calibrate, read_edges_file
-    from mirror_pose_ros.io.annotations import read_folder
+    from mirror_pose_ros.io.annotations import folder_repairs, read_folder
 
     frames, errors = read_folder(args.annots)
     for e in errors:
-        print(f'warning: skipped {e["file"]}: {e["reason"]}', file=sys.stderr)
+        print(f'warning: skipped {e["reason"]}', file=sys.stderr)  # (it names the file)
+    repairs = folder_repairs(frames)
+    if repairs:
+        print(f'warning: input repaired: {repairs.line()}', file=sys.stderr)
     if not frames:
         print('mirror-pose calibrate: error: no readable annotation file', file=sys.stderr)
         return 2
@@ -106,6 +109,6 @@ def run(args):
         print(f'note: {e.get("stage", e.get("frame", ""))}: {e["reason"]}')
     if args.json:
         from mirror_pose_ros.io.annotations import atomic_write_json
-        atomic_write_json(args.json, cal.to_json())
+        atomic_write_json(args.json, {**cal.to_json(), 'input_repairs': repairs.to_json()})
         print(f'wrote {args.json}')
     return 0 if cal.v0 is not None else 1

@@ -105,6 +105,8 @@ def run(args):
         print(f'capture {args.input}: {len(cap["stamps"])} observations '
               f'({len(cap["skipped"])} skipped){more}{cut}, {focal} -> {source}',
               file=sys.stderr)
+        if cap['repairs']:
+            print(f'warning: capture repaired: {cap["repairs"].line()}', file=sys.stderr)
     model = load_body_model(args.model)
     opts = FitOptions(mode=args.mode, independent=args.frames_independent, resume=args.resume,
                       focal=args.focal, fov=args.fov, K=read_K(args.K) if args.K else None,

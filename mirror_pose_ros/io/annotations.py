@@ -20,7 +20,7 @@ from typing import List, Optional
 import numpy as np
 
 from mirror_pose_ros.body import keypoints as kpfmt
-from mirror_pose_ros.validation import check_camera, check_keypoints, InputError
+from mirror_pose_ros.validation import check_camera, check_keypoints, InputError, Repairs
 
 # OpenPose COCO-18 order -> BODY_25 names.
 COCO18 = ['nose', 'neck', 'right_shoulder', 'right_elbow', 'right_wrist', 'left_shoulder',
@@ -49,6 +49,7 @@ class Frame:
     image_size: Optional[tuple]     # (width, height) or None
     people: List[Person]
     image: Optional[str] = None     # the image file it annotates
+    repairs: Optional[Repairs] = None  # confidences clamped into [0, 1] while reading
     K: Optional[np.ndarray] = None
     vanish_lines: Optional[list] = None  # three lists of (2, 3) segments, or None
     extras: dict = field(default_factory=dict)
@@ -100,8 +101,9 @@ def _list(value, where):
     return value
 
 
-def to_body25(flat_or_array, where):
-    """BODY_25 (25, 3) from BODY_25, COCO-18 or COCO-17 keypoints (flat or (K, 3))."""
+def to_body25(flat_or_array, where, repairs=None):
+    """BODY_25 (25, 3) from BODY_25, COCO-18 or COCO-17 keypoints (flat or (K, 3));
+    confidences outside [0, 1] clamped, counted in ``repairs``."""
     arr = flat_or_array if isinstance(flat_or_array, np.ndarray) else \
         _numbers(flat_or_array, f'{where} keypoints')
     if arr.ndim == 1:
@@ -112,7 +114,7 @@ def to_body25(flat_or_array, where):
     if arr.ndim != 2 or arr.shape[1] != 3:
         raise AnnotationError(f'{where}: keypoints must be (K, 3), got {arr.shape}')
     try:
-        check_keypoints(arr)
+        arr = check_keypoints(arr, repairs=repairs, where=where)
     except InputError as exc:
         raise AnnotationError(f'{where} {exc}') from None
     k = arr.shape[0]
@@ -147,7 +149,7 @@ def read_frame(path):
             from exc
     if not isinstance(data, dict):
         raise AnnotationError(f'{path}: expected a JSON object')
-    people = []
+    people, repairs = [], Repairs()
     if 'annots' in data:
         key, kp_key, id_keys = 'annots', 'keypoints', ('personID', 'id')
     elif 'people' in data:
@@ -160,7 +162,7 @@ def read_frame(path):
             raise AnnotationError(f'{where} has no {kp_key}')
         pid = _person_id(next((ann[k] for k in id_keys if k in ann), None),
                          f'{where} {id_keys[0]}')
-        people.append(Person(to_body25(ann[kp_key], where), pid))
+        people.append(Person(to_body25(ann[kp_key], where, repairs), pid))
     size = None
     if 'width' in data or 'height' in data:
         size = (_integer(data.get('width'), f'{path}: width', 1),
@@ -185,7 +187,8 @@ def read_frame(path):
                                   f'[x, y, c]] segments ({exc})') from exc
     image = data.get('filename')
     return Frame(name=path.stem, path=str(path), image_size=size, people=people,
-                 image=image if isinstance(image, str) else None, K=K, vanish_lines=lines)
+                 image=image if isinstance(image, str) else None, K=K, vanish_lines=lines,
+                 repairs=repairs or None)
 
 
 def list_annotation_files(folder):
@@ -210,6 +213,16 @@ def read_folder(folder):
         except AnnotationError as exc:
             errors.append({'frame': path.stem, 'file': str(path), 'reason': str(exc)})
     return frames, errors
+
+
+def folder_repairs(frames):
+    """The confidence repairs of a folder's frames together (:class:`~mirror_pose_ros.
+    validation.Repairs`; each first example names its file)."""
+    out = Repairs()
+    for fr in frames:
+        if fr.repairs:
+            out.merge(fr.repairs)
+    return out
 
 
 class PairSlots:

@@ -22,6 +22,7 @@ import numpy as np
 
 from mirror_pose_ros.io import observations as obs_layout
 from mirror_pose_ros.io.annotations import PairSlots, write_easymocap_frame
+from mirror_pose_ros.validation import Repairs
 
 BODY25 = 25
 
@@ -89,6 +90,7 @@ def read_capture(path, topic: str = '/observation',
     if not path.is_file():
         raise FileNotFoundError(f'{path}: no such capture file')
     by_stamp, others, first, skipped, camera = {}, {}, {}, [], None
+    repairs = Repairs()  # confidences outside [0, 1], clamped (validation.py)
     messages, truncated = _decoded_messages(path, [topic, camera_topic])
     for name, msg in messages:
         if name == camera_topic:
@@ -104,7 +106,7 @@ def read_capture(path, topic: str = '/observation',
             skipped.append((t, 'duplicate stamp'))
         else:
             try:  # several people: the pair of the lowest track id, and the others
-                entries = obs_layout.decode(pts)
+                entries = obs_layout.decode(pts, repairs=repairs)
             except ValueError as exc:
                 skipped.append((t, str(exc)))
                 continue
@@ -127,6 +129,7 @@ def read_capture(path, topic: str = '/observation',
         size = (int(camera.width), int(camera.height))
     return {'stamps': stamps, 'real': pairs[:, 0], 'mirror': pairs[:, 1], 'K': K,
             'image_size': size, 'skipped': skipped, 'truncated': truncated,
+            'repairs': repairs,
             'others': [others[t] for t in stamps],
             'tracks': np.array([first[t] for t in stamps], dtype=np.int64)}
 

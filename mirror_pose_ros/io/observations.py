@@ -50,15 +50,17 @@ def encode(entries: List[Entry]) -> np.ndarray:
     return np.concatenate(blocks).astype(np.float64) if blocks else np.zeros((0, 3))
 
 
-def decode(points, image_size=None) -> List[Entry]:
+def decode(points, image_size=None, repairs=None) -> List[Entry]:
     """Entries of an observation's points (N, 3); InputError (naming the field) when the
     layout or the values are wrong: not 50 points nor whole 51-point blocks, a header
     without z = -1, a kind or track id that is not one, a track id twice, keypoints that
-    :func:`~mirror_pose_ros.validation.check_keypoints` refuses."""
+    :func:`~mirror_pose_ros.validation.check_keypoints` refuses (its confidence repairs
+    counted in ``repairs``)."""
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     n = len(pts)
     if n == 2 * BODY25:
-        kp = check_keypoints(pts, image_size, 'keypoints')
+        kp = check_keypoints(pts.reshape(2, BODY25, 3), image_size, 'keypoints', repairs)
+        kp = kp.reshape(-1, 3)
         return [Entry(0, 'pair', kp[:BODY25], kp[BODY25:])]
     if n == 0 or n % BLOCK:
         raise InputError('observation points', f'{n} points: neither one pair (50) nor '
@@ -76,7 +78,7 @@ def decode(points, image_size=None) -> List[Entry]:
     tracks = head[:, 0].astype(int)
     if len(set(tracks.tolist())) != len(tracks):
         raise InputError('observation header', 'a track id appears twice')
-    kp = check_keypoints(blocks[:, 1:], image_size, 'keypoints')
+    kp = check_keypoints(blocks[:, 1:], image_size, 'keypoints', repairs)
     out = []
     for t, k, b in zip(tracks, head[:, 1].astype(int), kp):
         kind = KINDS[k]

@@ -102,6 +102,21 @@ def diagnostic(node, stamp, level, message, values):
     return msg
 
 
+def repair_values(repairs):
+    """Diagnostic values of a node's input repairs (validation.Repairs): one
+    ``repaired <kind>`` count per kind seen so far (none while nothing was repaired)."""
+    return {f'repaired {kind}': n for kind, n in sorted(repairs.counts.items())}
+
+
+def warn_repairs(node, repairs, before):
+    """Log once per kind, when it is first repaired: what and the first example."""
+    for kind in repairs.counts:
+        if kind not in before:
+            node.get_logger().warning(f'input repaired: {kind} {repairs.KINDS[kind]} (first: '
+                                      f'{repairs.examples[kind]}); counted in diagnostics')
+            before.add(kind)
+
+
 OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
 
 

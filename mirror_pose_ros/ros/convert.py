@@ -91,10 +91,11 @@ def people_to_polygon(people, stamp, frame_id='camera_optical'):
                           polygon=Polygon(points=pts))
 
 
-def polygon_to_people(msg, fmt='body25', max_people=None, image_size=None):
+def polygon_to_people(msg, fmt='body25', max_people=None, image_size=None, repairs=None):
     """List of (K, 3) arrays from a PolygonStamped. Raises ValueError (message says why):
     not whole people, more than ``max_people`` (checked before the points are read),
-    or values that :func:`~mirror_pose_ros.validation.check_keypoints` refuses."""
+    or values that :func:`~mirror_pose_ros.validation.check_keypoints` refuses (its
+    confidence repairs counted in ``repairs``)."""
     k = BLOCK[fmt]
     n = len(msg.polygon.points)
     if n == 0 or n % k:
@@ -103,8 +104,8 @@ def polygon_to_people(msg, fmt='body25', max_people=None, image_size=None):
         raise ValueError(f'{n // k} people in one message, more than max_people '
                          f'{max_people}')
     arr = np.array([(p.x, p.y, p.z) for p in msg.polygon.points], dtype=np.float64)
-    arr = check_keypoints(arr, image_size)
-    return list(arr.reshape(-1, k, 3))
+    arr = check_keypoints(arr.reshape(-1, k, 3), image_size, repairs=repairs)
+    return list(arr)
 
 
 def observation_to_msg(obs, stamp, frame_id='camera_optical'):
@@ -120,11 +121,11 @@ def entries_to_msg(entries, stamp, frame_id='camera_optical'):
                           polygon=Polygon(points=pts))
 
 
-def msg_to_entries(msg, image_size=None):
+def msg_to_entries(msg, image_size=None, repairs=None):
     """The tracked entries of an observation message (one pair or several); ValueError
-    naming the problem."""
+    naming the problem; confidence repairs counted in ``repairs``."""
     pts = np.array([(p.x, p.y, p.z) for p in msg.polygon.points], dtype=np.float64)
-    return obs_layout.decode(pts.reshape(-1, 3), image_size)
+    return obs_layout.decode(pts.reshape(-1, 3), image_size, repairs)
 
 
 def msg_to_observation(msg, image_size):

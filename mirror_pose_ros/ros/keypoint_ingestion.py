@@ -8,10 +8,11 @@ from rclpy.node import Node
 from mirror_pose_ros.body.keypoints import coco17_to_body25
 from mirror_pose_ros.detect.pairing import RoleTracker
 from mirror_pose_ros.geometry.calibration import pairs_from_frames
-from mirror_pose_ros.io.annotations import read_folder
+from mirror_pose_ros.io.annotations import folder_repairs, read_folder
 from mirror_pose_ros.io.observations import Entry
 from mirror_pose_ros.live.timing import SourceSchedule, StreamTiming
 from mirror_pose_ros.ros import common, convert
+from mirror_pose_ros.validation import Repairs
 
 
 class KeypointIngestion(Node):
@@ -47,6 +48,7 @@ class KeypointIngestion(Node):
         self.dropped = 0
         self.published = 0
         self.unpaired = 0  # people published unpaired (multi_person)
+        self.repairs, self._repairs_told = Repairs(), set()  # (validation.Repairs)
         # Order only (no stale skipping here): refuses stamps far ahead of the clock and
         # starts a new timeline after a few stamps before the latest.
         self.timing = StreamTiming(reset_gap_s=float('inf'), skip_stale=False,
@@ -54,7 +56,9 @@ class KeypointIngestion(Node):
         if self.p['source'] == 'folder':
             frames, errors = read_folder(self.p['folder'])
             for e in errors:
-                self.get_logger().warning(f'skipped {e["file"]}: {e["reason"]}')
+                self.get_logger().warning(f'skipped {e["reason"]}')  # (it names the file)
+            self.repairs.merge(folder_repairs(frames))
+            common.warn_repairs(self, self.repairs, self._repairs_told)
             self.pairs, _, pair_errors = pairs_from_frames(frames)
             for e in pair_errors:
                 self.get_logger().warning(f'frame {e["frame"]}: {e["reason"]}')
@@ -103,9 +107,11 @@ class KeypointIngestion(Node):
         """One keypoints message: refused, or paired and published."""
         stamp = convert.stamp_to_sec(msg.header.stamp)
         try:
-            people = convert.polygon_to_people(msg, self.p['format'], self.p['max_people'])
+            people = convert.polygon_to_people(msg, self.p['format'], self.p['max_people'],
+                                               repairs=self.repairs)
         except ValueError as exc:
             return self._drop(msg, str(exc))
+        common.warn_repairs(self, self.repairs, self._repairs_told)
         now = self.get_clock().now().nanoseconds * 1e-9
         verdict = self.timing.admit(stamp, now, now)
         if not verdict.fit:
@@ -141,7 +147,8 @@ class KeypointIngestion(Node):
         self.diag.publish(common.diagnostic(
             self, self.get_clock().now().to_msg(), common.OK, 'ingesting',
             {'published': self.published, 'dropped': self.dropped,
-             'unpaired': self.unpaired, 'subscribers': self.pub.get_subscription_count()}))
+             'unpaired': self.unpaired, 'subscribers': self.pub.get_subscription_count(),
+             **common.repair_values(self.repairs)}))
 
     def _drop(self, msg, reason):
         self.dropped += 1

@@ -13,7 +13,7 @@ from mirror_pose_ros.geometry.vanishing import estimate_vanishing_point, \
     IncrementalVanishingPoint, mirror_correspondences
 from mirror_pose_ros.ros import common, convert
 from mirror_pose_ros.types import Camera
-from mirror_pose_ros.validation import check_camera, InputError
+from mirror_pose_ros.validation import check_camera, InputError, Repairs
 
 
 class MirrorCalibration(Node):
@@ -50,6 +50,7 @@ class MirrorCalibration(Node):
         self.lines_tried = False
         self.camera, self.focal_source = self._initial_camera()
         self.frames = self.ignored = 0
+        self.repairs = Repairs()  # confidences clamped into [0, 1] (validation.py)
         if self.v1 is None or self.p['focal'] > 0:
             # With mirror edges the focal comes with the first v0: publish nothing sooner.
             # (With a scene image the assumed focal goes out now and the lines' one with
@@ -76,7 +77,8 @@ class MirrorCalibration(Node):
         """Accumulate one observation's correspondences; publish the calibration when it
         changes."""
         try:
-            pairs = [e for e in convert.msg_to_entries(msg, self.size) if e.kind == 'pair']
+            pairs = [e for e in convert.msg_to_entries(msg, self.size, self.repairs)
+                     if e.kind == 'pair']
         except ValueError as exc:
             return self._warn(msg.header.stamp, f'observation ignored: {exc}')
         if not pairs:
@@ -113,7 +115,7 @@ class MirrorCalibration(Node):
             'frames': self.frames, 'inliers': self.vp.estimate.count,
             'v0_sigma_deg': f'{self.vp.estimate.sigma_deg:.3f}',
             'focal_px': f'{self.camera.focal:.1f}', 'focal_source': self.focal_source,
-            'normal': np.round(normal, 4).tolist()}))
+            'normal': np.round(normal, 4).tolist(), **common.repair_values(self.repairs)}))
 
     def _scene_lines(self, v0, people):
         """v1 from the scene image's lines (geometry/lines.py), the people masked out; once."""

@@ -17,6 +17,7 @@ from mirror_pose_ros.body import frames
 from mirror_pose_ros.body.io import load_body_model
 from mirror_pose_ros.live.session import LiveSession, SessionParams, SHAPE_POLICIES
 from mirror_pose_ros.ros import common, convert, markers
+from mirror_pose_ros.validation import Repairs
 
 PARAMS = {
     'method': ('reflect', 'formulation: reflect, paper or single',
@@ -96,6 +97,7 @@ class PoseFitting(Node):
             except (OSError, RuntimeError) as exc:
                 error = exc
         model = load_body_model(self.p['model'] or None)
+        self.repairs = Repairs()  # confidences clamped into [0, 1] (validation.py)
         self.session = LiveSession(model, params, worker=worker, worker_error=error)
         self.bodies = {}  # track -> its humans/bodies/<id>/ publishers
         self._splicer = None  # PoseArrays as bytes (_pose_array), for the frame id in use
@@ -201,7 +203,7 @@ class PoseFitting(Node):
         t0 = time.perf_counter()
         now = self._now()
         try:
-            people = convert.msg_to_entries(msg)  # one pair, or several people
+            people = convert.msg_to_entries(msg, repairs=self.repairs)  # one or more pairs
         except ValueError as exc:
             events = [self.session.refuse(msg.header.stamp, f'observation dropped: {exc}',
                                           counted=True)]
@@ -241,6 +243,7 @@ class PoseFitting(Node):
                     if t0 is not None else 'n/a'
                 if body_ms:
                     values['bodies_ms'] = body_ms
+                values.update(common.repair_values(self.repairs))
             elif ev.kind == 'warn':
                 level = common.WARN
                 if ev.throttle:  # (rclpy: one call site, one set of logging filters)

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from mirror_pose_ros.body import keypoints as kpfmt
-from mirror_pose_ros.io.annotations import AnnotationError, read_folder, read_frame, \
+from mirror_pose_ros.io.annotations import AnnotationError, folder_repairs, read_folder, read_frame, \
     write_easymocap_frame
 
 
@@ -50,7 +50,7 @@ def test_openpose_coco18_and_coco17_are_converted(tmp_path):
     ('{"annots": [{"keypoints": "1, 2, 3"}]}', r'annots\[0\] keypoints: expected numbers'),
     ('{"annots": [{"keypoints": [["1", 2, 0.5]]}]}', "found str '1'"),
     ('{"annots": [{"keypoints": [[1, 2, 0.5], [1, 2]]}]}', 'not a regular array'),
-    ('{"annots": [{"keypoints": [[1, 2, 7.0]]}]}', 'confidence: values in'),
+    ('{"annots": [{"keypoints": [[1, 2, NaN]]}]}', r'contains NaN or inf \(nan at joint 0, c\)'),
     ('{"annots": [{"personID": "zero", "keypoints": [[1, 2, 0.5]]}]}',
      r'annots\[0\] personID: expected an integer, found str'),
     ('{"annots": [{"personID": true, "keypoints": [[1, 2, 0.5]]}]}', 'found bool'),
@@ -83,3 +83,28 @@ def _empty(tmp_path):
     d = tmp_path / 'empty'
     d.mkdir()
     return d
+
+
+def test_confidences_outside_0_1_are_repaired_counted_and_named(tmp_path):
+    """As annotators and detectors write them: 1.06 (above 1) and -1 (not labelled). The
+    frame is kept, the values clamped (-1: 0, not seen), each counted with its first
+    example unrounded."""
+    kp = np.c_[np.arange(25) * 10.0 + 5, np.full(25, 50.0), np.full(25, 0.8)]
+    kp[11, 2], kp[12, 2], kp[3, 2] = 1.06, 1.0125, -1.0
+    write_easymocap_frame(tmp_path / '000000.json', 'x.jpg', (640, 480),
+                          [(0, kp), (1, np.c_[kp[:, :2] + 300, kp[:, 2:]])])
+    write_easymocap_frame(tmp_path / '000001.json', 'x.jpg', (640, 480),
+                          [(0, np.c_[kp[:, :2], np.full(25, 0.8)])])
+    frames, errors = read_folder(tmp_path)
+    assert errors == [] and len(frames) == 2
+    got = frames[0].people[0].keypoints
+    assert got[11, 2] == 1.0 and got[12, 2] == 1.0 and got[3, 2] == 0.0
+    assert np.allclose(got[:, :2], kp[:, :2]) and got[0, 2] == 0.8
+    assert frames[1].repairs is None
+    repairs = folder_repairs(frames)
+    assert repairs.counts == {'confidence > 1': 4, 'confidence < 0': 2}  # both people
+    assert repairs.examples['confidence > 1'].startswith('confidence 1.0600 at joint 11 in ')
+    assert '000000.json: annots[0]' in repairs.examples['confidence > 1']
+    assert repairs.examples['confidence < 0'].startswith('confidence -1.0000 at joint 3')
+    assert repairs.to_json()['confidence < 0']['values'] == 2
+    assert '4 confidence > 1 clamped to 1' in repairs.line()

@@ -65,7 +65,7 @@ def test_several_people_ride_in_51_point_blocks_and_one_pair_keeps_50():
     (lambda p: p.__setitem__((0, 1), 4.0), 'kind'),
     (lambda p: p.__setitem__((0, 0), -2.0), 'integers'),
     (lambda p: p.__setitem__((0, 0), 1.5), 'integers'),
-    (lambda p: p.__setitem__((5, 2), 3.0), 'confidence'),
+    (lambda p: p.__setitem__((5, 2), np.nan), r'NaN or inf \(nan at joint 4, c\)'),
 ])
 def test_malformed_blocks_are_refused_naming_the_field(edit, match):
     pts = encode([_entry(7, 'pair', 1), _entry(3, 'pair', 2)])
@@ -75,6 +75,17 @@ def test_malformed_blocks_are_refused_naming_the_field(edit, match):
     only_unpaired = convert.entries_to_msg([_entry(2, 'unpaired', 0)], convert.sec_to_stamp(0))
     with pytest.raises(ValueError, match='no person/reflection pair'):
         convert.msg_to_observation(only_unpaired, (640, 480))
+
+
+def test_block_confidences_outside_0_1_are_clamped_and_counted():
+    from mirror_pose_ros.validation import Repairs
+    pts = encode([_entry(7, 'pair', 1), _entry(3, 'pair', 2)])
+    pts[5, 2], pts[51 + 30, 2] = 3.0, -1.0  # block 0 person joint 4; block 1 reflection 4
+    repairs = Repairs()
+    first, second = decode(pts, (640, 480), repairs)
+    assert first.real[4, 2] == 1.0 and second.mirror[4, 2] == 0.0
+    assert repairs.counts == {'confidence > 1': 1, 'confidence < 0': 1}
+    assert repairs.examples['confidence > 1'] == 'confidence 3.0000 at joint 4'
 
 
 def test_plane_roundtrip_and_camera_info():

@@ -150,9 +150,19 @@ def test_bad_plane_quaternions_are_refused_with_a_warning(node, quaternion):
     assert np.allclose(node.session.normal, normal)
 
 
+def test_confidences_outside_0_1_are_fitted_and_counted(node, scene):
+    """1.06 and -1 as detectors and annotators write them: fitted, counted per kind in
+    the fitted frames' diagnostics."""
+    o = observations_from_scene(scene)[0]
+    real = o.real.copy()
+    real[3, 2], real[4, 2], real[5, 2] = 1.06, -1.0, -1.0
+    out = node.stream.send(kp=(real, o.mirror))
+    assert out and out[0].startswith('fitted'), out
+    assert node.repairs.counts == {'confidence > 1': 1, 'confidence < 0': 2}
+    assert node.repairs.examples['confidence > 1'] == 'confidence 1.0600 at joint 3'
+
+
 @pytest.mark.parametrize('what,edit', [
-    ('confidence 1.5', lambda kp: kp.__setitem__((3, 2), 1.5)),
-    ('confidence -0.2', lambda kp: kp.__setitem__((3, 2), -0.2)),
     ('x 1e30', lambda kp: kp.__setitem__((4, 0), 1e30)),
     ('y far below the image', lambda kp: kp.__setitem__((4, 1), 5000.0)),
 ])
