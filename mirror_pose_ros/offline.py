@@ -18,6 +18,7 @@ from typing import Optional
 import numpy as np
 import torch
 
+from mirror_pose_ros.detect.slots import needs_slots, slot_frames, UNPAIRED_ID
 from mirror_pose_ros.fitting import checkpoint as checkpoints
 from mirror_pose_ros.fitting.fitter import MirrorFitter
 from mirror_pose_ros.fitting.scene import median_offset
@@ -128,8 +129,16 @@ def scene_lines(frames, size, image_path, frame_name=None):
 
 def _clip(input_dir, opts):
     """Read and pair a folder: (frames, read_errors, size, by_name {frame: (real, mirror)},
-    roles, skipped [{frame, reason}], kept frames)."""
+    roles, skipped [{frame, reason}], kept frames, pairing stats of an ID-less crowd or
+    None)."""
     frames, read_errors = read_folder(input_dir)
+    crowd = None
+    if needs_slots(frames):  # several people, no ids: paired over time, one id each
+        frames, crowd = slot_frames(frames)
+        LOG.info('paired %d people over the clip (no ids in the files): %d pairs, %d '
+                 'people unpaired', len({p.person_id for fr in frames for p in fr.people
+                                         if p.person_id < UNPAIRED_ID}), crowd['pairs'],
+                 crowd['unpaired'])
     skipped = [{'frame': e['frame'], 'reason': e['reason']} for e in read_errors]
     for e in read_errors:
         LOG.warning('skipped %s', e['reason'])  # (the reason names the file)
@@ -137,7 +146,7 @@ def _clip(input_dir, opts):
     if repairs:
         LOG.warning('input repaired: %s', repairs.line())
     if not frames:
-        return frames, read_errors, None, {}, {}, skipped, []
+        return frames, read_errors, None, {}, {}, skipped, [], crowd
     sizes = [fr.image_size for fr in frames if fr.image_size]
     size = tuple(opts.image_size) if opts.image_size else \
         max(set(sizes), key=sizes.count) if sizes else None
@@ -163,7 +172,7 @@ def _clip(input_dir, opts):
                 by_name[fr.name] = (fr.people[0].keypoints, None)
     else:
         skipped += [{'frame': e['frame'], 'reason': e['reason']} for e in pair_errors]
-    return frames, read_errors, size, by_name, roles, skipped, kept
+    return frames, read_errors, size, by_name, roles, skipped, kept, crowd
 
 
 def fit_folder(input_dir, out_dir, model, opts: FitOptions, progress: bool = True) -> dict:
@@ -177,7 +186,7 @@ def fit_folder(input_dir, out_dir, model, opts: FitOptions, progress: bool = Tru
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
-    frames, read_errors, size, by_name, roles, skipped, kept = _clip(input_dir, opts)
+    frames, read_errors, size, by_name, roles, skipped, kept, crowd = _clip(input_dir, opts)
     if not frames:
         summary = {'input': str(Path(input_dir).resolve()), 'frames_total': len(read_errors),
                    'frames_fitted': 0, 'frames_skipped': len(skipped), 'skipped': skipped,
@@ -244,6 +253,8 @@ def fit_folder(input_dir, out_dir, model, opts: FitOptions, progress: bool = Tru
         summary['image_size'] = list(size)
         summary['focal_info'] = cal.focal_info
         summary['scene_lines'] = cal.scene_lines
+        if crowd is not None:
+            summary['crowd_pairing'] = crowd
         _write_run_files(out, summary, camera, size, fitter, cal, normal_prior)
     if slots:  # several people: each further pair fitted as its own sequence
         # (each pair's stature at the scene's one scale, m; {} when not shared)

@@ -559,3 +559,67 @@ def test_confidences_as_annotators_write_them_are_fitted_and_counted(body_model,
     assert repairs['confidence > 1']['first'].startswith('confidence 1.0600 at joint 11 in ')
     on_disk = json.loads((tmp_path / 'out' / 'summary.json').read_text())
     assert on_disk['input_repairs'] == repairs
+
+
+def _crowd_folder(crowd, folder, layout, rng):
+    """The crowd's detections as a detector writes them: shuffled, no ids; OpenPose
+    (``*_keypoints.json``, no image size) or EasyMocap layout."""
+    folder.mkdir()
+    for t, dets in enumerate(crowd.frames):
+        order = rng.permutation(len(dets))
+        if layout == 'openpose':
+            people = [{'person_id': [-1], 'pose_keypoints_2d': dets[i].reshape(-1).tolist()}
+                      for i in order]
+            (folder / f'{t:06d}_keypoints.json').write_text(json.dumps({'people': people}))
+        else:
+            annots = [{'keypoints': dets[i].tolist()} for i in order]
+            w, h = crowd.scene.image_size
+            (folder / f'{t:06d}.json').write_text(json.dumps(
+                {'filename': f'{t:06d}.jpg', 'width': w, 'height': h, 'annots': annots}))
+
+
+@pytest.mark.parametrize('layout', ['openpose', 'easymocap'])
+def test_an_id_less_crowd_folder_fits_every_pair_under_ids_that_follow_one_person(
+        body_model, tmp_path, layout):
+    """Three people and their reflections per frame, shuffled and without ids (as OpenPose
+    or any detector writes them): every pair is found and fitted under ids of its own
+    (2k, 2k + 1), each id following one person; each fitted body, projected, sits on its
+    person's own keypoints (the match by projection: no id of the truth is used)."""
+    from mirror_pose_ros.synth.crowd import make_crowd
+    crowd = make_crowd(body_model, np.random.default_rng(4), people=3, frames=24,
+                       noise=NoiseConfig(hidden_drop=0.0))
+    _crowd_folder(crowd, tmp_path / 'annots', layout, np.random.default_rng(0))
+    out = tmp_path / 'run'
+    summary = fit_folder(tmp_path / 'annots', out, body_model,
+                         FitOptions(K=crowd.scene.K), progress=False)
+    assert set(summary['bodies']) == {'0', '1', '2'}, summary.get('bodies')
+    assert summary['crowd_pairing']['pairs'] >= 0.99 * 3 * 24
+    assert len(summary['scene_statures_m']) == 3
+    K, T = crowd.scene.K, len(crowd.frames)
+    stem = '{:06d}_keypoints' if layout == 'openpose' else '{:06d}'  # (output names: inputs')
+    truth2d = project(crowd.kp3d, K)  # (P, T, 25, 2)
+    height = np.ptp(truth2d[..., 1], axis=-1)  # (P, T) px
+    matched, pred, gt = {}, {}, {}  # id -> [(t, person)]
+    for t in range(T):
+        for e in json.load(open(out / 'keypoints3d' / f'{stem.format(t)}.json')):
+            if e['id'] % 2:
+                continue  # (the reflections' bodies)
+            kp = np.array(e['keypoints3d'])[:, :3]
+            err = np.linalg.norm(project(kp, K)[None] - truth2d[:, t], axis=-1).mean(-1)
+            k = int(err.argmin())
+            if err[k] < 0.1 * height[k, t]:
+                matched.setdefault(e['id'], []).append((t, k))
+                pred.setdefault(e['id'], []).append(kp)
+                gt.setdefault(e['id'], []).append(crowd.kp3d[k, t])
+    found = {(t, k) for seen in matched.values() for t, k in seen}
+    assert len(found) >= 0.99 * 3 * T, len(found)  # person-frames found
+    switches = sum(int(np.sum(np.diff([k for _, k in seen]) != 0)) for seen in matched.values())
+    assert switches <= 1, matched
+    for pid in pred:
+        assert metrics.pa_mpjpe(np.stack(pred[pid]), np.stack(gt[pid])).mean() < 40.0, pid
+
+
+def project(points, K):
+    """Pixels (..., 2) of camera-frame points (..., 3)."""
+    uvw = points @ K.T
+    return uvw[..., :2] / uvw[..., 2:3]

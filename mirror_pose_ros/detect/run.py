@@ -16,10 +16,9 @@ from pathlib import Path
 import numpy as np
 
 from mirror_pose_ros.detect.pairing import RoleTracker
+from mirror_pose_ros.detect.slots import slotted
 from mirror_pose_ros.detect.source import FrameSource
 from mirror_pose_ros.io.annotations import PairSlots, atomic_write_json, write_easymocap_frame
-
-UNPAIRED_ID = 100
 
 
 def detect_clip(source, out, detector, progress=True, limit=None, fps=None):
@@ -56,16 +55,11 @@ def detect_clip(source, out, detector, progress=True, limit=None, fps=None):
         ids = [p.track_id for p in people]
         pairs = pairing.update(kps, None if any(x is None for x in ids) else ids)
         ms.append((time.perf_counter() - t) * 1e3)
-        written, used = [], set()
-        for slot, pair in slots.assign(pairs):
-            written += [(2 * slot, kps[pair.real]), (2 * slot + 1, pair.mirror_kp)]
-            used |= {pair.real, pair.mirror}
+        written = slotted(kps, ids, pairs, slots)
         if pairs:
             paired += 1
             cues[pairs[0].cue] = cues.get(pairs[0].cue, 0) + 1
         pair = pairs[0] if pairs else None
-        written += [(UNPAIRED_ID + (ids[k] if ids[k] is not None else k), kps[k])
-                    for k in range(len(kps)) if k not in used]
         write_easymocap_frame(annots / f'{name}.json', f'{name}', src.size, written,
                               extra={'detector': getattr(detector, 'name', 'detector')})
         per_frame.append(len(people))
