@@ -44,6 +44,11 @@ def run(args):
     repairs = folder_repairs(frames)
     if repairs:
         print(f'warning: input repaired: {repairs.line()}', file=sys.stderr)
+    from mirror_pose_ros.detect.slots import needs_slots, slot_frames
+    if needs_slots(frames):  # several people, no ids: every pair's correspondences count
+        frames, crowd = slot_frames(frames)
+        print(f'paired the people over the clip (no ids in the files): {crowd["pairs"]} '
+              f'pairs in {len(frames)} frames', file=sys.stderr)
     if not frames:
         print('mirror-pose calibrate: error: no readable annotation file', file=sys.stderr)
         return 2

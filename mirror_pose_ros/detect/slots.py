@@ -12,7 +12,9 @@ from typing import List, Tuple
 import numpy as np
 
 from mirror_pose_ros.detect.pairing import RoleTracker
+from mirror_pose_ros.geometry.calibration import pairs_from_frames, slot_pairs
 from mirror_pose_ros.io.annotations import Frame, PairSlots, Person
+from mirror_pose_ros.io.observations import Entry
 
 UNPAIRED_ID = 100
 
@@ -55,3 +57,20 @@ def slot_frames(frames: List[Frame]) -> Tuple[List[Frame], dict]:
                          K=fr.K, vanish_lines=fr.vanish_lines, extras=dict(fr.extras),
                          repairs=fr.repairs))
     return out, stats
+
+
+def folder_entries(frames: List[Frame]):
+    """Every pair of every frame of a folder, as the observation topic carries them:
+    ([(frame name, [Entry(slot, 'pair', real, mirror), ...])], errors). An ID-less crowd is
+    paired first (:func:`slot_frames`); one ID-less pair a frame is paired over the clip
+    (geometry.calibration.pairs_from_frames); slots k >= 1 from their ids 2k / 2k + 1.
+    A frame with no pair is in ``errors`` ({frame, reason})."""
+    if needs_slots(frames):
+        frames, _ = slot_frames(frames)
+    first, _, errors = pairs_from_frames(frames)
+    by_frame = {name: [Entry(0, 'pair', real, mirror)] for name, real, mirror in first}
+    for k, pairs in sorted(slot_pairs(frames).items()):
+        for name, real, mirror in pairs:
+            by_frame.setdefault(name, []).append(Entry(k, 'pair', real, mirror))
+    errors = [e for e in errors if e['frame'] not in by_frame]
+    return [(fr.name, by_frame[fr.name]) for fr in frames if fr.name in by_frame], errors

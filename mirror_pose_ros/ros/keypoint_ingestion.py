@@ -7,7 +7,7 @@ from rclpy.node import Node
 
 from mirror_pose_ros.body.keypoints import coco17_to_body25
 from mirror_pose_ros.detect.pairing import RoleTracker
-from mirror_pose_ros.geometry.calibration import pairs_from_frames
+from mirror_pose_ros.detect.slots import folder_entries
 from mirror_pose_ros.io.annotations import folder_repairs, read_folder
 from mirror_pose_ros.io.observations import Entry
 from mirror_pose_ros.live.timing import SourceSchedule, StreamTiming
@@ -49,6 +49,7 @@ class KeypointIngestion(Node):
         self.published = 0
         self.unpaired = 0  # people published unpaired (multi_person)
         self.repairs, self._repairs_told = Repairs(), set()  # (validation.Repairs)
+        self.finished = False  # (a folder source: every frame published)
         # Order only (no stale skipping here): refuses stamps far ahead of the clock and
         # starts a new timeline after a few stamps before the latest.
         self.timing = StreamTiming(reset_gap_s=float('inf'), skip_stale=False,
@@ -59,7 +60,7 @@ class KeypointIngestion(Node):
                 self.get_logger().warning(f'skipped {e["reason"]}')  # (it names the file)
             self.repairs.merge(folder_repairs(frames))
             common.warn_repairs(self, self.repairs, self._repairs_told)
-            self.pairs, _, pair_errors = pairs_from_frames(frames)
+            self.pairs, pair_errors = folder_entries(frames)
             for e in pair_errors:
                 self.get_logger().warning(f'frame {e["frame"]}: {e["reason"]}')
             self.schedule = SourceSchedule(self.p['rate'])  # (its index: the next frame)
@@ -93,13 +94,15 @@ class KeypointIngestion(Node):
         due = min(len(self.pairs), self.schedule.due(now))
         sched = self.schedule
         while sched.index < due:
-            name, real, mirror = self.pairs[sched.index]
+            name, entries = self.pairs[sched.index]
             stamp = convert.sec_to_stamp(sched.stamp(sched.index))
             sched.index += 1
-            self.pub.publish(convert.people_to_polygon(
-                [self._clean(real), self._clean(mirror)], stamp, self.p['frame_id']))
+            self.pub.publish(convert.entries_to_msg(  # (one pair of track 0: 50 points)
+                [Entry(e.track, e.kind, self._clean(e.real), self._clean(e.mirror))
+                 for e in entries], stamp, self.p['frame_id']))
             self.published += 1
         if self.schedule.index >= len(self.pairs):
+            self.finished = True
             self.timer.cancel()
             self.get_logger().info(f'finished: {self.published} observations published')
 

@@ -33,7 +33,8 @@ def build_nodes(folder=None, focal=0.0, record=None, rate=30.0, image_size=(1920
 
 
 def main(args=None, prog='pipeline'):
-    """``mirror-pose pipeline``: the nodes in one process until Ctrl-C."""
+    """``mirror-pose pipeline``: the nodes in one process until Ctrl-C, or with ``--folder``
+    until the folder has been played and its fits are out (a summary line then)."""
     import rclpy
     from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 
@@ -43,10 +44,18 @@ def main(args=None, prog='pipeline'):
     parser = argparse.ArgumentParser(prog=prog, description=__doc__.split('\n')[0])
     parser.add_argument('--folder', help='annotation folder to stream (default: subscribe to '
                         'the keypoints topic)')
-    parser.add_argument('--focal', type=float, default=0.0, help='known focal length (px)')
-    parser.add_argument('--rate', type=float, default=30.0, help='frames/s from a folder')
+    parser.add_argument('--keep-running', action='store_true',
+                        help='with --folder: keep running once the folder was played '
+                        '(default: stop when its fits are out, with a summary)')
+    parser.add_argument('--focal', type=float, default=0.0,
+                        help='known focal length (px); 0: from the mirror edges or assumed '
+                        '(default: %(default)s)')
+    parser.add_argument('--rate', type=float, default=30.0,
+                        help='frames/s from a folder (default: %(default)s)')
     parser.add_argument('--record', metavar='MCAP', help='also record to this MCAP file')
-    parser.add_argument('--image-size', type=int, nargs=2, default=(1920, 1080))
+    parser.add_argument('--image-size', type=int, nargs=2, default=(1920, 1080),
+                        metavar=('W', 'H'), help='image size of the keypoints (px; default: '
+                        '%(default)s)')
     argv = sys.argv[1:] if args is None else args
     ros_args = argv[argv.index('--ros-args'):] if '--ros-args' in argv else []
     opts = parser.parse_args([a for a in argv if a not in ros_args])
@@ -64,7 +73,10 @@ def main(args=None, prog='pipeline'):
         executor = MultiThreadedExecutor(num_threads=4)
         for n in nodes:
             executor.add_node(n)
-        executor.spin()
+        if opts.folder and not opts.keep_running:
+            _play_folder(executor, nodes, opts)
+        else:
+            executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
@@ -74,6 +86,25 @@ def main(args=None, prog='pipeline'):
             n.destroy_node()
         rclpy.try_shutdown()
     return 0
+
+
+def _play_folder(executor, nodes, opts, idle_s=2.0):
+    """Spin until the folder source has published its last frame and no fit has come for
+    ``idle_s`` (the fitting queue drained), then print what was done."""
+    import time
+    ingestion, fitting = nodes[-1], next(n for n in nodes if hasattr(n, 'frames_fitted'))
+    finished_at = None
+    while True:
+        executor.spin_once(timeout_sec=0.05)
+        now = time.monotonic()
+        if ingestion.finished and finished_at is None:
+            finished_at = now
+        if finished_at is not None and now - max(finished_at, fitting.last_fit_s or 0.0) > \
+                idle_s:
+            break
+    print(f'pipeline: {ingestion.published} observations published from {opts.folder}, '
+          f'{fitting.frames_fitted} fitted'
+          + (f'; recorded to {opts.record}' if opts.record else ''), flush=True)
 
 
 if __name__ == '__main__':

@@ -98,6 +98,7 @@ class PoseFitting(Node):
                 error = exc
         model = load_body_model(self.p['model'] or None)
         self.repairs = Repairs()  # confidences clamped into [0, 1] (validation.py)
+        self.frames_fitted, self.last_fit_s = 0, None  # (monotonic s of the last fit)
         self.session = LiveSession(model, params, worker=worker, worker_error=error)
         self.bodies = {}  # track -> its humans/bodies/<id>/ publishers
         self._splicer = None  # PoseArrays as bytes (_pose_array), for the frame id in use
@@ -236,6 +237,8 @@ class PoseFitting(Node):
             if ev.kind == 'fitted_body':
                 continue  # (its figures ride on the frame's diagnostics below)
             if ev.kind == 'fitted':
+                self.frames_fitted += 1
+                self.last_fit_s = time.monotonic()
                 self._publish(ev.tag, ev.result)
                 values['latency_ms'] = \
                     f'{1000 * (self._now() - convert.stamp_to_sec(ev.tag)):.1f}'

@@ -445,14 +445,14 @@ def test_composed_pipeline_fits_the_stream(tmp_path, body_model):
                                  '--folder', str(annots), '--rate', '10', '--record',
                                  str(mcap)], env=dict(os.environ), stdout=fh,
                                 stderr=subprocess.STDOUT)
-        try:
-            deadline = time.time() + 90
-            while time.time() < deadline and 'observations published' not in log.read_text():
-                time.sleep(0.2)
-            time.sleep(2.0)  # the last fits and their recording
+        try:  # it stops by itself once the folder was played and its fits are out
+            proc.wait(timeout=120)
         finally:
-            proc.send_signal(2)
-            proc.wait(timeout=20)
+            if proc.poll() is None:
+                proc.send_signal(2)
+                proc.wait(timeout=20)
+    assert proc.returncode == 0, log.read_text()[-2000:]
+    assert 'pipeline: 30 observations published from' in log.read_text()
     counts = mcap_counts(mcap)
     assert counts['/observation'] == 30, log.read_text()[-2000:]
     assert counts.get('/fit/joints3d', 0) >= 20, log.read_text()[-2000:]
@@ -466,3 +466,41 @@ def test_composed_pipeline_fits_the_stream(tmp_path, body_model):
     pa = metrics.pa_mpjpe(np.stack([fits[t] for t in stamps]),
                           scene.kp3d[[frame_of[t] for t in stamps]])
     assert pa.mean() < 30.0, pa  # (keypoints in: ~12 mm, the demo's)
+
+
+def test_composed_pipeline_pairs_an_id_less_crowd_folder(tmp_path, body_model):
+    """`mirror-pose pipeline --folder` on three people and their reflections without ids,
+    shuffled: every frame's observation carries the three pairs (51-point blocks), not
+    one pair of 50 points, and each pair keeps its track over the clip."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    from mirror_pose_ros.io.observations import decode
+    from mirror_pose_ros.synth.crowd import make_crowd
+    from mirror_pose_ros.synth.scene import NoiseConfig
+    from test.test_offline import _crowd_folder
+    crowd = make_crowd(body_model, np.random.default_rng(4), people=3, frames=12,
+                       noise=NoiseConfig(hidden_drop=0.0))
+    _crowd_folder(crowd, tmp_path / 'annots', 'easymocap', np.random.default_rng(0))
+    mcap = tmp_path / 'crowd.mcap'
+    log = tmp_path / 'pipeline.log'
+    with open(log, 'w') as fh:
+        proc = subprocess.Popen([sys.executable, '-m', 'mirror_pose_ros.cli', 'pipeline',
+                                 '--folder', str(tmp_path / 'annots'), '--rate', '10',
+                                 '--record', str(mcap)], env=dict(os.environ), stdout=fh,
+                                stderr=subprocess.STDOUT)
+        try:
+            proc.wait(timeout=120)
+        finally:
+            if proc.poll() is None:
+                proc.send_signal(2)
+                proc.wait(timeout=20)
+    assert proc.returncode == 0, log.read_text()[-2000:]
+    tracks = []
+    with open(mcap, 'rb') as fh:
+        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+        for _, _, _, msg in reader.iter_decoded_messages(topics=['/observation']):
+            pts = np.array([(p.x, p.y, p.z) for p in msg.polygon.points])
+            assert len(pts) == 3 * 51
+            tracks.append(sorted(e.track for e in decode(pts) if e.kind == 'pair'))
+    assert tracks == [[0, 1, 2]] * 12
