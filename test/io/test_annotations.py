@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from mirror_pose_ros.body import keypoints as kpfmt
-from mirror_pose_ros.io.annotations import AnnotationError, folder_repairs, read_folder, read_frame, \
-    write_easymocap_frame
+from mirror_pose_ros.io.annotations import AnnotationError, folder_repairs, read_folder, \
+    read_frame, write_easymocap_frame
 
 
 def test_easymocap_roundtrip(tmp_path):

@@ -440,18 +440,7 @@ def test_composed_pipeline_fits_the_stream(tmp_path, body_model):
     annots = write_scene(scene, tmp_path / 'clip')
     mcap = tmp_path / 'composed.mcap'
     log = tmp_path / 'pipeline.log'
-    with open(log, 'w') as fh:
-        proc = subprocess.Popen([sys.executable, '-m', 'mirror_pose_ros.cli', 'pipeline',
-                                 '--folder', str(annots), '--rate', '10', '--record',
-                                 str(mcap)], env=dict(os.environ), stdout=fh,
-                                stderr=subprocess.STDOUT)
-        try:  # it stops by itself once the folder was played and its fits are out
-            proc.wait(timeout=120)
-        finally:
-            if proc.poll() is None:
-                proc.send_signal(2)
-                proc.wait(timeout=20)
-    assert proc.returncode == 0, log.read_text()[-2000:]
+    _play_folder(annots, mcap, log)
     assert 'pipeline: 30 observations published from' in log.read_text()
     counts = mcap_counts(mcap)
     assert counts['/observation'] == 30, log.read_text()[-2000:]
@@ -483,19 +472,7 @@ def test_composed_pipeline_pairs_an_id_less_crowd_folder(tmp_path, body_model):
                        noise=NoiseConfig(hidden_drop=0.0))
     _crowd_folder(crowd, tmp_path / 'annots', 'easymocap', np.random.default_rng(0))
     mcap = tmp_path / 'crowd.mcap'
-    log = tmp_path / 'pipeline.log'
-    with open(log, 'w') as fh:
-        proc = subprocess.Popen([sys.executable, '-m', 'mirror_pose_ros.cli', 'pipeline',
-                                 '--folder', str(tmp_path / 'annots'), '--rate', '10',
-                                 '--record', str(mcap)], env=dict(os.environ), stdout=fh,
-                                stderr=subprocess.STDOUT)
-        try:
-            proc.wait(timeout=120)
-        finally:
-            if proc.poll() is None:
-                proc.send_signal(2)
-                proc.wait(timeout=20)
-    assert proc.returncode == 0, log.read_text()[-2000:]
+    _play_folder(tmp_path / 'annots', mcap, tmp_path / 'pipeline.log')
     tracks = []
     with open(mcap, 'rb') as fh:
         reader = make_reader(fh, decoder_factories=[DecoderFactory()])
@@ -504,3 +481,20 @@ def test_composed_pipeline_pairs_an_id_less_crowd_folder(tmp_path, body_model):
             assert len(pts) == 3 * 51
             tracks.append(sorted(e.track for e in decode(pts) if e.kind == 'pair'))
     assert tracks == [[0, 1, 2]] * 12
+
+
+def _play_folder(folder, mcap, log):
+    """`mirror-pose pipeline --folder FOLDER --rate 10 --record MCAP`, which stops by itself
+    once the folder was played and its fits are out."""
+    with open(log, 'w') as fh:
+        proc = subprocess.Popen([sys.executable, '-m', 'mirror_pose_ros.cli', 'pipeline',
+                                 '--folder', str(folder), '--rate', '10', '--record',
+                                 str(mcap)], env=dict(os.environ), stdout=fh,
+                                stderr=subprocess.STDOUT)
+        try:
+            proc.wait(timeout=120)
+        finally:
+            if proc.poll() is None:
+                proc.send_signal(2)
+                proc.wait(timeout=20)
+    assert proc.returncode == 0, log.read_text()[-2000:]
