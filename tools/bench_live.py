@@ -37,6 +37,8 @@ def _seeds(text):
 
 
 def main(argv=None):
+    from mirror_pose_ros.ros.env import apply_ros_safety
+    apply_ros_safety()  # (a run of the project's own: its domain, its log folder)
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     ap.add_argument('--seeds', type=_seeds, default=_seeds('0-3'),
                     help='clips: seeds, e.g. 0-3 or 0,2,5 (default 0-3)')

@@ -69,6 +69,8 @@ class StallProbe:
 
 
 def main(argv=None):
+    from mirror_pose_ros.ros.env import apply_ros_safety
+    apply_ros_safety()  # (a run of the project's own: its domain, its log folder)
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     parser.add_argument('--frames', type=int, default=300)
     parser.add_argument('--rate', type=float, default=30.0)

@@ -83,6 +83,8 @@ def kill_run(seconds, rate, flush_period=1.0, out_dir=None):
 
 
 def main():
+    from mirror_pose_ros.ros.env import apply_ros_safety
+    apply_ros_safety()  # (a run of the project's own: its domain, its log folder)
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--seconds', type=float, default=10.0)
     ap.add_argument('--rate', type=float, default=30.0)

@@ -56,6 +56,8 @@ def one_start(annots, out, focal=None, frames=60, rate=30.0):
 
 
 def main():
+    from mirror_pose_ros.ros.env import apply_ros_safety
+    apply_ros_safety()  # (a run of the project's own: its domain, its log folder)
     import numpy as np
 
     from mirror_pose_ros.body.io import load_body_model

@@ -204,6 +204,8 @@ def fuzz(count=10000, seed=0, rate=400.0, after=30, after_rate=5.0, log=print):
 
 
 def main():
+    from mirror_pose_ros.ros.env import apply_ros_safety
+    apply_ros_safety()  # (a run of the project's own: its domain, its log folder)
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--count', type=int, default=10000)
     ap.add_argument('--seed', type=int, default=0)

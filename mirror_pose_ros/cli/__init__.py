@@ -10,7 +10,7 @@ import argparse
 import logging
 import sys
 
-from mirror_pose_ros.ros.env import apply_ros_safety
+from mirror_pose_ros.ros.env import apply_node_defaults
 
 LOG = logging.getLogger('mirror_pose_ros')
 COMMANDS = ('model_info', 'bench', 'synth', 'detect', 'calibrate', 'demo', 'pipeline', 'fit',
@@ -38,7 +38,7 @@ def build_parser():
 
 def main(argv=None):
     """Run ``mirror-pose``; returns the exit code."""
-    apply_ros_safety()
+    apply_node_defaults()  # (demo and the tools' runs take a domain of their own)
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv[:1] == ['pipeline']:  # its own options, --help included (argparse would eat them)
         from mirror_pose_ros.cli import pipeline

@@ -40,7 +40,12 @@ def declare(node, specs, live=None, on_change=None):
     the returned dict is updated and ``on_change(name, value)`` called; every other one is
     read-only once the node runs (a set is refused, rather than accepted and ignored).
     Without ``live`` (None) every parameter may be set, as before, and the dict updated.
+    With ``--help`` on the node's command line (:func:`spin_node`), prints the parameters
+    with their defaults and exits 0 instead.
     """
+    if _HELP['node'] is not None:
+        print(help_text(_HELP['node'], node.get_name(), specs, live))
+        raise SystemExit(0)
     validators = {}
     for name, (default, text, check) in specs.items():
         read_only = live is not None and name not in live
@@ -133,16 +138,77 @@ def freeze_startup_heap():
     gc.freeze()
 
 
+_HELP = {'node': None}  # the node class whose --help was asked for (spin_node)
+PEER_WAIT_S = 5.0  # a node alone on its domain this long says so, once
+
+
+def help_text(node_class, name, specs, live=None):
+    """``NODE --help``: what it does, how to set parameters, each with its default."""
+    import os
+    doc = (node_class.__doc__ or '').strip().split('\n')[0]
+    lines = [f'{name}: {doc}', '',
+             f'usage: {name} [--ros-args -p NAME:=VALUE ...]', '',
+             'parameters (default):']
+    for key, (default, text, _) in specs.items():
+        ro = '' if live is None or key in live else ' (read-only once started)'
+        lines.append(f'  {key} ({_shown(default)}): {text}{ro}')
+    lines += ['', 'Nodes started in separate shells meet on ROS_DOMAIN_ID (now '
+              f'{os.environ.get("ROS_DOMAIN_ID") or "unset: 0"}); discovery stays on this '
+              'machine (MIRROR_POSE_DISCOVERY_RANGE=SUBNET to reach others).']
+    return '\n'.join(lines)
+
+
+def _shown(value):
+    return repr(value) if isinstance(value, str) else str(value).lower() \
+        if isinstance(value, bool) else str(value)
+
+
+def _command_line(node_class, args):
+    """The node's own arguments (before --ros-args): --help asks for the help text; a
+    ``name:=value`` there is a ROS argument given without --ros-args (one-line error)."""
+    import sys
+    argv = list(sys.argv[1:] if args is None else args)
+    own = argv[:argv.index('--ros-args')] if '--ros-args' in argv else argv
+    if '-h' in own or '--help' in own:
+        _HELP['node'] = node_class
+    stray = [a for a in own if ':=' in a]
+    if stray:
+        print(f'{node_class.__module__.rsplit(".", 1)[-1]}: error: {stray[0]} is a ROS '
+              f'parameter: pass it as '
+              f'--ros-args -p {stray[0]}', file=sys.stderr)
+        raise SystemExit(2)
+
+
+def _say_if_alone(node):
+    """Once, PEER_WAIT_S after start: a node that sees no other node on its domain says
+    so (nodes in separate shells on different ROS_DOMAIN_IDs never meet)."""
+    import os
+    state = {}
+
+    def check():
+        state['timer'].cancel()
+        others = [n for n in node.get_node_names() if n != node.get_name()]
+        if not others:
+            node.get_logger().warning(
+                f'no other ROS 2 node seen in {PEER_WAIT_S:.0f} s on domain '
+                f'{os.environ.get("ROS_DOMAIN_ID") or "0 (ROS_DOMAIN_ID unset)"}, discovery '
+                f'{os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "?")}: start the other '
+                'nodes with the same ROS_DOMAIN_ID')
+    state['timer'] = node.create_timer(PEER_WAIT_S, check)
+
+
 def spin_node(node_class, args=None, **kwargs):
-    """Entry-point body: init, spin until Ctrl-C / SIGTERM, clean shutdown."""
+    """Entry-point body: init, spin until Ctrl-C / SIGTERM, clean shutdown. ``--help``
+    prints the node's parameters and exits 0."""
     import signal
 
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
-    from mirror_pose_ros.ros.env import apply_ros_safety
+    from mirror_pose_ros.ros.env import apply_node_defaults
 
-    apply_ros_safety()
+    _command_line(node_class, args)
+    apply_node_defaults()  # (one shell a node: all meet on ROS_DOMAIN_ID, or ROS's 0)
     rclpy.init(args=args)
     node = None
 
@@ -158,6 +224,7 @@ def spin_node(node_class, args=None, **kwargs):
             print(f'{node_class.__name__}: error: {exc}', file=sys.stderr)
             raise SystemExit(2) from None
         freeze_startup_heap()
+        _say_if_alone(node)
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

@@ -39,7 +39,7 @@ def main(args=None, prog='pipeline'):
     from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 
     from mirror_pose_ros.ros import common
-    from mirror_pose_ros.ros.env import apply_ros_safety
+    from mirror_pose_ros.ros.env import apply_node_defaults
 
     parser = argparse.ArgumentParser(prog=prog, description=__doc__.split('\n')[0])
     parser.add_argument('--folder', help='annotation folder to stream (default: subscribe to '
@@ -59,7 +59,7 @@ def main(args=None, prog='pipeline'):
     argv = sys.argv[1:] if args is None else args
     ros_args = argv[argv.index('--ros-args'):] if '--ros-args' in argv else []
     opts = parser.parse_args([a for a in argv if a not in ros_args])
-    apply_ros_safety()
+    apply_node_defaults()
     rclpy.init(args=ros_args or None)
     nodes = []
     try:
