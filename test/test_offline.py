@@ -623,3 +623,39 @@ def project(points, K):
     """Pixels (..., 2) of camera-frame points (..., 3)."""
     uvw = points @ K.T
     return uvw[..., :2] / uvw[..., 2:3]
+
+
+def test_render_over_a_video_keeps_each_body_on_its_own_frame_at_the_source_rate(
+        body_model, run, tmp_path):
+    """Frames 3 and 4 not fitted: the output still has every video frame, in order (the
+    background's grey level is its frame number), those two without a body, at the
+    source's 25 fps (it used to read one video frame per fitted frame, at 30 fps)."""
+    out, _ = run
+    src = tmp_path / 'run'
+    shutil.copytree(out, src)
+    for name in ('000003', '000004'):
+        (src / 'smpl' / f'{name}.json').unlink()
+    w, h = json.loads((src / 'camera.json').read_text())['image_size']
+    small = (w // 4, h // 4)
+    video = tmp_path / 'clip.mp4'
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*'mp4v'), 25.0, small)
+    for i in range(FRAMES):
+        writer.write(np.full((small[1], small[0], 3), 20 + 15 * i, np.uint8))
+    writer.release()
+    count, missing = render_run(src, body_model, tmp_path / 'out.mp4', video=video)
+    assert (count, missing) == (FRAMES, 0)
+    cap = cv2.VideoCapture(str(tmp_path / 'out.mp4'))
+    assert cap.get(cv2.CAP_PROP_FPS) == pytest.approx(25.0)
+    frames = []
+    while True:
+        ok, img = cap.read()
+        if not ok:
+            break
+        frames.append(img.astype(float))
+    assert len(frames) == FRAMES
+    levels = 20 + 15 * np.arange(FRAMES)
+    for i, img in enumerate(frames):  # its own video frame: the nearest grey level
+        assert np.abs(levels - np.median(img[:8, :8])).argmin() == i, i
+    # what was drawn over it: a body (the mesh covers a few % of the image), or none
+    drawn = [float((np.abs(img - np.median(img)).max(-1) > 30).mean()) for img in frames]
+    assert all((d < 0.002) == (i in (3, 4)) for i, d in enumerate(drawn)), drawn

@@ -13,7 +13,10 @@ def add_arguments(p):
     """The subcommand's flags."""
     add_model_arg(p)
     p.add_argument('run', help='fit output folder')
-    p.add_argument('--video', default=None, help='the clip the annotations come from')
+    p.add_argument('--video', default=None, help='the clip the annotations come from: its '
+                   'frames matched to the fits by frame number, its rate kept')
+    p.add_argument('--fps', type=float, default=None,
+                   help='output frame rate without --video (default: 30)')
     p.add_argument('--images', default=None, help='folder of the annotated images')
     p.add_argument('--out', required=True, help='OUT.mp4 or a folder for PNGs')
     p.add_argument('--skeleton', action='store_true', help='skeletons instead of meshes')
@@ -28,7 +31,7 @@ def run(args):
 
     model = load_body_model(args.model)
     count, missing = render_run(args.run, model, args.out, video=args.video, images=args.images,
-                                skeleton=args.skeleton, side=args.side_view)
+                                skeleton=args.skeleton, side=args.side_view, fps=args.fps)
     note = f' ({missing} without a background image)' if missing else ''
     print(f'rendered {count} frames{note} to {args.out}')
     return 0

@@ -72,31 +72,29 @@ def render_frame(model, K, size, real, mirror, plane, background=None, skeleton=
     return img
 
 
-def render_run(run_dir, model, out, video=None, images=None, skeleton=False, side=False):
+def render_run(run_dir, model, out, video=None, images=None, skeleton=False, side=False,
+               fps=None):
     """Render every fitted frame. ``out``: a .mp4 path or a folder of PNGs.
 
+    With ``video``, its frames are matched to the fitted ones by frame index (frame names
+    are the video's frame numbers, as ``detect`` writes them): every video frame up to
+    the last fitted one is written, those without a fit drawn without a body, so bodies
+    stay over their own frames; the output plays at the video's rate (``fps`` else, or
+    30). Writes H.264 where OpenCV's build has the encoder, else MPEG-4 Part 2 (logged).
     Returns (frames written, frames without a background image)."""
     summary, K, size, frames = load_run(run_dir, model)
     if not frames:
         raise ValueError(f'{run_dir}: no fitted frame to render')
     out = Path(out)
-    writer = None
     cap = cv2.VideoCapture(str(video)) if video else None
     if video and not cap.isOpened():
         raise ValueError(f'{video}: cannot open the video')
-    if out.suffix.lower() in ('.mp4', '.avi'):
-        out.parent.mkdir(parents=True, exist_ok=True)
-    else:
-        out.mkdir(parents=True, exist_ok=True)
-    missing = 0
-    for name, image, real, mirror, plane in frames:
-        bg = None
-        if cap is not None:
-            ok, bg = cap.read()
-            if not ok:
-                bg = None
-        elif images is not None and image:
-            bg = cv2.imread(str(Path(images) / Path(image).name))
+    if cap is not None and not fps:
+        fps = cap.get(cv2.CAP_PROP_FPS) or None
+    to_video = out.suffix.lower() in ('.mp4', '.avi')
+    (out.parent if to_video else out).mkdir(parents=True, exist_ok=True)
+    writer, missing = _Writer(out, size, fps or 30.0) if to_video else None, 0
+    for name, _, real, mirror, plane, bg in _with_backgrounds(frames, cap, images):
         if (video or images) and bg is None:
             missing += 1
             if missing == 1:
@@ -105,19 +103,68 @@ def render_run(run_dir, model, out, video=None, images=None, skeleton=False, sid
         if bg is not None and (bg.shape[1], bg.shape[0]) != size:
             bg = cv2.resize(bg, size)
         img = render_frame(model, K, size, real, mirror, plane, bg, skeleton)
-        if side:
+        if side and real is not None:
             kp_r = _pose(model, real, False)[0]
             kp_m = None if mirror is None else _pose(model, mirror, False)[0]
             corners = None if plane is None else overlay.plane_outline(
                 plane[0], plane[1], kp_r.mean(0), np.array([0.0, -1.0, 0.0]))
             view = overlay.top_view(kp_r, kp_m, corners, size=(size[1] // 2, size[1] // 2))
             img[:view.shape[0], -view.shape[1]:] = view
-        if out.suffix.lower() in ('.mp4', '.avi'):
-            if writer is None:
-                writer = cv2.VideoWriter(str(out), cv2.VideoWriter_fourcc(*'mp4v'), 30.0, size)
+        if writer is not None:
             writer.write(img)
         else:
             cv2.imwrite(str(out / f'{name}.png'), img)
     if writer is not None:
         writer.release()
+        return writer.count, missing
     return len(frames), missing
+
+
+def _with_backgrounds(frames, cap, images):
+    """(name, image, real, mirror, plane, background or None) to draw, in order. With a
+    video whose frames the names number, every video frame up to the last fitted one
+    (those not fitted: no bodies); else one video frame per fitted frame (logged)."""
+    index = {int(f[0]): f for f in frames} if all(f[0].isdigit() for f in frames) else None
+    if cap is not None and index is not None:
+        for i in range(max(index) + 1):
+            ok, bg = cap.read()
+            name, image, real, mirror, plane = index.get(i, (f'{i:06d}', None, None, None,
+                                                            None))
+            yield name, image, real, mirror, plane, bg if ok else None
+        return
+    if cap is not None:
+        LOG.warning('frame names are not frame numbers: one video frame per fitted frame '
+                    '(out of step after a skipped frame)')
+    for name, image, real, mirror, plane in frames:
+        bg = None
+        if cap is not None:
+            ok, bg = cap.read()
+            bg = bg if ok else None
+        elif images is not None and image:
+            bg = cv2.imread(str(Path(images) / Path(image).name))
+        yield name, image, real, mirror, plane, bg
+
+
+class _Writer:
+    """A video file: H.264 (avc1) where this OpenCV build encodes it, else mp4v."""
+
+    def __init__(self, path, size, fps):
+        self.count = 0
+        for fourcc in ('avc1', 'mp4v'):
+            self.video = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*fourcc), fps, size)
+            if self.video.isOpened():
+                break
+        self.codec = fourcc
+        if fourcc != 'avc1':
+            LOG.info('wrote %s as MPEG-4 Part 2 (mp4v, %.3g fps): this OpenCV build has no '
+                     'H.264 encoder (browsers may not play it; ffmpeg -i %s -c:v libx264 '
+                     'out.mp4 converts it)', path, fps, path)
+
+    def write(self, img):
+        """Append one BGR frame."""
+        self.video.write(img)
+        self.count += 1
+
+    def release(self):
+        """Close the file."""
+        self.video.release()

@@ -74,10 +74,11 @@ def test_refusals_name_the_field_and_the_stream_goes_on(body_model, scene):
     s.on_camera(Camera(scene.K), scene.image_size, now=99.0, stamp=99.0)
     o = observations_from_scene(scene)[0]
     bad = o.real.copy()
-    bad[3, 2] = 2.0
+    bad[3, 0] = np.nan  # (a confidence of 2.0 is clamped to 1 and fitted: validation.py)
     (e,) = s.on_observation([bad, o.mirror], 100.0, 100.01, 100.01, tag='x')
     assert e.kind == 'warn' and e.tag == 'x' and \
-        e.message.startswith('observation dropped: keypoints confidence')
+        e.message.startswith('observation dropped: keypoints: contains NaN or inf (nan at '
+                             'joint 3, x)')
     (e,) = s.on_observation([o.real], 100.01, 100.02, 100.02)
     assert e.kind == 'warn' and 'holds 2 people' in e.message
     assert kinds(stream(s, scene, 1, t0=100.05)[0]) == ['fitted']
