@@ -126,6 +126,7 @@ def test_warm_up_fits_a_synthetic_frame_and_forgets_it(body_model):
     for normal in (None, np.array([0.2, 0.0, -1.0])):
         fitter = MirrorFitter(body_model, Camera(intrinsics_from_focal(1400, (960, 540))),
                               'reflect', normal_prior=normal)
-        assert fitter.warm_up() > 0 and fitter.warmed_up  # fitted: on its pixels
+        fitter.warm_up()  # (its return value is the ms it took: not a check)
+        assert fitter.warmed_up  # fitted: on its pixels
         assert fitter.previous_state is None and fitter.seq_count == 0
         assert fitter.seq_betas is None and fitter.seq_plane is None
