@@ -114,8 +114,13 @@ def test_ingestion_survives_bad_keypoint_messages(tmp_path):
         got, warnings = [], []
         node.create_subscription(PolygonStamped, 'observation', lambda m: got.append(m),
                                  common.STREAM)
-        node.create_subscription(DiagnosticArray, 'diagnostics',
-                                 lambda m: warnings.extend(s.message for s in m.status), 50)
+        values = {}  # the ingestion's last reported diagnostic values
+
+        def on_diag(m):
+            warnings.extend(s.message for s in m.status)
+            values.update({v.key: v.value for s in m.status if s.message == 'ingesting'
+                           for v in s.values})
+        node.create_subscription(DiagnosticArray, 'diagnostics', on_diag, 50)
         pub = node.create_publisher(PolygonStamped, 'keypoints', common.STREAM)
         ex = SingleThreadedExecutor(context=context)
         ex.add_node(node)
@@ -143,7 +148,8 @@ def test_ingestion_survives_bad_keypoint_messages(tmp_path):
             convert.sec_to_stamp(t + 1)))  # three people (one empty), reflection first
         _spin_until(ex, lambda: len(got) >= 5, 15)
         # 400 people (10,000 points: pairing them all once blocked the node for 35 s), an
-        # hour ahead of the clock (it once refused every later frame), a confidence of 2.
+        # hour ahead of the clock (it once refused every later frame), a confidence of 2
+        # (clamped to 1 and counted: detectors write a little over 1).
         pub.publish(convert.people_to_polygon([scene.kp2d[4]] * 400,
                                               convert.sec_to_stamp(t + 1.1)))
         pub.publish(convert.people_to_polygon([scene.kp2d[9], scene.mirror_kp2d[9]],
@@ -154,17 +160,21 @@ def test_ingestion_survives_bad_keypoint_messages(tmp_path):
                                               convert.sec_to_stamp(t + 1.2)))
         pub.publish(convert.people_to_polygon([scene.kp2d[9], scene.mirror_kp2d[9]],
                                               convert.sec_to_stamp(t + 1.3)))
-        _spin_until(ex, lambda: len(got) >= 6 and len(warnings) >= 7, 15)
+        _spin_until(ex, lambda: len(got) >= 7 and 'repaired confidence > 1' in values, 15)
         assert proc.poll() is None, 'the node must keep running'
-        # Four good frames, the three-person one and the last pass, in the right roles.
-        assert len(got) == 6, warnings
-        last = convert.msg_to_observation(got[-2], (1920, 1080))
-        vis = last.real[:, 2] > 0
-        assert np.allclose(last.real[vis, :2], scene.kp2d[8][vis, :2], atol=1e-3)
+        # Four good frames, the three-person one, the repaired one and the last, in the
+        # right roles.
+        assert len(got) == 7, warnings
+        three = convert.msg_to_observation(got[-3], (1920, 1080))
+        vis = three.real[:, 2] > 0
+        assert np.allclose(three.real[vis, :2], scene.kp2d[8][vis, :2], atol=1e-3)
+        repaired = convert.msg_to_observation(got[-2], (1920, 1080))
+        assert repaired.real[0, 2] == pytest.approx(1.0)
+        assert values['repaired confidence > 1'] == '1'
         text = ' | '.join(warnings)
         for expected in ('whole number', 'NaN', 'need the person and the reflection',
                          'not after the previous', 'more than max_people',
-                         'ahead of the clock', 'confidence'):
+                         'ahead of the clock'):
             assert expected in text
     finally:
         proc.send_signal(2)
@@ -187,8 +197,13 @@ def test_fitting_ignores_zero_focal_camera_info():
     context, node = _publisher_node()
     try:
         warnings = []
-        node.create_subscription(DiagnosticArray, 'diagnostics',
-                                 lambda m: warnings.extend(s.message for s in m.status), 50)
+        values = {}  # the ingestion's last reported diagnostic values
+
+        def on_diag(m):
+            warnings.extend(s.message for s in m.status)
+            values.update({v.key: v.value for s in m.status if s.message == 'ingesting'
+                           for v in s.values})
+        node.create_subscription(DiagnosticArray, 'diagnostics', on_diag, 50)
         pub = node.create_publisher(CameraInfo, 'camera_info', common.LATCHED)
         ex = SingleThreadedExecutor(context=context)
         ex.add_node(node)
