@@ -17,6 +17,19 @@ COMMANDS = ('model_info', 'bench', 'synth', 'detect', 'calibrate', 'demo', 'pipe
             'batch', 'export_dataset', 'render')
 
 
+class _Help(argparse.HelpFormatter):
+    """Help that shows each option's default (unless the text already does, or it has none:
+    None, False)."""
+
+    def _get_help_string(self, action):
+        text = action.help or ''
+        none = action.default is None or action.default is False or \
+            action.default == argparse.SUPPRESS  # (0 is a default: `in (None, False)` is not)
+        if action.option_strings and not none and 'default' not in text:
+            text += ' (default: %(default)s)'
+        return text
+
+
 def build_parser():
     """The ``mirror-pose`` argument parser, one subparser per module of COMMANDS."""
     import importlib
@@ -30,7 +43,7 @@ def build_parser():
     sub.required = True
     for name in COMMANDS:
         module = importlib.import_module(f'mirror_pose_ros.cli.{name}')
-        p = sub.add_parser(module.NAME, **module.PARSER)
+        p = sub.add_parser(module.NAME, formatter_class=_Help, **module.PARSER)
         module.add_arguments(p)
         p.set_defaults(func=module.run)
     return parser

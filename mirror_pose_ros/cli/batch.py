@@ -26,16 +26,19 @@ def add_arguments(p):
     p.add_argument('--retries', type=int, default=2,
                    help='attempts after the first for a failing clip (default 2)')
     p.add_argument('--threads', type=int, default=1, help='torch threads per worker')
-    p.add_argument('--mode', choices=['reflect', 'paper', 'single'], default='reflect')
+    p.add_argument('--mode', choices=['reflect', 'paper', 'single'], default='reflect',
+                   help='formulation, as fit --mode')
     p.add_argument('--forward-only', action='store_true', help='skip the reverse pass')
-    p.add_argument('--frames-independent', action='store_true')
+    p.add_argument('--frames-independent', action='store_true',
+                   help='fit each frame on its own, as fit --frames-independent')
     p.add_argument('--no-smooth', action='store_true',
                    help='keep the passes\' fits, not smoothed (see fit --help)')
     p.add_argument('--focal', type=float, default=None, help='known focal length (px)')
     p.add_argument('--height', type=float, default=None, help='subject stature (m)')
     p.add_argument('--export', metavar='FILE.npz', default=None,
                    help='also collect the fitted clips into one training file')
-    p.add_argument('--min-quality', type=float, default=0.5, help='with --export')
+    p.add_argument('--min-quality', type=float, default=0.5,
+                   help='with --export: the frames kept (fit quality, 0-1)')
     p.add_argument('--quiet', action='store_true', help='no progress bar')
     add_model_arg(p)
 

@@ -17,7 +17,7 @@ def add_arguments(p):
     p.add_argument('--annots', default=None, help='annotation folder instead of a synthetic '
                    'clip')
     p.add_argument('--out', default=None, help='output folder (default: a temp folder)')
-    p.add_argument('--seed', type=int, default=0)
+    p.add_argument('--seed', type=int, default=0, help='synthetic clip seed')
     p.add_argument('--frames', type=int, default=300,
                    help='frames of the synthetic clip (default 300: 10 s at 30 fps)')
     p.add_argument('--rate', type=float, default=30.0, help='frames per second streamed')
@@ -29,7 +29,7 @@ def add_arguments(p):
     p.add_argument('--pixels', action='store_true', help='render the clip and stream it as '
                    'a camera (video_publisher, JPEG) through keypoint_detector: pixels end '
                    'to end (use --rate 10 on 2 cores; the render takes ~0.2 s a frame)')
-    p.add_argument('--people', type=int, default=1, help='N > 1: a crowd of N people (2-4) '
+    p.add_argument('--people', type=int, default=1, help='N > 1 (up to 6): a crowd of N people '
                    'before the mirror, ID-less detections on keypoints, every person paired '
                    'and fitted (humans/bodies/<id>/... topics); per-body figures')
     p.add_argument('--smooth-lag', type=int, choices=(0, 1), default=0,

@@ -12,8 +12,8 @@ def add_arguments(p):
     """The subcommand's flags."""
     add_model_arg(p)
     p.add_argument('out', help='output folder')
-    p.add_argument('--seed', type=int, default=0)
-    p.add_argument('--frames', type=int, default=60)
+    p.add_argument('--seed', type=int, default=0, help='scene generator seed')
+    p.add_argument('--frames', type=int, default=60, help='frames of the clip')
     p.add_argument('--motion', default=None, help='squat, lunge, jumping_jack, arm_raises, '
                    'torso_twist, bending or jump (default: random)')
     p.add_argument('--noise', type=float, default=1.0, help='keypoint noise multiple')

@@ -32,15 +32,8 @@ def build_nodes(folder=None, focal=0.0, record=None, rate=30.0, image_size=(1920
     return nodes
 
 
-def main(args=None, prog='pipeline'):
-    """``mirror-pose pipeline``: the nodes in one process until Ctrl-C, or with ``--folder``
-    until the folder has been played and its fits are out (a summary line then)."""
-    import rclpy
-    from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
-
-    from mirror_pose_ros.ros import common
-    from mirror_pose_ros.ros.env import apply_node_defaults
-
+def build_parser(prog='pipeline'):
+    """The composed pipeline's flags (``mirror-pose pipeline --help``)."""
     parser = argparse.ArgumentParser(prog=prog, description=__doc__.split('\n')[0])
     parser.add_argument('--folder', help='annotation folder to stream (default: subscribe to '
                         'the keypoints topic)')
@@ -56,6 +49,19 @@ def main(args=None, prog='pipeline'):
     parser.add_argument('--image-size', type=int, nargs=2, default=(1920, 1080),
                         metavar=('W', 'H'), help='image size of the keypoints (px; default: '
                         '%(default)s)')
+    return parser
+
+
+def main(args=None, prog='pipeline'):
+    """``mirror-pose pipeline``: the nodes in one process until Ctrl-C, or with ``--folder``
+    until the folder has been played and its fits are out (a summary line then)."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+
+    from mirror_pose_ros.ros import common
+    from mirror_pose_ros.ros.env import apply_node_defaults
+
+    parser = build_parser(prog)
     argv = sys.argv[1:] if args is None else args
     ros_args = argv[argv.index('--ros-args'):] if '--ros-args' in argv else []
     opts = parser.parse_args([a for a in argv if a not in ros_args])
