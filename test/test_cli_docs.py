@@ -62,3 +62,16 @@ def test_every_option_has_help_and_shows_its_default(name):
         text = parser._get_formatter()._get_help_string(action) % {
             'default': action.default, 'prog': parser.prog}
         assert 'default' in text, f'{name} {action.option_strings[-1]}: no default shown'
+
+
+def test_the_readme_detect_line_is_what_detect_prints():
+    """The README's sample `detect` line has the shape format_summary prints today (the
+    numbers aside)."""
+    from mirror_pose_ros.detect.run import format_summary
+    readme = ' '.join((DOC.parents[1] / 'README.md').read_text().split())
+    sample = re.search(r'them\): `clip6\.mp4: (.*?); wrote det/annots`', readme).group(1)
+    line = format_summary({'frames': 20, 'frames_2plus': 20, 'frames_paired': 20, 'fps': 19.9,
+                           'paired_by': {'geometry': 20, 'tracks': 0, 'few joints': 0},
+                           'people_per_frame': {'2': 20}})
+    shape = re.sub(r'[0-9]+(\\\.[0-9]+)?', r'[0-9]+(\\.[0-9]+)?', re.escape(line))
+    assert re.fullmatch(shape, sample), (sample, line)
