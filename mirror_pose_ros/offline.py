@@ -18,7 +18,7 @@ from typing import Optional
 import numpy as np
 import torch
 
-from mirror_pose_ros.detect.slots import needs_slots, slot_frames, UNPAIRED_ID
+from mirror_pose_ros.detect.slots import needs_slots, slot_frames
 from mirror_pose_ros.fitting import checkpoint as checkpoints
 from mirror_pose_ros.fitting.fitter import MirrorFitter
 from mirror_pose_ros.fitting.scene import median_offset
@@ -135,10 +135,8 @@ def _clip(input_dir, opts):
     crowd = None
     if needs_slots(frames):  # several people, no ids: paired over time, one id each
         frames, crowd = slot_frames(frames)
-        LOG.info('paired %d people over the clip (no ids in the files): %d pairs, %d '
-                 'people unpaired', len({p.person_id for fr in frames for p in fr.people
-                                         if p.person_id < UNPAIRED_ID}), crowd['pairs'],
-                 crowd['unpaired'])
+        LOG.info('paired the people over the clip (no ids in the files): %d pairs, %d people '
+                 'unpaired', crowd['pairs'], crowd['unpaired'])
     skipped = [{'frame': e['frame'], 'reason': e['reason']} for e in read_errors]
     for e in read_errors:
         LOG.warning('skipped %s', e['reason'])  # (the reason names the file)
@@ -225,8 +223,13 @@ def fit_folder(input_dir, out_dir, model, opts: FitOptions, progress: bool = Tru
     bar = None
     if progress:
         from tqdm import tqdm
-        bar = tqdm(total=run.steps_total, initial=run.steps_done, unit='frame', desc='fit',
-                   dynamic_ncols=True)
+        # (in frames of the clip: each pass over it, the smoothing's too, a part of the bar)
+        passes = max(run.steps_total / max(len(run.obs), 1), 1.0)
+        bar = tqdm(total=run.steps_total, initial=run.steps_done, unit='frame',
+                   unit_scale=1.0 / passes, dynamic_ncols=True,
+                   desc=f'fit ({passes:.0f} passes)' if passes > 1 else 'fit',
+                   bar_format='{l_bar}{bar}| {n:.0f}/{total:.0f} frames '
+                              '[{elapsed}<{remaining}, {rate_fmt}]')
     writer = _FrameWriter(out, model, by_frame, by_name, per_frame)
 
     def keep(obs, res):
@@ -255,6 +258,9 @@ def fit_folder(input_dir, out_dir, model, opts: FitOptions, progress: bool = Tru
         summary['scene_lines'] = cal.scene_lines
         if crowd is not None:
             summary['crowd_pairing'] = crowd
+        if fitter.seq_betas is not None:  # (the clip's one shape: its stature, m)
+            summary['stature_m'] = round(float(fitter.stature(
+                torch.as_tensor(fitter.seq_betas).reshape(1, -1))[0]), 4)
         _write_run_files(out, summary, camera, size, fitter, cal, normal_prior)
     if slots:  # several people: each further pair fitted as its own sequence
         # (each pair's stature at the scene's one scale, m; {} when not shared)

@@ -2,8 +2,8 @@
 
 import sys
 
-from mirror_pose_ros.cli.common import add_camera_args, add_model_arg, focal_text, \
-    focal_uncertainty, given_focal, read_K
+from mirror_pose_ros.cli.common import add_camera_args, add_model_arg, check_focal_args, \
+    focal_text, focal_uncertainty, given_focal, read_K
 
 NAME = 'calibrate'
 PARSER = dict(help='mirror normal and focal length from annotations',
@@ -38,6 +38,11 @@ def run(args):
     from mirror_pose_ros.geometry.calibration import calibrate, read_edges_file
     from mirror_pose_ros.io.annotations import folder_repairs, read_folder
 
+    try:
+        check_focal_args(args)
+    except ValueError as exc:
+        print(f'mirror-pose calibrate: error: {exc}', file=sys.stderr)
+        return 2
     frames, errors = read_folder(args.annots)
     for e in errors:
         print(f'warning: skipped {e["reason"]}', file=sys.stderr)  # (it names the file)

@@ -26,6 +26,18 @@ def add_camera_args(parser):
                         help='image size when the annotations do not give it (OpenPose)')
 
 
+def check_focal_args(args):
+    """Refuse a --focal or --fov that no camera has, or both at once, before any file is
+    read (ValueError, one line)."""
+    focal, fov = getattr(args, 'focal', None), getattr(args, 'fov', None)
+    if focal is not None and fov is not None:
+        raise ValueError('give --focal or --fov, not both')
+    if focal is not None and not focal > 0:
+        raise ValueError(f'--focal {focal:g}: a focal length is a positive number of pixels')
+    if fov is not None and not 0 < fov < 180:
+        raise ValueError(f'--fov {fov:g}: a field of view is between 0 and 180 degrees')
+
+
 def given_focal(args, width):
     """The focal (px) that --focal or --fov give for an image ``width`` px wide, or None;
     ValueError for both at once or a field of view out of range."""

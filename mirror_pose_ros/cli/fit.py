@@ -3,8 +3,8 @@
 import sys
 from pathlib import Path
 
-from mirror_pose_ros.cli.common import add_camera_args, add_model_arg, focal_text, \
-    focal_uncertainty, read_K
+from mirror_pose_ros.cli.common import add_camera_args, add_model_arg, check_focal_args, \
+    focal_text, focal_uncertainty, read_K
 
 NAME = 'fit'
 PARSER = dict(help='fit a video, an image folder, a folder of annotation JSONs '
@@ -59,7 +59,29 @@ def add_arguments(p):
 
 
 def run(args):
-    """Run the subcommand; returns its exit code."""
+    """Run the subcommand; returns its exit code. An --out folder this run made is removed
+    again when the run fails on its input before writing any file into it."""
+    created = not Path(args.out).exists()
+    try:
+        code = _run(args)
+    except BaseException:
+        if created:
+            _remove_if_empty(Path(args.out))
+        raise
+    if code == 2 and created:
+        _remove_if_empty(Path(args.out))
+    return code
+
+
+def _remove_if_empty(folder):
+    """Remove ``folder`` and its subfolders if no file is in any of them."""
+    if folder.is_dir() and not any(p.is_file() for p in folder.rglob('*')):
+        for sub in sorted(folder.rglob('*'), key=lambda p: len(p.parts), reverse=True):
+            sub.rmdir()
+        folder.rmdir()
+
+
+def _run(args):
     import torch
 
     from mirror_pose_ros.body.io import load_body_model
@@ -68,8 +90,10 @@ def run(args):
 
     from mirror_pose_ros.detect.source import is_image_folder, is_video
 
-    if args.focal is not None and args.fov is not None:
-        print('mirror-pose fit: error: give --focal or --fov, not both', file=sys.stderr)
+    try:
+        check_focal_args(args)
+    except ValueError as exc:
+        print(f'mirror-pose fit: error: {exc}', file=sys.stderr)
         return 2
     torch.set_num_threads(args.threads)
     source = args.input
@@ -135,6 +159,9 @@ def run(args):
           f'{focal} ({summary["focal_source"]}'
           f'{focal_uncertainty(summary.get("focal_info"), width)}'
           f'); wrote {args.out}')
+    if not summary.get('bodies') and summary.get('stature_m'):
+        print(f'stature {summary["stature_m"]:.2f} m (the fitted shape; the scale of one '
+              'camera is this guess unless --height is given)')
     if summary.get('bodies'):
         statures = summary.get('scene_statures_m') or {}
         print('several people: ' + ', '.join(

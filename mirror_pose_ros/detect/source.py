@@ -6,11 +6,16 @@ Bad input fails at once with one line (:class:`~mirror_pose_ros.validation.Input
 a missing path, a file no decoder opens, a folder without images.
 """
 
+import os
 from pathlib import Path
 
 import cv2
 
 from mirror_pose_ros.validation import InputError
+
+# FFmpeg's own lines ('moov atom not found') before the project's one-line error: quiet
+# (read when a capture opens; a user's own setting is kept).
+os.environ.setdefault('OPENCV_FFMPEG_LOGLEVEL', '-8')
 
 IMAGE_SUFFIXES = ('.jpg', '.jpeg', '.png', '.bmp', '.tif', '.tiff', '.webp')
 VIDEO_SUFFIXES = ('.mp4', '.mov', '.avi', '.mkv', '.webm', '.m4v', '.mpg', '.mpeg')

@@ -209,12 +209,16 @@ def spin_node(node_class, args=None, **kwargs):
 
     _command_line(node_class, args)
     apply_node_defaults()  # (one shell a node: all meet on ROS_DOMAIN_ID, or ROS's 0)
-    rclpy.init(args=args)
+    # Ctrl-C as Python's KeyboardInterrupt, the context kept until the node has closed (with
+    # rclpy's handler the context was gone first: 'Failed to publish log message to rosout')
+    from rclpy.signals import SignalHandlerOptions
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node = None
 
     def on_term(signum, frame):
         raise KeyboardInterrupt
     signal.signal(signal.SIGTERM, on_term)
+    signal.signal(signal.SIGINT, on_term)  # (also where a shell started it with SIGINT ignored)
     try:
         try:
             node = node_class(**kwargs)
@@ -225,7 +229,11 @@ def spin_node(node_class, args=None, **kwargs):
             raise SystemExit(2) from None
         freeze_startup_heap()
         _say_if_alone(node)
-        rclpy.spin(node)
+        from rclpy.executors import SingleThreadedExecutor
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while True:  # (woken at least every 0.2 s: Ctrl-C is Python's to take, above)
+            executor.spin_once(timeout_sec=0.2)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
