@@ -7,6 +7,7 @@ from pathlib import Path
 import pytest
 
 from mirror_pose_ros.cli import build_parser
+from mirror_pose_ros.ros.live import build_parser as live_parser
 from mirror_pose_ros.ros.pipeline import build_parser as pipeline_parser
 
 DOC = Path(__file__).resolve().parents[1] / 'docs' / 'cli.md'
@@ -26,7 +27,8 @@ def _rows():
 def _commands():
     sub = next(a for a in build_parser()._actions if a.choices and a.dest == 'command')
     out = dict(sub.choices)
-    out['pipeline'] = pipeline_parser('mirror-pose pipeline')  # (its own parser)
+    out['pipeline'] = pipeline_parser('mirror-pose pipeline')  # (their own parsers)
+    out['live'] = live_parser('mirror-pose live')
     return out
 
 

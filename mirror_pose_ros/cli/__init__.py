@@ -13,8 +13,8 @@ import sys
 from mirror_pose_ros.ros.env import apply_node_defaults
 
 LOG = logging.getLogger('mirror_pose_ros')
-COMMANDS = ('model_info', 'bench', 'synth', 'detect', 'calibrate', 'demo', 'pipeline', 'fit',
-            'batch', 'export_dataset', 'render')
+COMMANDS = ('model_info', 'bench', 'synth', 'detect', 'calibrate', 'demo', 'pipeline', 'live',
+            'fit', 'batch', 'export_dataset', 'render')
 
 
 class _Help(argparse.HelpFormatter):
@@ -53,9 +53,10 @@ def main(argv=None):
     """Run ``mirror-pose``; returns the exit code."""
     apply_node_defaults()  # (demo and the tools' runs take a domain of their own)
     argv = sys.argv[1:] if argv is None else list(argv)
-    if argv[:1] == ['pipeline']:  # its own options, --help included (argparse would eat them)
-        from mirror_pose_ros.cli import pipeline
-        return pipeline.run(argparse.Namespace(rest=argv[1:]))
+    if argv[:1] in (['pipeline'], ['live']):  # their own options, --help included
+        import importlib
+        module = importlib.import_module(f'mirror_pose_ros.cli.{argv[0]}')
+        return module.run(argparse.Namespace(rest=argv[1:]))
     parser = build_parser()
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,

@@ -9,7 +9,10 @@ reflection is often small (a quarter of the image height) or seen from the back.
   that a small far reflection is big enough in some tile; weighted non-maximum suppression
   merges what the tiles found. A search runs while fewer than ``max_people`` are tracked
   (one tile set per frame, round-robin, to bound a frame's cost) and every
-  ``redetect_every`` frames otherwise.
+  ``redetect_every`` frames otherwise: then, with everyone tracked, one square a frame
+  (the whole frame, then the next tile set's squares), so that a periodic look for
+  newcomers adds ~6 ms to a few frames instead of 50-130 ms to one (a live stream's
+  latency tail).
 * **tracks** (landmark model, 256 x 256 crop of a rotated square): each tracked person's
   region for the next frame comes from this frame's landmarks (BlazePose's own alignment
   points: hip centre and the full-body circle), so a person is followed through spins and
@@ -178,11 +181,12 @@ class BlazePose:
         self.min_presence, self.redetect_every = min_presence, redetect_every
         self.tracks: List[Person] = []
         self.frame = self.next_id = self.tile_cursor = 0
+        self.pending = []  # squares (x0, y0, side) of a periodic search, one a frame
         self.calls = {'detector': 0, 'landmarks': 0}
 
     def reset(self):
         """Forget the tracks (a new video)."""
-        self.tracks, self.frame, self.tile_cursor = [], 0, 0
+        self.tracks, self.frame, self.tile_cursor, self.pending = [], 0, 0, []
 
     # ------------------------------------------------------------------ detector
     def _run(self, it, x):
@@ -259,9 +263,21 @@ class BlazePose:
         return kp, flag, Roi.from_alignment(pts[33], pts[34])
 
     # ------------------------------------------------------------------ one frame
-    def _searching(self):
-        return len(self.tracks) < self.max_people or \
-            (self.redetect_every and self.frame % self.redetect_every == 0)
+    def _squares(self, size):
+        """This frame's squares to search: every tile on the first frame; while someone is
+        missing, the whole frame and the next tile set; with everyone tracked, one square
+        of the periodic search (queued every ``redetect_every`` frames), or none."""
+        sets = self.tiles(size)
+        if self.frame == 0:
+            return [sq for tiles in sets for sq in tiles]
+        if len(self.tracks) < self.max_people:
+            self.pending = []
+            self.tile_cursor = (self.tile_cursor + 1) % len(sets)
+            return sets[0] + (sets[self.tile_cursor] if self.tile_cursor else [])
+        if self.redetect_every and self.frame % self.redetect_every == 0:
+            self.tile_cursor = (self.tile_cursor + 1) % len(sets)
+            self.pending = sets[0] + (sets[self.tile_cursor] if self.tile_cursor else [])
+        return [self.pending.pop(0)] if self.pending else []
 
     def __call__(self, image) -> List[Person]:
         """The people in one frame (``image`` (H, W, 3) uint8 RGB), tracks updated."""
@@ -271,14 +287,9 @@ class BlazePose:
                              f'{image.dtype}')
         h, w = image.shape[:2]
         rois = [(t, t.roi) for t in self.tracks]
-        if self._searching():
-            sets = self.tiles((w, h))
-            if self.frame == 0:
-                chosen = sets  # the first frame: every tile
-            else:
-                self.tile_cursor = (self.tile_cursor + 1) % len(sets)
-                chosen = [sets[0]] + ([sets[self.tile_cursor]] if self.tile_cursor else [])
-            for _, _, kps in self.search(image, chosen):
+        squares = self._squares((w, h))
+        if squares:
+            for _, _, kps in self.search(image, [squares]):
                 roi = Roi.from_alignment(kps[0], kps[1])
                 if any(roi.same_body(r) for _, r in rois):
                     continue  # someone tracked (or found) already

@@ -50,19 +50,24 @@ class Mailbox:
 
 
 class DetectorStats:
-    """Figures of a live detector: ``add(ms, latency_ms)`` per processed frame."""
+    """Figures of a live detector: ``add(ms, latency_ms, stages)`` per processed frame."""
 
     def __init__(self, window=300):
         self.ms, self.latency = deque(maxlen=window), deque(maxlen=window)
+        self.stages = {}  # stage name -> deque of ms (wait, decode, detect)
+        self.window = window
         self.processed = 0
         self.t0 = time.monotonic()
         self._lock = threading.Lock()
 
-    def add(self, ms, latency_ms):
-        """One processed frame: detector time and stamp-to-publish latency (ms)."""
+    def add(self, ms, latency_ms, stages=None):
+        """One processed frame: its time in the node (receipt to publish), the latency
+        from its stamp to publish, and ``stages`` {name: ms}."""
         with self._lock:
             self.ms.append(ms)
             self.latency.append(latency_ms)
+            for name, v in (stages or {}).items():
+                self.stages.setdefault(name, deque(maxlen=self.window)).append(v)
             self.processed += 1
 
     def summary(self, mailbox=None):
@@ -70,6 +75,7 @@ class DetectorStats:
         import numpy as np
         with self._lock:
             ms, lat = list(self.ms), list(self.latency)
+            stages = {k: list(v) for k, v in self.stages.items()}
             n = self.processed
         out = {'frames_out': str(n), 'fps': f'{n / max(time.monotonic() - self.t0, 1e-9):.1f}'}
         if ms:
@@ -77,6 +83,9 @@ class DetectorStats:
                        detect_ms_p99=f'{np.percentile(ms, 99):.1f}',
                        latency_ms_p50=f'{np.median(lat):.1f}',
                        latency_ms_p99=f'{np.percentile(lat, 99):.1f}')
+        for name, v in stages.items():
+            out[f'{name}_ms_p50'] = f'{np.median(v):.1f}'
+            out[f'{name}_ms_p99'] = f'{np.percentile(v, 99):.1f}'
         if mailbox is not None:
             out.update(frames_in=str(mailbox.received), dropped=str(mailbox.dropped))
         return out

@@ -232,7 +232,7 @@ def spin_node(node_class, args=None, **kwargs):
         from rclpy.executors import SingleThreadedExecutor
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        while True:  # (woken at least every 0.2 s: Ctrl-C is Python's to take, above)
+        while node.context.ok():  # (woken every 0.2 s at least: Ctrl-C is Python's, above)
             executor.spin_once(timeout_sec=0.2)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

@@ -5,16 +5,23 @@ sensor-data QoS (best effort, depth 1). The newest frame only: a frame that arri
 the detector is busy replaces the waiting one (detect/live.py: the backlog never grows),
 and the dropped ones are counted. Detection runs on its own thread; each result is
 published with its image's stamp, so ingestion, calibration and fitting run unchanged.
-Diagnostics once a second: frames in/out, dropped, fps, detector ms and latency p50/p99.
+Diagnostics once a second: frames in/out, dropped, fps, detector ms (decode and detection)
+and p50/p99 of the latency from each image's stamp to its keypoints' publication (transport
+and the mailbox wait included: ``wait_ms`` is the latter alone), ``decode_ms`` and
+``infer_ms`` (the detector alone; ``detect_ms`` is both).
 """
 
 import threading
 import time
+from dataclasses import dataclass
+
+import numpy as np
 
 from geometry_msgs.msg import PolygonStamped
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CompressedImage, Image
+from std_msgs.msg import Header
 
 from mirror_pose_ros.detect.live import DetectorStats, Mailbox
 from mirror_pose_ros.ros import common, convert
@@ -25,6 +32,14 @@ SENSOR = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
 # more often than not once it is split into UDP fragments (9 of 30 arrived, measured).
 RELIABLE_NEWEST = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
                              reliability=ReliabilityPolicy.RELIABLE)
+
+
+@dataclass
+class Decoded:
+    """A frame handed over in the process: its header and RGB pixels."""
+
+    header: Header
+    rgb: np.ndarray
 
 
 class KeypointDetector(Node):
@@ -57,16 +72,25 @@ class KeypointDetector(Node):
         self.diag = self.create_publisher(common.DiagnosticArray, 'diagnostics', 10)
         topic = self.p['image_topic']
         qos = RELIABLE_NEWEST if self.p['reliable'] else SENSOR
-        self.create_subscription(Image, topic, self._receive, qos)
-        self.create_subscription(CompressedImage, topic + '/compressed', self._receive, qos)
+        if topic:  # (empty: frames are handed over in the process, :meth:`offer`)
+            self.create_subscription(Image, topic, self._receive, qos)
+            self.create_subscription(CompressedImage, topic + '/compressed', self._receive,
+                                     qos)
         self.create_timer(1.0, self._report)
         self.worker = threading.Thread(target=self._loop, daemon=True)
         self.worker.start()
-        self.get_logger().info(f'detecting people on {self.resolve_topic_name(topic)} with '
+        where = self.resolve_topic_name(topic) if topic else 'frames handed over'
+        self.get_logger().info(f'detecting people on {where} with '
                                f'{getattr(detector, "name", "a detector")}')
 
     def _receive(self, msg):
         self.mailbox.put((msg, time.monotonic()))
+
+    def offer(self, rgb, stamp, frame_id):
+        """A decoded frame (H, W, 3) uint8 RGB from this process (``mirror-pose live``): no
+        encode, transport or decode; the newest-frame rule as for messages."""
+        self.mailbox.put((Decoded(Header(stamp=stamp, frame_id=frame_id), rgb),
+                          time.monotonic()))
 
     def _loop(self):
         while not self.mailbox.closed:
@@ -78,7 +102,8 @@ class KeypointDetector(Node):
         """Detect one image and publish its keypoints (or a WARN why not)."""
         t0 = time.perf_counter()
         try:
-            rgb = convert.image_to_rgb(msg)
+            rgb = msg.rgb if isinstance(msg, Decoded) else convert.image_to_rgb(msg)
+            t1 = time.perf_counter()
             people = self.detector(rgb)
         except (ValueError, RuntimeError) as exc:
             self.errors += 1
@@ -87,12 +112,18 @@ class KeypointDetector(Node):
                                                 f'image skipped: {exc}',
                                                 {'errors': self.errors}))
             return
-        ms = (time.perf_counter() - t0) * 1e3
+        t2 = time.perf_counter()
         people = sorted(people, key=lambda p: p.track_id if p.track_id is not None else 0)
         self.pub.publish(convert.people_to_polygon(
             [p.body25 for p in people], msg.header.stamp,
             self.p['frame_id'] or msg.header.frame_id or 'camera_optical'))
-        self.stats.add(ms, (time.monotonic() - received) * 1e3)
+        # latency from the image's stamp (the ROS clock: its transport and wait included);
+        # wait: in the mailbox, from receipt to the start of its decode
+        waited = (time.monotonic() - received) - (time.perf_counter() - t0)
+        self.stats.add((t2 - t0) * 1e3,
+                       (time.time() - convert.stamp_to_sec(msg.header.stamp)) * 1e3,
+                       {'wait': waited * 1e3, 'decode': (t1 - t0) * 1e3,
+                        'infer': (t2 - t1) * 1e3})
 
     def _report(self):
         values = self.stats.summary(self.mailbox)

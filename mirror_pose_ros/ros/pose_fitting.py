@@ -4,6 +4,7 @@ and diagnostics. Thin: the stream's state and decisions are the ROS-free
 :class:`~mirror_pose_ros.live.session.LiveSession`."""
 
 import time
+from collections import deque
 
 import torch
 from geometry_msgs.msg import PolygonStamped, PoseArray, PoseStamped
@@ -99,6 +100,7 @@ class PoseFitting(Node):
         model = load_body_model(self.p['model'] or None)
         self.repairs = Repairs()  # confidences clamped into [0, 1] (validation.py)
         self.frames_fitted, self.last_fit_s = 0, None  # (monotonic s of the last fit)
+        self.latencies = deque(maxlen=300)  # stamp-to-publish ms of the last fitted frames
         self.session = LiveSession(model, params, worker=worker, worker_error=error)
         self.bodies = {}  # track -> its humans/bodies/<id>/ publishers
         self._splicer = None  # PoseArrays as bytes (_pose_array), for the frame id in use
@@ -240,8 +242,9 @@ class PoseFitting(Node):
                 self.frames_fitted += 1
                 self.last_fit_s = time.monotonic()
                 self._publish(ev.tag, ev.result)
-                values['latency_ms'] = \
-                    f'{1000 * (self._now() - convert.stamp_to_sec(ev.tag)):.1f}'
+                latency = 1000 * (self._now() - convert.stamp_to_sec(ev.tag))
+                self.latencies.append(latency)
+                values['latency_ms'] = f'{latency:.1f}'
                 values['callback_ms'] = f'{1000 * (time.perf_counter() - t0):.1f}' \
                     if t0 is not None else 'n/a'
                 if body_ms:

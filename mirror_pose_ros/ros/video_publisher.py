@@ -3,10 +3,14 @@
 depth 1 (the newest frame; best-effort subscribers match too); with ``camera/camera_info``
 when a focal length (or field of view) is given.
 
-Like a camera it keeps its schedule: frames are stamped at t0 + i / rate, and a late tick
-publishes the frame that is due now (the ones it skipped are counted), never a backlog.
+Like a camera it keeps its schedule: frame i is stamped t0 + i / rate and published at
+that time. A thread of its own decodes (and encodes) each frame ahead of its time, so the
+message leaves when its stamp says, not a decode and an encode later (which added 20-35 ms
+at 1080p); a frame that could not be made ready before the next one is due is skipped and
+counted, never a backlog.
 """
 
+import threading
 import time
 
 from rclpy.node import Node
@@ -58,52 +62,76 @@ class VideoPublisher(Node):
             self.camera = Camera.from_focal(focal, self.clip.size, 'given')
             self.info_pub = self.create_publisher(CameraInfo, 'camera/camera_info',
                                                   common.LATCHED)
-        self.frames = iter(self.clip)
         self.index = self.published = self.skipped = 0
         self.t0 = None
-        self.timer = self.create_timer(1.0 / self.rate / 2, self._tick)
+        self.stop = threading.Event()
+        self.player = None
+        # sink(rgb, stamp, frame_id): frames handed over in this process (mirror-pose live);
+        # the topic is then published only while someone subscribes to it
+        self.sink = None
+        self.finished_at = None  # (monotonic s: the last frame played)
+        self.timer = self.create_timer(0.01, self._start)
         self.get_logger().info(f'playing {self.p["source"]} ({self.clip.size[0]}x'
                                f'{self.clip.size[1]}, {self.clip.count} frames) at '
                                f'{self.rate:.1f} fps')
 
-    def _tick(self):
-        if self.t0 is None:
-            if self.pub.get_subscription_count() < self.p['wait_for_subscribers']:
-                return
-            if self.get_clock().now().nanoseconds * 1e-9 < self.p['first_stamp']:
-                return  # frame 0 is stamped first_stamp: it is not shown before then
-            self.t0 = time.monotonic()
-            self.stamp0 = self.p['first_stamp'] or self.get_clock().now().nanoseconds * 1e-9
-            if self.camera is not None:
-                self.info_pub.publish(convert.camera_to_msg(
-                    self.camera, self.clip.size, convert.sec_to_stamp(self.stamp0),
-                    self.p['frame_id']))
-        due = int((time.monotonic() - self.t0) * self.rate + 1e-6)
-        if due < self.index:
+    def _start(self):
+        """Start playing once the subscribers (and the first stamp's time) are there."""
+        if self.pub.get_subscription_count() < self.p['wait_for_subscribers']:
             return
-        item = None
-        while self.index <= due:  # decode up to the frame due now; skip the late ones
-            item = next(self.frames, None)
-            if item is None:
-                if not self.p['loop']:
-                    return self._finish()
-                self.frames = iter(self.clip)
-                item = next(self.frames, None)
-            self.index += 1
-            self.skipped += self.index <= due
-        _, _, rgb = item
-        stamp = convert.sec_to_stamp(self.stamp0 + (self.index - 1) / self.rate)
-        msg = convert.rgb_to_compressed(rgb, stamp, self.p['frame_id']) \
-            if self.p['compressed'] else convert.rgb_to_image(rgb, stamp, self.p['frame_id'])
-        self.pub.publish(msg)
-        self.published += 1
+        if self.get_clock().now().nanoseconds * 1e-9 < self.p['first_stamp']:
+            return  # frame 0 is stamped first_stamp: it is not shown before then
+        self.timer.cancel()
+        self.t0 = time.monotonic()
+        self.stamp0 = self.p['first_stamp'] or self.get_clock().now().nanoseconds * 1e-9
+        if self.camera is not None:
+            self.info_pub.publish(convert.camera_to_msg(
+                self.camera, self.clip.size, convert.sec_to_stamp(self.stamp0),
+                self.p['frame_id']))
+        self.player = threading.Thread(target=self._play, daemon=True)
+        self.player.start()
+
+    def _play(self):
+        """Frame i: decoded and encoded ahead, published at t0 + i / rate; skipped when it
+        is ready only after frame i + 1 is due (a slow decode catches up, never queues)."""
+        period = 1.0 / self.rate
+        while not self.stop.is_set():
+            for _, _, rgb in self.clip:
+                i = self.index
+                self.index += 1
+                due = self.t0 + i * period
+                if time.monotonic() > due + period:
+                    self.skipped += 1
+                    continue
+                stamp = convert.sec_to_stamp(self.stamp0 + i * period)
+                msg = None
+                if self.sink is None or self.pub.get_subscription_count():
+                    msg = convert.rgb_to_compressed(rgb, stamp, self.p['frame_id']) \
+                        if self.p['compressed'] else convert.rgb_to_image(rgb, stamp,
+                                                                          self.p['frame_id'])
+                if self.stop.wait(max(due - time.monotonic(), 0.0)):
+                    return
+                if self.sink is not None:
+                    self.sink(rgb, stamp, self.p['frame_id'])
+                if msg is not None:
+                    self.pub.publish(msg)
+                self.published += 1
+            if not self.p['loop']:
+                break
+        self._finish()
 
     def _finish(self):
-        self.timer.cancel()
+        self.finished_at = time.monotonic()
         self.get_logger().info(f'finished: {self.published} frames published, '
                                f'{self.skipped} skipped (late)')
         if self.p['exit_when_done']:
             self.context.try_shutdown()
+
+    def close(self):
+        """Stop playing."""
+        self.stop.set()
+        if self.player is not None:
+            self.player.join(timeout=5)
 
 
 def main(args=None):

@@ -93,9 +93,15 @@ def test_nodes_started_in_separate_shells_meet_and_fit(body_model, tmp_path):
         for name in shells:  # the recorder first: it writes everything it received
             if procs.get(name) is not None and procs[name].poll() is None:
                 procs[name].send_signal(2)
-                procs[name].wait(timeout=20)
+                try:
+                    procs[name].wait(timeout=20)
+                except subprocess.TimeoutExpired:  # (a node that ignores Ctrl-C: the test
+                    procs[name].kill()             # fails below, nothing is left running)
+                    procs[name].wait()
         for fh in logs.values():
             fh.close()
+    assert all(p.returncode in (0, -2) for p in procs.values()), {
+        n: p.returncode for n, p in procs.items()}  # each stopped by its Ctrl-C
     tail = (tmp_path / 'pose_fitting.log').read_text()[-2000:]
     counts = mcap_counts(mcap)
     assert counts.get('/observation') == 20, tail

@@ -121,3 +121,35 @@ def test_image_topic_to_fitted_bodies(body_model, tmp_path):
     assert np.median(pa) < 75.0  # (48 mm median, 53 mean when written)
     # (449 mm when written, the swapped views 1937 mm with a PA-MPJPE of 47 mm)
     assert np.median(place) < 900.0
+
+
+def test_live_command_plays_a_clip_to_fitted_bodies_in_one_process(body_model, tmp_path):
+    """`mirror-pose live CLIP --record`: the frames handed to the detector in the process,
+    the fits recorded, on the truth; it stops by itself with a summary once the clip was
+    played (paced at 10 fps: every frame detected even on a loaded machine is not asked,
+    a third at least; throughput is tools/bench_live_video.py's to measure)."""
+    import os
+    import subprocess
+    import sys
+
+    from mirror_pose_ros.eval import metrics
+    from test.ros.test_pipeline import _joints_by_stamp
+    scene, _, clip = render_clip(body_model, tmp_path / 'clip.mp4', 3, FRAMES)
+    mcap = tmp_path / 'live.mcap'
+    out = subprocess.run([sys.executable, '-m', 'mirror_pose_ros.cli', 'live', str(clip),
+                          '--rate', str(RATE), '--record', str(mcap), '--status-every', '0'],
+                         env=dict(os.environ), capture_output=True, text=True, timeout=180)
+    assert out.returncode == 0, out.stderr[-2000:]
+    done = [ln for ln in out.stdout.splitlines() if ln.startswith('live: done after')]
+    assert done and f'in {FRAMES} (late 0)' in done[0], out.stdout
+    assert 'recorded to' in out.stdout and 'detector stages p50 / p99: wait' in out.stdout
+    fits = _joints_by_stamp(mcap)
+    assert len(fits) >= FRAMES // 3, out.stdout
+    stamps = sorted(fits)
+    # frame i is stamped first + i / RATE: the first fitted frame is at most a few in
+    idx = np.round((np.array(stamps) - stamps[0]) * RATE).astype(int)
+    best = min(range(8), key=lambda k: np.median(metrics.pa_mpjpe(
+        np.stack([fits[t] for t in stamps]), scene.kp3d[np.clip(idx + k, 0, FRAMES - 1)])))
+    pa = metrics.pa_mpjpe(np.stack([fits[t] for t in stamps]),
+                          scene.kp3d[np.clip(idx + best, 0, FRAMES - 1)])
+    assert np.median(pa) < 75.0, pa
