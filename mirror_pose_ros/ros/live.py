@@ -182,6 +182,9 @@ def main(args=None, prog='mirror-pose live'):
         if nodes:
             for line in Status(nodes, source).summary():
                 print(line, flush=True)
+    except (ValueError, OSError) as exc:  # a bad parameter, model or output file
+        print(f'{prog}: error: {exc}', file=sys.stderr)
+        return 2
     finally:
         for n in ([source] if source else []) + list(nodes.values())[::-1]:
             if hasattr(n, 'close'):

@@ -82,8 +82,12 @@ class VideoPublisher(Node):
         if self.get_clock().now().nanoseconds * 1e-9 < self.p['first_stamp']:
             return  # frame 0 is stamped first_stamp: it is not shown before then
         self.timer.cancel()
-        self.t0 = time.monotonic()
-        self.stamp0 = self.p['first_stamp'] or self.get_clock().now().nanoseconds * 1e-9
+        now = self.get_clock().now().nanoseconds * 1e-9
+        self.stamp0 = self.p['first_stamp'] or now
+        # (frame i is shown at stamp0 + i / rate: started after first_stamp, the frames
+        # whose time has passed are late and skipped, as a camera's would be; their stamps
+        # never lag the clock)
+        self.t0 = time.monotonic() - (now - self.stamp0)
         if self.camera is not None:
             self.info_pub.publish(convert.camera_to_msg(
                 self.camera, self.clip.size, convert.sec_to_stamp(self.stamp0),
