@@ -299,6 +299,14 @@ def test_replaying_recorded_inputs_reproduces_the_outputs(demo, tmp_path, mode):
     # stamped frame boundaries (not on arrival): equal to float32 round-off throughout.
     assert diff[:8].max() < 1e-3, diff
     assert diff.max() < 1e-3, diff
+    # ... and those outputs are bodies on the truth (the i-th observation is frame i)
+    from mirror_pose_ros.eval import metrics
+    from mirror_pose_ros.ros.demo_report import observation_stamps
+    frame_of = {round(t, 6): i for i, t in enumerate(observation_stamps(report['mcap']))}
+    kp3d = np.load(out / 'clip' / 'gt.npz')['kp3d']
+    pa = metrics.pa_mpjpe(np.stack([replayed[t] for t in common]),
+                          kp3d[[frame_of[t] for t in common]])
+    assert pa.mean() < 30.0  # (12.6 mm: the demo's)
 
 
 def test_fitting_node_restarted_mid_stream_resumes_from_latched_calibration():
