@@ -21,7 +21,7 @@ import torch
 from mirror_pose_ros.detect.slots import needs_slots, slot_frames
 from mirror_pose_ros.fitting import checkpoint as checkpoints
 from mirror_pose_ros.fitting.fitter import MirrorFitter
-from mirror_pose_ros.fitting.scene import median_offset
+from mirror_pose_ros.fitting.scene import scene_statures
 from mirror_pose_ros.fitting.sequence import SequenceRun
 from mirror_pose_ros.geometry import intrinsics as intr
 from mirror_pose_ros.geometry.calibration import calibrate, pairs_from_frames, slot_pairs
@@ -201,7 +201,8 @@ def fit_folder(input_dir, out_dir, model, opts: FitOptions, progress: bool = Tru
     slots = slot_pairs(kept) if not opts.independent else {}
     statures = {}  # pair k -> its stature at the scene's one scale (several people)
     if slots and opts.height is None and MODES[opts.mode] == 'reflect':
-        statures = scene_statures(model, camera, normal_prior, {0: [
+        statures = scene_statures(lambda: MirrorFitter(
+            model, camera, 'reflect', normal_prior=normal_prior), {0: [
             Observation(real=by_name[fr.name][0], mirror=by_name[fr.name][1],
                         image_size=size, frame=fr.name) for fr in order], **{
             k: [Observation(real=real, mirror=mirror, image_size=size, frame=name)
@@ -278,8 +279,8 @@ def _fit_slot(out, model, camera, normal_prior, opts, slot, pairs, size, root_fo
               height=None, scene_height=False):
     """Fit one further pair's frames as a sequence (its own beta, the clip's camera and
     mirror normal; ``height``: its stature, m, or None; ``scene_height``: it is the
-    scene's, :func:`scene_statures`) and add it to their smpl/ and keypoints3d/ files as
-    ids 2k and 2k + 1. Returns the frames fitted."""
+    scene's, :func:`~.fitting.scene.scene_statures`) and add it to their smpl/ and
+    keypoints3d/ files as ids 2k and 2k + 1. Returns the frames fitted."""
     from mirror_pose_ros.io.results import add_frame_results
     obs = [Observation(real=real, mirror=mirror, image_size=size, frame=name)
            for name, real, mirror in pairs]
@@ -297,30 +298,6 @@ def _fit_slot(out, model, camera, normal_prior, opts, slot, pairs, size, root_fo
     LOG.info('pair %d (ids %d, %d): %d of %d frames fitted', slot, 2 * slot, 2 * slot + 1,
              done, len(obs))
     return done
-
-
-def scene_statures(model, camera, normal_prior, pairs, frames=15):
-    """Each pair's stature (m) at the scene's one scale: {pair: [Observation]} -> {pair:
-    stature}. One camera sees the ratio of a pair's stature to the mirror's offset, not
-    their size: a shape pass over each pair's first ``frames`` frames gives both at one
-    scale, and each pair is scaled so that its mirror lies at the pairs' median offset (in
-    log). The people's sizes relative to each other are then the mirror's; the scene's
-    scale is the median of their stature guesses. A pair whose pass fits no frame is left
-    out. The live scene does the same as it goes (:class:`~.fitting.scene.SceneFitter`)."""
-    found = {}
-    for k, obs in pairs.items():
-        probe = MirrorFitter(model, camera, 'reflect', normal_prior=normal_prior)
-        try:
-            probe.estimate_shape(obs[:frames])
-        except ValueError:
-            continue
-        scale = probe.shape_pass_scale()
-        if scale is not None and scale[1] > 1e-6:
-            found[k] = scale
-    if len(found) < 2:
-        return {}
-    ref = median_offset(d for _, d in found.values())
-    return {k: h * ref / d for k, (h, d) in found.items()}
 
 
 class _Steps:

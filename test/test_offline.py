@@ -497,7 +497,7 @@ def test_several_people_each_pair_fitted_under_its_own_ids(body_model, tmp_path)
     """A crowd's detections paired and slotted as `mirror-pose detect` writes them (pair k:
     personIDs 2k and 2k + 1), then `fit`: each pair fitted as its own sequence, the files
     holding one id per person and per reflection, each id following one person; the pairs
-    fitted at one scale for the scene (offline.scene_statures): the mid hips within 100 mm
+    fitted at one scale for the scene (fitting.scene.scene_statures): the mid hips within 100 mm
     after one scale for the clip (49 mm when written; each pair at its own scale: 207)."""
     from mirror_pose_ros.detect.pairing import RoleTracker
     from mirror_pose_ros.detect.run import PairSlots

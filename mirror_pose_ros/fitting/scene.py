@@ -76,7 +76,7 @@ class Track:
 def median_offset(offsets) -> float:
     """The scene's one mirror offset from the pairs' (metres, each at its own stature's
     scale): their median in log, so that a pair's scale error counts the same either way.
-    Live (:meth:`SceneFitter._share_scale`) and offline (``offline.scene_statures``)."""
+    Live (:meth:`SceneFitter._share_scale`) and offline (:func:`scene_statures`)."""
     return float(np.exp(fast.median(np.log(list(offsets)))))
 
 
@@ -236,3 +236,28 @@ class SceneFitter:
     def tracked(self) -> List[int]:
         """Ids of the tracks with a fitter, in order."""
         return sorted(self.tracks)
+
+
+def scene_statures(make_fitter, pairs, frames=15):
+    """Each pair's stature (m) at the scene's one scale: {pair: [Observation]} -> {pair:
+    stature}. One camera sees the ratio of a pair's stature to the mirror's offset, not
+    their size: a shape pass over each pair's first ``frames`` frames (a fresh fitter from
+    ``make_fitter()`` each) gives both at one scale, and each pair is scaled so that its
+    mirror lies at the pairs' median offset (in log). The people's sizes relative to each
+    other are then the mirror's; the scene's scale is the median of their stature guesses.
+    A pair whose pass fits no frame is left out. The live scene does the same as it goes
+    (:class:`SceneFitter`); ``mirror-pose fit`` on several people calls this."""
+    found = {}
+    for k, obs in pairs.items():
+        probe = make_fitter()
+        try:
+            probe.estimate_shape(obs[:frames])
+        except ValueError:
+            continue
+        scale = probe.shape_pass_scale()
+        if scale is not None and scale[1] > 1e-6:
+            found[k] = scale
+    if len(found) < 2:
+        return {}
+    ref = median_offset(d for _, d in found.values())
+    return {k: h * ref / d for k, (h, d) in found.items()}

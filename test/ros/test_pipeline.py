@@ -97,7 +97,6 @@ def test_ingestion_survives_bad_keypoint_messages(tmp_path):
     """Wrong point counts, NaN, one person, three people, repeated stamps: warned, skipped,
     and the node keeps publishing good frames."""
     import rclpy
-    from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import PolygonStamped
     from rclpy.executors import SingleThreadedExecutor
 
@@ -111,16 +110,10 @@ def test_ingestion_survives_bad_keypoint_messages(tmp_path):
                             stderr=subprocess.STDOUT)
     context, node = _publisher_node()
     try:
-        got, warnings = [], []
+        got = []
         node.create_subscription(PolygonStamped, 'observation', lambda m: got.append(m),
                                  common.STREAM)
-        values = {}  # the ingestion's last reported diagnostic values
-
-        def on_diag(m):
-            warnings.extend(s.message for s in m.status)
-            values.update({v.key: v.value for s in m.status if s.message == 'ingesting'
-                           for v in s.values})
-        node.create_subscription(DiagnosticArray, 'diagnostics', on_diag, 50)
+        warnings, values = _diagnostics(node)
         pub = node.create_publisher(PolygonStamped, 'keypoints', common.STREAM)
         ex = SingleThreadedExecutor(context=context)
         ex.add_node(node)
@@ -185,7 +178,6 @@ def test_ingestion_survives_bad_keypoint_messages(tmp_path):
 
 def test_fitting_ignores_zero_focal_camera_info():
     import rclpy
-    from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.executors import SingleThreadedExecutor
     from sensor_msgs.msg import CameraInfo
 
@@ -196,14 +188,7 @@ def test_fitting_ignores_zero_focal_camera_info():
                             stderr=subprocess.STDOUT)
     context, node = _publisher_node()
     try:
-        warnings = []
-        values = {}  # the ingestion's last reported diagnostic values
-
-        def on_diag(m):
-            warnings.extend(s.message for s in m.status)
-            values.update({v.key: v.value for s in m.status if s.message == 'ingesting'
-                           for v in s.values})
-        node.create_subscription(DiagnosticArray, 'diagnostics', on_diag, 50)
+        warnings, _ = _diagnostics(node)
         pub = node.create_publisher(CameraInfo, 'camera_info', common.LATCHED)
         ex = SingleThreadedExecutor(context=context)
         ex.add_node(node)
@@ -521,3 +506,17 @@ def _play_folder(folder, mcap, log):
                 proc.send_signal(2)
                 proc.wait(timeout=20)
     assert proc.returncode == 0, log.read_text()[-2000:]
+
+
+def _diagnostics(node):
+    """([every status message], {the ingestion's last 'ingesting' values}), filled as
+    ``node`` receives diagnostics."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    warnings, values = [], {}
+
+    def on_diag(m):
+        warnings.extend(s.message for s in m.status)
+        values.update({v.key: v.value for s in m.status if s.message == 'ingesting'
+                       for v in s.values})
+    node.create_subscription(DiagnosticArray, 'diagnostics', on_diag, 50)
+    return warnings, values
