@@ -1,6 +1,7 @@
 """`mirror-pose fit`: SMPL bodies for every frame of an annotation folder or a capture."""
 
 import sys
+import time
 from pathlib import Path
 
 from mirror_pose_ros.cli.common import add_camera_args, add_model_arg, check_focal_args, \
@@ -96,10 +97,12 @@ def _run(args):
         print(f'mirror-pose fit: error: {exc}', file=sys.stderr)
         return 2
     torch.set_num_threads(args.threads)
+    t_start = time.perf_counter()
     source = args.input
     size = tuple(args.image_size) if args.image_size else None
     scene, ignored = (args.scene_image, None), ()
-    if is_video(args.input) or is_image_folder(args.input):
+    detected = is_video(args.input) or is_image_folder(args.input)
+    if detected:
         from mirror_pose_ros.cli.detect import detect_to_folder
         from mirror_pose_ros.detect.run import format_summary
         try:
@@ -152,8 +155,12 @@ def _run(args):
     width = (summary.get('image_size') or [0])[0]
     focal = 'n/a' if summary['focal_px'] is None or not width else \
         focal_text(summary['focal_px'], width)
+    # (frames/s of the fitting; with a video, the whole run's too: detection included)
+    whole = '' if not (detected and summary['frames_fitted']) else \
+        f' ({summary["frames_fitted"] / (time.perf_counter() - t_start):.1f} with detection)'
     print(f'fitted {summary["frames_fitted"]} of {summary["frames_total"]} frames '
-          f'({summary["frames_skipped"]} skipped), {num(summary["fps"])} frames/s; median '
+          f'({summary["frames_skipped"]} skipped), {num(summary["fps"])} frames/s fitting'
+          f'{whole}; median '
           f'reprojection {num(summary["reproj_px_median_real"], "{:.2f}", " px")} (real), '
           f'{num(summary["reproj_px_median_mirror"], "{:.2f}", " px")} (mirror); focal '
           f'{focal} ({summary["focal_source"]}'
