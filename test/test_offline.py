@@ -659,3 +659,13 @@ def test_render_over_a_video_keeps_each_body_on_its_own_frame_at_the_source_rate
     # what was drawn over it: a body (the mesh covers a few % of the image), or none
     drawn = [float((np.abs(img - np.median(img)).max(-1) > 30).mean()) for img in frames]
     assert all((d < 0.002) == (i in (3, 4)) for i, d in enumerate(drawn)), drawn
+    # a span of frame numbers: those frames only, still each over its own
+    count, _ = render_run(src, body_model, tmp_path / 'span.mp4', video=video, span=(2, 6))
+    cap = cv2.VideoCapture(str(tmp_path / 'span.mp4'))
+    got = []
+    while True:
+        ok, img = cap.read()
+        if not ok:
+            break
+        got.append(int(np.abs(levels - np.median(img[:8, :8])).argmin()))
+    assert count == 4 and got == [2, 3, 4, 5]

@@ -15,6 +15,8 @@ def add_arguments(p):
     p.add_argument('run', help='fit output folder')
     p.add_argument('--video', default=None, help='the clip the annotations come from: its '
                    'frames matched to the fits by frame number, its rate kept')
+    p.add_argument('--span', type=int, nargs=2, metavar=('FIRST', 'END'), default=None,
+                   help='only frames FIRST to END - 1 (frame numbers; END -1: to the last)')
     p.add_argument('--fps', type=float, default=None,
                    help='output frame rate without --video (default: 30)')
     p.add_argument('--images', default=None, help='folder of the annotated images')
@@ -31,7 +33,9 @@ def run(args):
 
     model = load_body_model(args.model)
     count, missing = render_run(args.run, model, args.out, video=args.video, images=args.images,
-                                skeleton=args.skeleton, side=args.side_view, fps=args.fps)
+                                skeleton=args.skeleton, side=args.side_view, fps=args.fps,
+                                span=None if args.span is None else (
+                                    args.span[0], None if args.span[1] < 0 else args.span[1]))
     note = f' ({missing} without a background image)' if missing else ''
     print(f'rendered {count} frames{note} to {args.out}')
     return 0

@@ -73,7 +73,7 @@ def render_frame(model, K, size, real, mirror, plane, background=None, skeleton=
 
 
 def render_run(run_dir, model, out, video=None, images=None, skeleton=False, side=False,
-               fps=None):
+               fps=None, span=None):
     """Render every fitted frame. ``out``: a .mp4 path or a folder of PNGs.
 
     With ``video``, its frames are matched to the fitted ones by frame index (frame names
@@ -81,7 +81,8 @@ def render_run(run_dir, model, out, video=None, images=None, skeleton=False, sid
     the last fitted one is written, those without a fit drawn without a body, so bodies
     stay over their own frames; the output plays at the video's rate (``fps`` else, or
     30). Writes H.264 where OpenCV's build has the encoder, else MPEG-4 Part 2 (logged).
-    Returns (frames written, frames without a background image)."""
+    ``span``: (first, end) frame numbers (end excluded, None: to the last) to render only
+    those. Returns (frames written, frames without a background image)."""
     summary, K, size, frames = load_run(run_dir, model)
     if not frames:
         raise ValueError(f'{run_dir}: no fitted frame to render')
@@ -93,8 +94,8 @@ def render_run(run_dir, model, out, video=None, images=None, skeleton=False, sid
         fps = cap.get(cv2.CAP_PROP_FPS) or None
     to_video = out.suffix.lower() in ('.mp4', '.avi')
     (out.parent if to_video else out).mkdir(parents=True, exist_ok=True)
-    writer, missing = _Writer(out, size, fps or 30.0) if to_video else None, 0
-    for name, _, real, mirror, plane, bg in _with_backgrounds(frames, cap, images):
+    writer, missing, written = _Writer(out, size, fps or 30.0) if to_video else None, 0, 0
+    for name, _, real, mirror, plane, bg in _with_backgrounds(frames, cap, images, span):
         if (video or images) and bg is None:
             missing += 1
             if missing == 1:
@@ -114,19 +115,24 @@ def render_run(run_dir, model, out, video=None, images=None, skeleton=False, sid
             writer.write(img)
         else:
             cv2.imwrite(str(out / f'{name}.png'), img)
+        written += 1
     if writer is not None:
         writer.release()
-        return writer.count, missing
-    return len(frames), missing
+    return written, missing
 
 
-def _with_backgrounds(frames, cap, images):
+def _with_backgrounds(frames, cap, images, span=None):
     """(name, image, real, mirror, plane, background or None) to draw, in order. With a
     video whose frames the names number, every video frame up to the last fitted one
-    (those not fitted: no bodies); else one video frame per fitted frame (logged)."""
+    (those not fitted: no bodies); else one video frame per fitted frame (logged). ``span``
+    (first, end): those frame numbers only (positions where names are not numbers)."""
     index = {int(f[0]): f for f in frames} if all(f[0].isdigit() for f in frames) else None
+    first, end = span or (0, None)
     if cap is not None and index is not None:
-        for i in range(max(index) + 1):
+        for i in range(max(index) + 1 if end is None else min(end, max(index) + 1)):
+            if i < first:
+                cap.grab()  # (read past, not decoded)
+                continue
             ok, bg = cap.read()
             name, image, real, mirror, plane = index.get(i, (f'{i:06d}', None, None, None,
                                                             None))
@@ -135,7 +141,12 @@ def _with_backgrounds(frames, cap, images):
     if cap is not None:
         LOG.warning('frame names are not frame numbers: one video frame per fitted frame '
                     '(out of step after a skipped frame)')
-    for name, image, real, mirror, plane in frames:
+    for k, (name, image, real, mirror, plane) in enumerate(frames):
+        number = int(name) if index is not None else k
+        if number < first or (end is not None and number >= end):
+            if cap is not None:
+                cap.grab()
+            continue
         bg = None
         if cap is not None:
             ok, bg = cap.read()
