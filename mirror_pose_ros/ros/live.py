@@ -110,12 +110,15 @@ class Status:
         return out
 
 
-def _first_frame(source, folder):
-    """The source's first frame as a PNG (its lines give the focal), or None."""
-    import cv2
-
+def _first_frame(source):
+    """The source's first frame, (H, W, 3) uint8 RGB."""
     from mirror_pose_ros.detect.source import FrameSource
-    _, _, rgb = next(iter(FrameSource(source)))
+    return next(iter(FrameSource(source)))[2]
+
+
+def _scene_png(rgb, folder):
+    """A frame as a PNG for the calibration's scene lines (the focal)."""
+    import cv2
     path = Path(folder) / 'scene.png'
     cv2.imwrite(str(path), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
     return path
@@ -144,16 +147,16 @@ def main(args=None, prog='mirror-pose live'):
     if (opts.source is None) == (opts.topic is None):
         parser.error('give a SOURCE (video or image folder) or --topic NAME')
     size = tuple(opts.image_size)
-    scene = None
+    scene = first = None
     if opts.source:
-        from mirror_pose_ros.detect.source import FrameSource
         try:
-            size = FrameSource(opts.source).size
+            first = _first_frame(opts.source)
         except ValueError as exc:
             print(f'{prog}: error: {exc}', file=sys.stderr)
             return 2
+        size = (first.shape[1], first.shape[0])
         if not (opts.focal or opts.fov):
-            scene = _first_frame(opts.source, tempfile.mkdtemp(prefix='mirror_pose_live_'))
+            scene = _scene_png(first, tempfile.mkdtemp(prefix='mirror_pose_live_'))
     apply_node_defaults()
     rclpy.init(args=ros_args or None)
     nodes, executor, source = {}, None, None
@@ -164,16 +167,7 @@ def main(args=None, prog='mirror-pose live'):
         executor = MultiThreadedExecutor(num_threads=4)
         for n in nodes.values():
             executor.add_node(n)
-        deadline = time.monotonic() + 20
-        while not _ready(nodes) and time.monotonic() < deadline:
-            executor.spin_once(timeout_sec=0.05)
-        if opts.source:
-            from mirror_pose_ros.ros.video_publisher import VideoPublisher
-            source = VideoPublisher(parameter_overrides=_params(
-                source=str(opts.source), rate=float(opts.rate), compressed=True,
-                exit_when_done=False))
-            source.sink = nodes['detector'].offer
-            executor.add_node(source)
+        source = _start_source(executor, nodes, opts, first)
         status = Status(nodes, source)
         _spin(executor, nodes, source, status, opts.status_every)
         for line in status.summary():
@@ -192,6 +186,26 @@ def main(args=None, prog='mirror-pose live'):
             n.destroy_node()
         rclpy.try_shutdown()
     return 0
+
+
+def _start_source(executor, nodes, opts, first):
+    """Once the topics are matched: the detector warmed on the first frame, then the
+    file or folder played into it (None with --topic)."""
+    deadline = time.monotonic() + 20
+    while not _ready(nodes) and time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.05)
+    if first is None:
+        return None
+    # The detector's first call (every tile searched, ~0.2 s) on the first frame before it
+    # plays, not on the stream: it then starts tracking.
+    nodes['detector'].detector(first)
+    from mirror_pose_ros.ros.video_publisher import VideoPublisher
+    source = VideoPublisher(parameter_overrides=_params(
+        source=str(opts.source), rate=float(opts.rate), compressed=True,
+        exit_when_done=False))
+    source.sink = nodes['detector'].offer
+    executor.add_node(source)
+    return source
 
 
 def _spin(executor, nodes, source, status, every, idle_s=2.0):
