@@ -217,8 +217,9 @@ class ShapeWorker:
             self._busy = False
             self._discard += 1
 
-    def close(self):
-        """Stop the worker (asked to end, then terminated after 5 s)."""
+    def close(self, grace_s=5.0):
+        """Stop the worker: asked to end (after the pass it is in), then terminated after
+        ``grace_s`` seconds."""
         try:
             self._out.send(None)
         except (OSError, ValueError):
@@ -226,7 +227,7 @@ class ShapeWorker:
         for conn in (self._out, self._in):
             conn.close()
         try:
-            self.proc.wait(timeout=5)
+            self.proc.wait(timeout=grace_s)
         except subprocess.TimeoutExpired:
             self.proc.terminate()
             self.proc.wait(timeout=5)

@@ -225,7 +225,7 @@ def spin_node(node_class, args=None, **kwargs):
         except (ValueError, RuntimeError, OSError) as exc:
             # A bad parameter, model file or video: one line, exit code 2 (no traceback).
             import sys
-            print(f'{node_class.__name__}: error: {exc}', file=sys.stderr)
+            print(f'{node_class.__module__.rsplit(".", 1)[-1]}: error: {exc}', file=sys.stderr)
             raise SystemExit(2) from None
         freeze_startup_heap()
         _say_if_alone(node)

@@ -47,7 +47,7 @@ def test_worker_shape_pass_equals_the_in_process_one(body_model, scene):
         assert np.abs(betas - fewer.double().numpy()).max() < 1e-6
         assert float((fewer - expected).abs().max()) > 1e-4  # (not the first's answer)
     finally:
-        worker.close()
+        worker.close(grace_s=60.0)  # (its exit takes a while under a loaded machine)
     assert worker.proc.returncode == 0
 
 

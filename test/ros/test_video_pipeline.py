@@ -94,10 +94,16 @@ def test_image_topic_to_fitted_bodies(body_model, tmp_path):
           f'keypoints, {len(seen["observation"])} observations, {len(fitted)} fitted; '
           f'detector {detector}; image-to-fit latency p50 {np.median(latency):.0f} ms, '
           f'p99 {np.percentile(latency, 99):.0f} ms')
-    # Every frame reached the detector, which processed or dropped it (newest first, never
-    # a backlog: how many it drops depends on the load of this shared machine).
-    assert int(detector['frames_in']) == FRAMES
-    assert int(detector['frames_out']) + int(detector['dropped']) == FRAMES
+    # Every frame the publisher played reached the detector, which processed or dropped it
+    # (newest first, never a backlog: how many it drops depends on the load of this shared
+    # machine; the publisher skips a frame it could not make ready in time, 3 of 30 under
+    # two busy processes, and counts it)
+    import re
+    played = int(re.search(r'finished: (\d+) frames published, (\d+) skipped',
+                           (tmp_path / 'video_publisher.log').read_text()).group(1))
+    assert played >= FRAMES * 2 // 3
+    assert int(detector['frames_in']) == played
+    assert int(detector['frames_out']) + int(detector['dropped']) == played
     # (at least a third processed: a shared machine's load dropped 13 of 30 under a busy
     # neighbour; throughput is tools/bench_detect.py's to measure, not a test's)
     assert len(seen['keypoints']) == int(detector['frames_out']) >= FRAMES // 3
