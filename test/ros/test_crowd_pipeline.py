@@ -64,6 +64,8 @@ def test_three_people_each_fitted_under_their_own_body_id(tmp_path):
     joints, _ = _decoded_messages(tmp_path / 'capture.mcap', ['/fit/joints3d'])
     near, up = [], []
     for _, m in joints:  # the primary body's keypoints: which frame of that stamp is it?
+        if (m.header.stamp.sec, m.header.stamp.nanosec) < first:
+            continue  # (fitted before /tf had its listener: no TF, as above)
         kp = np.array([(p.position.x, p.position.y, p.position.z) for p in m.poses])
         found = by_stamp[(m.header.stamp.sec, m.header.stamp.nanosec)]
         pos = np.array([(t.transform.translation.x, t.transform.translation.y,
@@ -74,7 +76,7 @@ def test_three_people_each_fitted_under_their_own_body_id(tmp_path):
         spine = (kp[1] - kp[8]) / np.linalg.norm(kp[1] - kp[8])
         near.append(np.linalg.norm(pos[k] - kp[8]))
         up.append(z_axis @ spine)
-    assert len(near) >= 35
+    assert len(near) >= 30
     assert np.median(near) < 0.08 and np.median(up) > 0.9, (np.median(near), np.median(up))
 
 
