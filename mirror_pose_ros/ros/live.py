@@ -208,17 +208,15 @@ def _start_source(executor, nodes, opts, first):
     return source
 
 
-def _spin(executor, nodes, source, status, every, idle_s=2.0):
-    """Spin until the source has played its last frame and no fit came for ``idle_s``
-    (a topic source: until Ctrl-C), with a status line every ``every`` s."""
-    fitting, next_line = nodes['fitting'], time.monotonic() + (every or float('inf'))
-    while True:
-        executor.spin_once(timeout_sec=0.05)
-        now = time.monotonic()
-        if every and now >= next_line:
+def _spin(executor, nodes, source, status, every):
+    """Until the source has played its last frame and its fits are out (a topic source:
+    until Ctrl-C), with a status line every ``every`` s."""
+    from mirror_pose_ros.ros.pipeline import spin_until_drained
+    next_line = [time.monotonic() + (every or float('inf'))]
+
+    def tick(now):
+        if now >= next_line[0]:
             print(status.line(), file=sys.stderr, flush=True)
-            next_line = now + every
-        done = source is not None and source.player is not None and \
-            not source.player.is_alive()
-        if done and now - max(source.finished_at, fitting.last_fit_s or 0.0) > idle_s:
-            return
+            next_line[0] = now + every
+    spin_until_drained(executor, nodes['fitting'], lambda: source is not None and
+                       source.player is not None and not source.player.is_alive(), tick)

@@ -94,20 +94,29 @@ def main(args=None, prog='pipeline'):
     return 0
 
 
-def _play_folder(executor, nodes, opts, idle_s=2.0):
-    """Spin until the folder source has published its last frame and no fit has come for
-    ``idle_s`` (the fitting queue drained), then print what was done."""
+def spin_until_drained(executor, fitting, finished, tick=None, idle_s=2.0):
+    """Spin until ``finished()`` (the source played its last frame) and no fit has come
+    from ``fitting`` (the PoseFitting node) for ``idle_s``: its queue drained.
+    ``tick(now)``: called every turn (a status line). With ``finished`` never true: until
+    Ctrl-C."""
     import time
-    ingestion, fitting = nodes[-1], next(n for n in nodes if hasattr(n, 'frames_fitted'))
     finished_at = None
     while True:
         executor.spin_once(timeout_sec=0.05)
         now = time.monotonic()
-        if ingestion.finished and finished_at is None:
+        if tick is not None:
+            tick(now)
+        if finished_at is None and finished():
             finished_at = now
-        if finished_at is not None and now - max(finished_at, fitting.last_fit_s or 0.0) > \
-                idle_s:
-            break
+        if finished_at is not None and \
+                now - max(finished_at, fitting.last_fit_s or 0.0) > idle_s:
+            return
+
+
+def _play_folder(executor, nodes, opts):
+    """Play the folder until its fits are out, then print what was done."""
+    ingestion, fitting = nodes[-1], next(n for n in nodes if hasattr(n, 'frames_fitted'))
+    spin_until_drained(executor, fitting, lambda: ingestion.finished)
     print(f'pipeline: {ingestion.published} observations published from {opts.folder}, '
           f'{fitting.frames_fitted} fitted'
           + (f'; recorded to {opts.record}' if opts.record else ''), flush=True)

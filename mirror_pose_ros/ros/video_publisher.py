@@ -69,7 +69,6 @@ class VideoPublisher(Node):
         # sink(rgb, stamp, frame_id): frames handed over in this process (mirror-pose live);
         # the topic is then published only while someone subscribes to it
         self.sink = None
-        self.finished_at = None  # (monotonic s: the last frame played)
         self.timer = self.create_timer(0.01, self._start)
         self.get_logger().info(f'playing {self.p["source"]} ({self.clip.size[0]}x'
                                f'{self.clip.size[1]}, {self.clip.count} frames) at '
@@ -125,7 +124,6 @@ class VideoPublisher(Node):
         self._finish()
 
     def _finish(self):
-        self.finished_at = time.monotonic()
         self.get_logger().info(f'finished: {self.published} frames published, '
                                f'{self.skipped} skipped (late)')
         if self.p['exit_when_done']:
